@@ -1,0 +1,303 @@
+"""What each command does, as plain functions with keyword-only options: the shell between
+the CLI's argument parsing and the pure core. Files go through :mod:`pumpdiag_cli.io`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import io, plots, tables
+from .config import Config
+from .errors import InputError
+from .experiment import (Diagnosis, ModelSet, diagnose, methods, model_sets_needed,
+                         single_model_set, train_svm)
+from .ingest import Run
+from .simulate import Scenario, scenario_by_name, simulate
+
+Log = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+def _ramp_spans(scenario: Scenario) -> list[tuple[int, int]]:
+    return [(k0, k0 + scenario.ramp_steps) for k0 in scenario.onsets]
+
+
+def _start(folder: Path, config: Config) -> str:
+    io.write_config(folder, config)
+    return io.now()
+
+
+# ---------------------------------------------------------------- simulate
+
+def run_simulate(*, config: Config, out: Path, faults: Sequence[str], seeds: int, log: Log = _quiet) -> Path:
+    """Simulate ``seeds`` noisy runs of each scenario; write measurements.csv and a plot."""
+    started = _start(out, config)
+    frames = []
+    for name in faults:
+        scenario = scenario_by_name(config, name)
+        y = simulate(config, scenario, range(seeds))
+        frames.append(tables.measurements_frame(scenario, range(seeds), y))
+        fig = plots.measurement_figure(np.arange(scenario.steps), y[0], f"Measurements, scenario {name}, seed 0",
+                                       _ramp_spans(scenario))
+        io.save_figure(fig, out, f"measurements_{name}")
+        plots.close(fig)
+    path = io.write_csv(out / "measurements.csv", pd.concat(frames, ignore_index=True))
+    io.write_manifest(out, config, started, {"scenarios": list(faults), "seeds": list(range(seeds))})
+    log(f"wrote {path}")
+    return path
+
+
+# ---------------------------------------------------------------- train-svm
+
+def svm_report(config: Config, evaluations: dict[str, Any], sets: dict[str, ModelSet]) -> str:
+    lines = ["# SVM posterior models", "",
+             f"RBF SVC (C = {config.svm.C:g}, γ = {config.svm.gamma}) with per-class Platt sigmoids "
+             f"(Eq. 11) fitted on {config.svm.calibration_folds} held-out folds, on residuals of each set's "
+             f"normal model: {config.svm.train_steps_per_state} steady steps per state after "
+             f"{config.svm.settle_steps} settling steps. Evaluated on an independent noise stream.", ""]
+    for key, ev in evaluations.items():
+        states = sets[key].states
+        lines += [f"## Model set {key}: {', '.join(states)}", "",
+                  f"Held-out accuracy {ev.accuracy:.4f}, Brier score {ev.brier:.4f} "
+                  "(mean over samples of Σᵢ (pᵢ − 1[i = true])²).", "",
+                  "Confusion matrix (rows: true state, columns: predicted):", ""]
+        rows = [[s, *(str(v) for v in ev.confusion[i])] for i, s in enumerate(states)]
+        lines.append(tables.markdown_table(["true \\ predicted", *states], rows))
+    return "\n".join(lines)
+
+
+def train_models(config: Config, log: Log = _quiet) -> tuple[dict[str, Any], dict[str, ModelSet], dict[str, Any]]:
+    models, sets, evaluations = {}, {}, {}
+    for model_set in model_sets_needed(config):
+        log(f"training the SVM of model set {model_set.key} ({', '.join(model_set.states)})")
+        model, ev = train_svm(config, model_set)
+        models[model_set.key], sets[model_set.key], evaluations[model_set.key] = model, model_set, ev
+    return models, sets, evaluations
+
+
+def run_train_svm(*, config: Config, out: Path, log: Log = _quiet) -> Path:
+    """Train every SVM the configured scenarios need; write svm.skops and svm_report.md."""
+    started = _start(out, config)
+    models, sets, evaluations = train_models(config, log)
+    path = io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
+    io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    io.write_manifest(out, config, started, {
+        "model_sets": {k: list(s.states) for k, s in sets.items()},
+        "holdout_accuracy": {k: ev.accuracy for k, ev in evaluations.items()},
+    })
+    log(f"wrote {path}")
+    return path
+
+
+def load_or_train(config: Config, model: Path | None, out: Path, log: Log) -> dict[str, Any]:
+    """Models from ``--model``, or freshly trained and saved beside the results."""
+    if model is not None:
+        return {k: v["model"] for k, v in io.load_models(model, config).items()}
+    models, sets, evaluations = train_models(config, log)
+    io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
+    io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    return models
+
+
+# ---------------------------------------------------------------- diagnose
+
+def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
+    """Table 3 as CSV rows and Markdown, ours beside the paper's."""
+    from .paper import TABLE3
+
+    summary = summary.copy()
+    summary["method_label"] = [tables.method_label(m, a) for m, a in zip(summary["method"], summary["alpha_p"])]
+    paper = [TABLE3.get((s, 1.0 if m == "MM" else a)) if m != "SVM" else None
+             for s, m, a in zip(summary["scenario"], summary["method"], summary["alpha_p"])]
+    summary["paper_eps_d"] = [p[0] if p else np.nan for p in paper]
+    summary["paper_eps_i"] = [(p[1] if p[1] is not None else np.nan) if p else np.nan for p in paper]
+    rows = []
+    for _, r in summary.iterrows():
+        rows.append([r["scenario"], r["method_label"],
+                     tables.fmt_interval(r["eps_d_median"], r["eps_d_lo"], r["eps_d_hi"], r["eps_d_never"], r["seeds"]),
+                     tables.fmt_interval(r["eps_i_median"], r["eps_i_lo"], r["eps_i_hi"], r["eps_i_never"], r["seeds"]),
+                     f"{r['false_alarm_steps_mean']:.2f}", f"{r['wrong_isolation_steps_mean']:.1f}",
+                     "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_d"]),
+                     "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_i"])])
+    md = tables.markdown_table(
+        ["fault", "method", "ε_d median [90 %]", "ε_i median [90 %]", "false-alarm steps",
+         "wrong-isolation steps", "paper ε_d", "paper ε_i"], rows)
+    md = (f"Medians over {int(summary['seeds'].max())} seeds with the central 90 % interval; "
+          "\"/\" = never reached; \"(k/n never)\" counts seeds that never detected/isolated. "
+          "False-alarm steps: mean steps before onset with p_S0 < threshold; wrong-isolation steps: "
+          "mean steps after onset with another fault above it.\n\n" + md)
+    cols = ["scenario", "method", "alpha_p", "method_label", "seeds",
+            "eps_d_median", "eps_d_lo", "eps_d_hi", "eps_d_never",
+            "eps_i_median", "eps_i_lo", "eps_i_hi", "eps_i_never",
+            "false_alarm_steps_mean", "wrong_isolation_steps_mean", "paper_eps_d", "paper_eps_i"]
+    return summary[cols], md
+
+
+def _figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int, index: int, out: Path) -> None:
+    panels = [("MM", diagnosis.p_mm[index]), ("SVM", diagnosis.p_svm[index])]
+    panels += [(f"SVM-MM (α_p = {a:g})", diagnosis.p_fused[index, i]) for i, a in enumerate(diagnosis.alphas)]
+    fig = plots.probability_figure(panels, diagnosis.states, config.diagnosis.threshold,
+                                   f"Figure 5 ({scenario.name}): probabilities of each state, seed {seed}",
+                                   _ramp_spans(scenario))
+    io.save_figure(fig, out, f"figure5_{scenario.name}")
+    plots.close(fig)
+
+
+def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,
+                       out: Path, log: Log) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
+    """Simulate and diagnose each single-fault (or unknown-fault) scenario."""
+    model_set = single_model_set(config)
+    probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
+    for name in names:
+        scenario = scenario_by_name(config, name)
+        y = simulate(config, scenario, range(seeds))
+        log(f"diagnosing {name}: {seeds} seeds × {scenario.steps} steps")
+        d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+        probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
+        mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
+        counts["jitter"] += d.jitter
+        _figure5(config, scenario, d, 0, 0, out)
+    return probs, mets, counts
+
+
+def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], out: Path, log: Log,
+                  ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
+    """Diagnose measured runs; metrics where the file gives the true state."""
+    from .simulate import Scenario as _Scenario
+
+    model_set = single_model_set(config)
+    probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
+    for run in runs:
+        d = diagnose(config, run.y[None], model_set, models[model_set.key], config.diagnosis.alpha_p)
+        counts["jitter"] += d.jitter
+        counts["missing_steps"] += d.missing_steps
+        frame = tables.probabilities_frame(run.scenario, [run.seed], d, config.diagnosis.threshold)
+        frame.insert(3, "missing", np.tile(np.isnan(run.y).any(axis=1), len(methods(d))))
+        probs.append(frame)
+        steps = len(run.y)
+        onset = None
+        if run.true_state is not None:
+            abnormal = np.flatnonzero(run.true_state != "S0")
+            onset = int(abnormal[0]) if len(abnormal) else None
+        if onset is not None:
+            fault = str(run.true_state[onset])
+            ramp_steps = config.schedule.ramp_steps
+            if run.ramp is not None and (run.ramp >= 1).any():
+                ramp_steps = int(np.argmax(run.ramp >= 1)) - onset + 1
+            scenario = _Scenario(run.scenario, (fault,), np.zeros((steps, 4)),
+                                 run.ramp if run.ramp is not None else np.zeros(steps),
+                                 run.true_state, (onset,), max(ramp_steps, 1))
+            mets.append(tables.metrics_frame(scenario, [run.seed], d, config.diagnosis.threshold))
+            if run.seed == min(r.seed for r in runs if r.scenario == run.scenario):
+                _figure5(config, scenario, d, run.seed, 0, out)
+        else:
+            scenario = _Scenario(run.scenario, ("S0",), np.zeros((steps, 4)), np.zeros(steps),
+                                 np.full(steps, "S0"), (steps,), 1)
+            _figure5(config, scenario, d, run.seed, 0, out)
+    return probs, mets, counts
+
+
+def write_diagnosis(config: Config, out: Path, probs: list[pd.DataFrame], mets: list[pd.DataFrame]) -> pd.DataFrame | None:
+    io.write_csv(out / "probabilities.csv", pd.concat(probs, ignore_index=True))
+    if not mets:
+        return None
+    metrics = pd.concat(mets, ignore_index=True)
+    io.write_csv(out / "metrics.csv", metrics.drop(columns=["unknown_steps"]))
+    summary = tables.summary_frame(metrics)
+    t3, md = table3(config, summary)
+    io.write_csv(out / "table3.csv", t3)
+    io.write_text(out / "table3.md", "# Table 3: single-fault diagnosis\n\n" + md)
+    return t3
+
+
+def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements: Path | None,
+                 units: dict[str, str] | None = None, log: Log = _quiet) -> Path:
+    """MM, SVM and SVM-MM on measurements from a file, or on fresh simulations."""
+    started = _start(out, config)
+    models = load_or_train(config, model, out, log)
+    if measurements is not None:
+        runs = io.read_measurements(measurements, units)
+        probs, mets, counts = diagnose_runs(config, models, runs, out, log)
+        seeds_info: Any = sorted({f"{r.scenario}/{r.seed}" for r in runs})
+    else:
+        probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single,
+                                                 config.monte_carlo.seeds, out, log)
+        seeds_info = list(range(config.monte_carlo.seeds))
+    write_diagnosis(config, out, probs, mets)
+    io.write_manifest(out, config, started, {"seeds": seeds_info, "measurements": str(measurements) if measurements else None,
+                                             "cholesky_jitter": counts["jitter"], "missing_steps": counts["missing_steps"]})
+    log(f"wrote {out / 'probabilities.csv'}")
+    return out
+
+
+# ---------------------------------------------------------------- reproduce
+
+def _reading_single(config: Config, t3: pd.DataFrame, claims) -> str:
+    """The honest reading of Table 3, written from the numbers."""
+    failed = [c for c in claims if not c[2]]
+    lines = []
+    if not failed:
+        lines.append("Every single-fault claim the paper makes holds here over all seeds' medians: the plain MM "
+                     "detects around the middle of the ramp, SVM-MM detects earlier, more so at the smaller α_p, "
+                     "and SVM-MM(0.98) isolates no later than the MM.")
+    else:
+        lines.append("These claims do **not** hold in this run: " + "; ".join(f"{f}: {c}" for f, c, _ in failed) + ".")
+    mm = t3[t3["method"] == "MM"].set_index("scenario")
+    late = [s for s in mm.index if not math.isnan(mm.loc[s, "eps_i_median"]) and mm.loc[s, "eps_i_median"] > 1.0]
+    if late:
+        lines.append(
+            f"The MM isolates {', '.join(late)} only after the ramp has ended (median ε_i > 1). For S1 this is "
+            "the geometry of SPEC §1: a swash-plate change of −2° moves (q, p_o) by (−13.8 %, +15.8 %) and one "
+            "stuck plunger by (−11.1 %, +12.3 %), nearly the same direction, so S1's ramp passes through S3 "
+            "at about 80 % of its course and the bank holds S3 there (the wrong-isolation column) — the same "
+            "kind of confusion the paper reports between S4 and S3.")
+    wrong = t3[(t3["method"] == "MM") & (t3["wrong_isolation_steps_mean"] > 1)]
+    if len(wrong):
+        lines.append("Wrong isolations by the MM (mean steps after onset with another fault above the threshold): "
+                     + ", ".join(f"{r.scenario} {r.wrong_isolation_steps_mean:.0f}" for r in wrong.itertuples()) + ".")
+    fa = t3[t3["method"] == "SVM-MM"]
+    if len(fa):
+        lines.append("The price of the SVM's help is false alarms before onset: up to "
+                     f"{fa['false_alarm_steps_mean'].max():.1f} steps on average for SVM-MM against "
+                     f"{t3[t3['method'] == 'MM']['false_alarm_steps_mean'].max():.1f} for the MM; the paper's "
+                     "\"more fluctuation near the threshold at 0.95\" shows up as these.")
+    lines.append("Our numbers are medians over noise seeds, the paper's single runs on a geometry and tuning it "
+                 "does not print, so the comparison is of shape, not digits.")
+    return "\n\n".join(lines)
+
+
+def run_reproduce(*, config: Config, out: Path, log: Log = _quiet) -> Path:
+    """Train, diagnose the paper's scenarios and write REPORT.md with Table 3 and Figure 5."""
+    from .report import build_report, claims_table, single_fault_claims
+
+    started = _start(out, config)
+    models, sets, evaluations = train_models(config, log)
+    io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
+    io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    seeds = config.monte_carlo.seeds
+    probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log)
+    t3 = write_diagnosis(config, out, probs, mets)
+    claims = single_fault_claims(t3, config.scenarios.single, config.diagnosis.alpha_p)
+    t3_md = (out / "table3.md").read_text(encoding="utf-8").split("\n", 2)[2]
+    figures = "\n".join(f"![Figure 5, {s}](figure5_{s}.png)" for s in config.scenarios.single)
+    sections = [
+        ("Table 3: single faults, ours beside the paper's", t3_md),
+        ("The paper's claims, checked", claims_table(claims)),
+        ("Reading", _reading_single(config, t3, claims)),
+        ("Figure 5: probabilities over steps (seed 0; PDFs beside the PNGs)", figures),
+        ("SVM", f"Held-out accuracy {evaluations['S0'].accuracy:.3f}, Brier {evaluations['S0'].brier:.3f}; "
+                "see [svm_report.md](svm_report.md)."),
+    ]
+    io.write_text(out / "REPORT.md", build_report(config, sections))
+    io.write_manifest(out, config, started, {"seeds": list(range(seeds)), "cholesky_jitter": counts["jitter"]})
+    log(f"wrote {out / 'REPORT.md'}")
+    return out

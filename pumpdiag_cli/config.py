@@ -1,0 +1,319 @@
+"""The YAML configuration: pydantic models, loading and validation; no other I/O.
+
+Every model forbids unknown keys, so a misspelt key is an error rather than a silent
+default, and is frozen, so the core can take it as a plain value. The defaults *are* the
+paper's scenario (``configs/paper.yaml`` spells the same values out).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import ConfigError
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Probability = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+OpenProbability = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
+
+#: Names that become file names or table keys: letters, digits, '_', '-', '+' and '.'
+#: but no path separators and no leading dot (so never '.' or '..').
+SAFE_NAME = re.compile(r"^[A-Za-z0-9_+\-][A-Za-z0-9_+\-.]{0,63}$")
+
+
+def check_safe_name(value: str, what: str = "name") -> str:
+    """Return ``value`` if it is safe as a file-name component, else raise ValueError."""
+    if not SAFE_NAME.match(value) or ".." in value:
+        raise ValueError(
+            f"{what} {value!r} is not allowed: use letters, digits, '_', '-', '+', '.', "
+            "no path separators, no leading dot, at most 64 characters")
+    return value
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PumpConfig(Strict):
+    """The operating point (Table 1) and a geometry consistent with it (SPEC §1)."""
+
+    speed_rpm: Positive = 5000.0
+    outlet_pressure_mpa: Positive = 16.0
+    inlet_pressure_mpa: Positive = 0.28
+    plungers: Annotated[int, Field(ge=3, le=99)] = 9
+    plunger_diameter_mm: Positive = 6.0
+    distribution_radius_mm: Positive = 10.3
+    swash_angle_deg: Annotated[float, Field(gt=0, lt=45, allow_inf_nan=False)] = 15.0
+
+    @model_validator(mode="after")
+    def _outlet_above_inlet(self) -> PumpConfig:
+        if self.outlet_pressure_mpa <= self.inlet_pressure_mpa:
+            raise ValueError("outlet_pressure_mpa must exceed inlet_pressure_mpa")
+        return self
+
+
+class FaultChange(Strict):
+    """A parameter change θ of Eq. 21; every field is added to the pump's nominal value."""
+
+    d_swash_angle_deg: Finite = 0.0
+    d_outlet_pressure_mpa: Finite = 0.0
+    d_plungers: Finite = 0.0
+    d_stroke: Finite = 0.0
+
+
+class FaultSpec(Strict):
+    name: str
+    change: FaultChange
+
+
+def _paper_faults() -> dict[str, FaultSpec]:
+    return {
+        "S1": FaultSpec(name="shaft displacement", change=FaultChange(d_swash_angle_deg=-2.0)),
+        "S2": FaultSpec(name="pipeline leakage", change=FaultChange(d_outlet_pressure_mpa=-2.0)),
+        "S3": FaultSpec(name="piston sticking", change=FaultChange(d_plungers=-1.0)),
+        "S4": FaultSpec(name="spring breakage", change=FaultChange(d_stroke=-0.02)),
+    }
+
+
+class ScheduleConfig(Strict):
+    """Steps of the normal, ramp and full-fault phases (100/200/100 in the paper)."""
+
+    normal_steps: Annotated[int, Field(ge=1, le=100_000)] = 100
+    ramp_steps: Annotated[int, Field(ge=1, le=100_000)] = 200
+    fault_steps: Annotated[int, Field(ge=1, le=100_000)] = 100
+
+
+class NoiseConfig(Strict):
+    """Measurement noise of the simulated data: y·(1 + σ ε), ε standard normal."""
+
+    relative_sigma: Positive = 0.01
+
+
+class FilterConfig(Strict):
+    """Tuning of every state model's unscented Kalman filter (SPEC §3).
+
+    Q, R and P₀ are diagonal, given as standard deviations relative to the nominal state
+    (Q, P₀) or the nominal measurement (R). R deliberately exceeds the data's 1 %: see the
+    README, "Why R is 4 %".
+    """
+
+    ukf_alpha: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1.0
+    ukf_beta: NonNegative = 2.0
+    ukf_kappa: NonNegative = 0.0
+    process_noise_relative: tuple[Positive, Positive, Positive] = (1e-3, 1e-3, 1e-3)
+    measurement_noise_relative: tuple[Positive, Positive, Positive, Positive, Positive] = (
+        0.04, 0.04, 0.04, 0.04, 0.04)
+    initial_covariance_relative: tuple[Positive, Positive, Positive] = (0.01, 0.01, 0.01)
+
+
+class SvmConfig(Strict):
+    """The SVM posterior model (SPEC §5)."""
+
+    C: Positive = 10.0
+    gamma: Positive | Literal["scale"] = "scale"
+    train_steps_per_state: Annotated[int, Field(ge=20, le=100_000)] = 400
+    settle_steps: Annotated[int, Field(ge=0, le=10_000)] = 20
+    calibration_folds: Annotated[int, Field(ge=2, le=20)] = 5
+    holdout_fraction: Annotated[float, Field(gt=0, lt=0.9, allow_inf_nan=False)] = 0.25
+
+
+class DiagnosisConfig(Strict):
+    """Fusion weights, threshold and floor (SPEC §4, §6)."""
+
+    alpha_p: Annotated[list[Probability], Field(min_length=1)] = [0.98, 0.95]
+    threshold: OpenProbability = 0.95
+    floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False)] = 0.01
+    feedback: bool = True
+
+
+class MonteCarloConfig(Strict):
+    seeds: Annotated[int, Field(ge=1, le=1_000_000)] = 20
+    base_seed: Annotated[int, Field(ge=0)] = 20221968
+
+
+class SweepConfig(Strict):
+    """The α_p grid of ``sweep-alpha``: start, stop (inclusive) and step."""
+
+    start: Probability = 0.90
+    stop: Probability = 1.00
+    step: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.005
+    seeds: Annotated[int, Field(ge=1, le=1_000_000)] = 200
+    chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 50
+
+
+class ScenariosConfig(Strict):
+    """Which experiments ``diagnose`` and ``reproduce`` run."""
+
+    single: list[str] = ["S1", "S2", "S3", "S4"]
+    pairs: list[tuple[str, str]] = [("S1", "S2"), ("S3", "S4")]
+    unknown: dict[str, FaultChange] = {
+        "U1": FaultChange(d_swash_angle_deg=2.0),
+    }
+
+
+class Config(Strict):
+    """The whole run configuration."""
+
+    pump: PumpConfig = PumpConfig()
+    faults: dict[str, FaultSpec] = Field(default_factory=_paper_faults)
+    schedule: ScheduleConfig = ScheduleConfig()
+    noise: NoiseConfig = NoiseConfig()
+    filter: FilterConfig = FilterConfig()
+    svm: SvmConfig = SvmConfig()
+    diagnosis: DiagnosisConfig = DiagnosisConfig()
+    monte_carlo: MonteCarloConfig = MonteCarloConfig()
+    sweep: SweepConfig = SweepConfig()
+    scenarios: ScenariosConfig = ScenariosConfig()
+
+    @field_validator("faults")
+    @classmethod
+    def _fault_keys(cls, faults: dict[str, FaultSpec]) -> dict[str, FaultSpec]:
+        if not faults:
+            raise ValueError("at least one fault is needed")
+        for key in faults:
+            check_safe_name(key, "fault key")
+            if key == "S0" or "+" in key:
+                raise ValueError(f"fault key {key!r} is reserved ('S0' is normal, '+' joins faults)")
+        return faults
+
+    @model_validator(mode="after")
+    def _scenarios_refer_to_faults(self) -> Config:
+        known = set(self.faults)
+        for name in self.scenarios.single:
+            if name not in known:
+                raise ValueError(f"scenarios.single: {name!r} is not a fault in faults ({', '.join(sorted(known))})")
+        for first, second in self.scenarios.pairs:
+            for name in (first, second):
+                if name not in known:
+                    raise ValueError(f"scenarios.pairs: {name!r} is not a fault in faults")
+            if first == second:
+                raise ValueError(f"scenarios.pairs: a pair needs two different faults, got {first!r} twice")
+        for name in self.scenarios.unknown:
+            check_safe_name(name, "scenarios.unknown key")
+            if name in known or name == "S0":
+                raise ValueError(f"scenarios.unknown: {name!r} clashes with a catalogued state")
+        n_states = 1 + len(self.faults)
+        if self.diagnosis.floor * n_states >= 1:
+            raise ValueError(f"diagnosis.floor × number of states must be < 1 (floor {self.diagnosis.floor}, {n_states} states)")
+        if self.sweep.stop < self.sweep.start:
+            raise ValueError("sweep.stop must not be below sweep.start")
+        return self
+
+    @property
+    def states(self) -> tuple[str, ...]:
+        """The single-fault model set: normal first, then the catalogue in its order."""
+        return ("S0", *self.faults)
+
+
+DEFAULT_CONFIG = Config()
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(part) for part in loc) or "(top level)"
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration in {source}:"]
+    for item in err.errors():
+        msg = item["msg"]
+        if item["type"] == "extra_forbidden":
+            msg = "unknown key (misspelt?)"
+        elif item["type"] == "missing":
+            msg = "required key is missing"
+        lines.append(f"  {_format_loc(item['loc'])}: {msg}")
+    return "\n".join(lines)
+
+
+def _parse_override(text: str) -> tuple[list[str], Any]:
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected dotted.key=value")
+    key, _, raw = text.partition("=")
+    parts = [p for p in key.strip().split(".")]
+    if not key.strip() or any(not p for p in parts):
+        raise ConfigError(f"--set {text!r}: the key must be dotted names, like filter.ukf_alpha")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text!r}: the value is not valid YAML ({exc.__class__.__name__})") from None
+    return parts, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``dotted.key=value`` overrides (values parsed as YAML) to a raw config dict."""
+    for text in overrides:
+        parts, value = _parse_override(text)
+        node = data
+        for part in parts[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = {}
+                node[part] = child
+            if not isinstance(child, dict):
+                raise ConfigError(f"--set {text!r}: {part} is not a section")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    """Parse YAML with ``safe_load`` only; a python tag or malformed YAML is a ConfigError."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.constructor.ConstructorError as exc:
+        tag = getattr(exc, "problem", "") or str(exc)
+        raise ConfigError(f"{source}: refused: {tag.strip()} (only plain YAML is read; python tags are never executed)") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(f"{source}: not valid YAML{where}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def validate(data: dict[str, Any], source: str) -> Config:
+    try:
+        return Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
+
+
+def load_config(path: Path | None = None, overrides: list[str] | None = None) -> Config:
+    """The configuration from ``path`` (or the built-in paper defaults) with overrides applied."""
+    if path is None:
+        data: dict[str, Any] = {}
+        source = "the built-in defaults"
+    else:
+        path = Path(path)
+        source = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ConfigError(f"config file not found: {path}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"config file {path} cannot be read: {exc.__class__.__name__}") from None
+        data = parse_yaml(text, source)
+    if overrides:
+        data = apply_overrides(data, overrides)
+        source = f"{source} with --set overrides"
+    return validate(data, source)
+
+
+def dump_config(config: Config) -> str:
+    """The resolved configuration as YAML (what each run folder stores as config.yaml)."""
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False, allow_unicode=True)
+
+
+def alpha_grid(start: float, stop: float, step: float) -> list[float]:
+    """An inclusive α_p grid, rounded so that 0.90:1.00:0.005 gives exactly 21 clean values."""
+    count = int(math.floor((stop - start) / step + 1e-9)) + 1
+    return [round(start + i * step, 10) for i in range(count)]

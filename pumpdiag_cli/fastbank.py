@@ -1,0 +1,167 @@
+"""The filter bank the pipeline runs: the UKF of :mod:`pumpdiag_cli.ukf` with the batch on
+the trailing axes (structure of arrays) and the 3×3 and 5×5 algebra written out.
+
+Every quantity is a list of component arrays of the batch shape (seeds, models), so each
+numpy call works on all filters at once and no (…, 5, 5) matrices or LAPACK calls for
+tiny matrices are made. The algebra is arranged to touch each number once:
+
+* P_xy = √(n+λ) W Σᵢ Lᵢ (ΔYᵢ − ΔYₙ₊ᵢ)ᵀ, because χᵢ − x̂ = ±√(n+λ) Lᵢ and the outer
+  weights are equal;
+* with S = P_yy = C Cᵀ (Cholesky) and U = C⁻¹ P_xyᵀ, w = C⁻¹ e:
+  x = x̂ + Uᵀ w, P = P̂ − Uᵀ U (= P̂ − K S Kᵀ), and log f = −½(wᵀw + 2 Σ log C_jj + n log 2π),
+  so the gain K is never formed.
+
+Only what the probabilities and the SVM need is kept per step: every model's
+log-likelihood, and the residual of the model set's normal model (model 0). No covariance
+history is stored. A non-positive Cholesky pivot is raised to ``JITTER ×`` the diagonal
+entry (a counted, modified Cholesky) instead of failing.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .bank import Tuning
+from .pump import MeasurementModel, measure_components
+from .ukf import JITTER, LOG_2PI
+
+N_X, N_Y = 3, 5
+_TRI_X = [(a, b) for a in range(N_X) for b in range(a + 1)]
+_TRI_Y = [(a, b) for a in range(N_Y) for b in range(a + 1)]
+
+
+class FastBankRun(NamedTuple):
+    """Output of :func:`run_fast_bank`."""
+
+    loglik: np.ndarray           # (seeds, steps, models)
+    residual_normal: np.ndarray  # (seeds, steps, 5) residual of model 0; 0 where missing
+    jitter: int                  # pivots raised by the modified Cholesky
+    missing_steps: int           # (seed, step) pairs with at least one channel missing
+    residual: np.ndarray | None = None  # (seeds, steps, models, 5) if asked for
+    S: np.ndarray | None = None         # (seeds, steps, models, 5, 5) if asked for
+
+
+def _cholesky(A: dict[tuple[int, int], np.ndarray], n: int) -> tuple[dict, list[np.ndarray], int]:
+    """Lower factor C of a symmetric matrix given by its lower triangle; with 1/C_jj."""
+    C: dict[tuple[int, int], np.ndarray] = {}
+    inv_diag: list[np.ndarray] = []
+    jitter = 0
+    for j in range(n):
+        d = A[j, j] - sum(C[j, k] ** 2 for k in range(j)) if j else A[j, j]
+        floor = JITTER * np.abs(A[j, j])
+        bad = ~(d > floor)
+        if bad.any():
+            jitter += int(bad.sum())
+            d = np.where(bad, np.maximum(floor, np.finfo(float).tiny), d)
+        c = np.sqrt(d)
+        C[j, j] = c
+        inv = 1.0 / c
+        inv_diag.append(inv)
+        for i in range(j + 1, n):
+            s = A[i, j] - sum(C[i, k] * C[j, k] for k in range(j)) if j else A[i, j]
+            C[i, j] = s * inv
+    return C, inv_diag, jitter
+
+
+def _forward(C: dict, inv_diag: list[np.ndarray], b: list[np.ndarray]) -> list[np.ndarray]:
+    """Solve C z = b by forward substitution (C lower triangular)."""
+    z: list[np.ndarray] = []
+    for i in range(len(b)):
+        s = b[i] - sum(C[i, k] * z[k] for k in range(i)) if i else b[i]
+        z.append(s * inv_diag[i])
+    return z
+
+
+def run_fast_bank(
+    y: np.ndarray,
+    models: MeasurementModel,
+    tuning: Tuning,
+    keep_all: bool = False,
+) -> FastBankRun:
+    """Filter ``y`` (seeds, steps, 5) with every model of ``models`` (arrays of shape (models,)).
+
+    NaN channels in ``y`` are missing: the update uses the channels present, and a step with
+    none is a prediction only (log-likelihood 0 for every model). ``keep_all`` also returns
+    every model's residual and innovation covariance (for tests).
+    """
+    y = np.asarray(y, dtype=float)
+    n_seeds, steps, _ = y.shape
+    n_models = np.shape(models.flow_gain)[0]
+    batch = (n_seeds, n_models)
+    model = MeasurementModel(*(np.asarray(a, dtype=float)[None, :] for a in models))
+    w = tuning.weights
+    wm0, wm1 = float(w.wm[0]), float(w.wm[1])
+    wc0, wc1 = float(w.wc[0]), float(w.wc[1])
+    scale = w.scale
+
+    x = [np.full(batch, tuning.x0[a]) for a in range(N_X)]
+    P = {ab: np.full(batch, tuning.P0[ab]) for ab in _TRI_X}
+    Q = {ab: tuning.Q[ab] for ab in _TRI_X}
+    R = {ab: tuning.R[ab] for ab in _TRI_Y}
+
+    loglik = np.empty((n_seeds, steps, n_models))
+    res0 = np.empty((n_seeds, steps, N_Y))
+    all_res = np.empty((n_seeds, steps, n_models, N_Y)) if keep_all else None
+    all_S = np.empty((n_seeds, steps, n_models, N_Y, N_Y)) if keep_all else None
+    present_all = ~np.isnan(y)
+    missing_steps = int((~present_all.all(axis=-1)).sum())
+    y_obs = np.where(present_all, y, 0.0)
+    jitter = 0
+
+    for k in range(steps):
+        # 1. predict: the random walk leaves the mean, adds Q
+        Pp = {ab: P[ab] + Q[ab] if Q[ab] != 0.0 else P[ab] for ab in _TRI_X}
+        # 2. sigma points from (x̂, P̂): offsets are the columns of √(n+λ) chol(P̂)
+        L, _, jit = _cholesky(Pp, N_X)
+        jitter += jit
+        off = [[scale * L[a, i] if a >= i else None for a in range(N_X)] for i in range(N_X)]
+        pts = [x]
+        for sign in (1.0, -1.0):
+            for i in range(N_X):
+                pts.append([x[a] + sign * off[i][a] if off[i][a] is not None else x[a] for a in range(N_X)])
+        # 3. through g, then the weighted mean and spread
+        Y = [measure_components(p[0], p[1], p[2], model) for p in pts]
+        y_hat = [wm0 * Y[0][c] + wm1 * sum(Y[i][c] for i in range(1, 2 * N_X + 1)) for c in range(N_Y)]
+        dY = [[Y[i][c] - y_hat[c] for c in range(N_Y)] for i in range(2 * N_X + 1)]
+        S = {}
+        for a, b in _TRI_Y:
+            outer = sum(dY[i][a] * dY[i][b] for i in range(1, 2 * N_X + 1))
+            S[a, b] = wc0 * dY[0][a] * dY[0][b] + wc1 * outer + R[a, b] if wc0 else wc1 * outer + R[a, b]
+        D = [[dY[1 + i][c] - dY[1 + N_X + i][c] for c in range(N_Y)] for i in range(N_X)]
+        cw = scale * wc1
+        Pxy = [[cw * sum(L[a, i] * D[i][c] for i in range(a + 1)) for c in range(N_Y)] for a in range(N_X)]
+        yk = y_obs[:, k, :]
+        e = [yk[:, c, None] - y_hat[c] for c in range(N_Y)]
+        present = present_all[:, k, :]
+        n_present = float(N_Y)
+        if not present.all():
+            # Decouple missing channels (unit variance, zero residual, no cross terms): the
+            # update and the likelihood then see the marginal of the channels present.
+            pc = [present[:, c, None] for c in range(N_Y)]
+            for a, b in _TRI_Y:
+                S[a, b] = np.where(pc[a] & pc[b], S[a, b], 1.0 if a == b else 0.0)
+            Pxy = [[np.where(pc[c], Pxy[a][c], 0.0) for c in range(N_Y)] for a in range(N_X)]
+            e = [np.where(pc[c], e[c], 0.0) for c in range(N_Y)]
+            n_present = present.sum(axis=-1)[:, None].astype(float)
+        # 4. update through the Cholesky factor of S, without forming K
+        C, inv_c, jit = _cholesky(S, N_Y)
+        jitter += jit
+        wv = _forward(C, inv_c, e)
+        U = [_forward(C, inv_c, [Pxy[a][c] for c in range(N_Y)]) for a in range(N_X)]
+        x = [x[a] + sum(U[a][c] * wv[c] for c in range(N_Y)) for a in range(N_X)]
+        P = {(a, b): Pp[a, b] - sum(U[a][c] * U[b][c] for c in range(N_Y)) for a, b in _TRI_X}
+        maha = sum(v * v for v in wv)
+        logdet = 2.0 * sum(np.log(c) for c in (C[j, j] for j in range(N_Y)))
+        loglik[:, k, :] = -0.5 * (maha + logdet + n_present * LOG_2PI)
+        for c in range(N_Y):
+            res0[:, k, c] = e[c][:, 0]
+        if keep_all:
+            for c in range(N_Y):
+                all_res[:, k, :, c] = e[c]
+            for a, b in _TRI_Y:
+                all_S[:, k, :, a, b] = S[a, b]
+                all_S[:, k, :, b, a] = S[a, b]
+    return FastBankRun(loglik, res0, jitter, missing_steps, all_res, all_S)

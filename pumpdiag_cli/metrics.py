@@ -1,0 +1,106 @@
+"""Detection and isolation metrics (SPEC §7; paper Eq. 22–23), over leading axes.
+
+"Never reached" is NaN in arrays and an empty cell in CSV files ("/" in Markdown), never a
+number.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def first_step(condition: np.ndarray, start: int | np.ndarray = 0) -> np.ndarray:
+    """Index of the first step k ≥ ``start`` where ``condition`` (..., steps) holds, else −1."""
+    steps = condition.shape[-1]
+    k = np.arange(steps)
+    start = np.asarray(start)[..., None]
+    hit = condition & (k >= start)
+    return np.where(hit.any(axis=-1), np.argmax(hit, axis=-1), -1)
+
+
+def epsilon(step: np.ndarray, onset: int | np.ndarray, ramp_steps: int) -> np.ndarray:
+    """ε = (k − k₀) / T (Eq. 22–23); NaN where the step was never reached (−1)."""
+    step = np.asarray(step)
+    return np.where(step >= 0, (step - onset) / ramp_steps, np.nan)
+
+
+def detection_step(p_normal: np.ndarray, onset: int | np.ndarray, threshold: float) -> np.ndarray:
+    """First k ≥ k₀ with p_normal < threshold, else −1. ``p_normal`` (..., steps)."""
+    return first_step(p_normal < threshold, onset)
+
+
+def isolation_step(p_fault: np.ndarray, onset: int | np.ndarray, threshold: float) -> np.ndarray:
+    """First k ≥ k₀ with p_true_fault > threshold, else −1."""
+    return first_step(p_fault > threshold, onset)
+
+
+def false_alarm_steps(p_normal: np.ndarray, onset: int, threshold: float) -> np.ndarray:
+    """Steps before k₀ on which the normal state is not asserted (p_normal < threshold)."""
+    return (p_normal[..., :onset] < threshold).sum(axis=-1)
+
+
+def wrong_isolation_steps(p: np.ndarray, true_index: int | None, onset: int, threshold: float,
+                          stop: int | None = None) -> np.ndarray:
+    """Steps in [k₀, stop) on which a fault other than the true one is above the threshold.
+
+    ``p`` (..., steps, models) with model 0 the normal state; ``true_index`` None means the
+    true fault is not in the model set, so every fault held above the threshold is wrong.
+    """
+    above = p[..., onset:stop, 1:] > threshold
+    if true_index is not None:
+        above = np.delete(above, true_index - 1, axis=-1)
+    return above.any(axis=-1).sum(axis=-1)
+
+
+def unknown_steps(p: np.ndarray, onset: int, threshold: float, stop: int | None = None) -> np.ndarray:
+    """Steps in [k₀, stop) on which no state is above the threshold (Eq. 13 gives "unknown")."""
+    return (~(p[..., onset:stop, :] > threshold).any(axis=-1)).sum(axis=-1)
+
+
+def single_fault_metrics(p: np.ndarray, true_index: int | None, onset: int, ramp_steps: int,
+                         threshold: float) -> dict[str, np.ndarray]:
+    """ε_d, ε_i, false-alarm and wrong-isolation steps of probabilities ``p`` (..., steps, m).
+
+    Also the unknown steps after onset, which matter for faults outside the catalogue
+    (``true_index`` None, where ε_i is NaN by definition).
+    """
+    det = detection_step(p[..., 0], onset, threshold)
+    if true_index is None:
+        eps_i = np.full(det.shape, np.nan)
+    else:
+        eps_i = epsilon(isolation_step(p[..., true_index], onset, threshold), onset, ramp_steps)
+    return {
+        "eps_d": epsilon(det, onset, ramp_steps),
+        "eps_i": eps_i,
+        "false_alarm_steps": false_alarm_steps(p[..., 0], onset, threshold),
+        "wrong_isolation_steps": wrong_isolation_steps(p, true_index, onset, threshold),
+        "unknown_steps": unknown_steps(p, onset, threshold),
+    }
+
+
+def summarise(values: np.ndarray, axis: int = 0, level: float = 0.90) -> dict[str, np.ndarray]:
+    """Median and central ``level`` interval over seeds of the seeds that reached it, and
+    how many never did. All NaN → NaN statistics."""
+    values = np.asarray(values, dtype=float)
+    lo, hi = (1 - level) / 2, 1 - (1 - level) / 2
+    with np.errstate(all="ignore"), _quiet_nan():
+        return {
+            "median": np.nanmedian(values, axis=axis),
+            "lo": np.nanquantile(values, lo, axis=axis),
+            "hi": np.nanquantile(values, hi, axis=axis),
+            "never": np.isnan(values).sum(axis=axis),
+            "n": np.full(np.delete(values.shape, axis), values.shape[axis]),
+        }
+
+
+class _quiet_nan:
+    """Silence numpy's "All-NaN slice" warning: an all-never column is a valid result."""
+
+    def __enter__(self):
+        import warnings
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        self._ctx.__exit__(*exc)
