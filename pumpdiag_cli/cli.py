@@ -137,6 +137,40 @@ def diagnose(
                  measurements=measurements, units=_parse_units(units), log=_log)
 
 
+@app.command("sweep-alpha")
+@handle_errors
+def sweep_alpha(
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    out: OutOpt = None,
+    alphas: Annotated[Optional[str], typer.Option(help="start:stop:step (inclusive) or a list, e.g. 0.90:1.00:0.005 or 0.95,0.98,1 (default: the config's sweep grid).")] = None,
+    seeds: Annotated[Optional[int], typer.Option(min=1, help="Monte Carlo seeds per fault (default: sweep.seeds).")] = None,
+    fault: Annotated[str, typer.Option(help="A catalogue fault, an unknown-fault key, or 'all'.")] = "all",
+    jobs: Annotated[int, typer.Option(min=1, help="Parallel workers (joblib processes, or Dask local workers).")] = 1,
+    backend: Annotated[str, typer.Option(help="joblib (this machine) or dask (a Dask distributed cluster).")] = "joblib",
+    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --backend dask).")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue a killed sweep in --out from its finished chunks.")] = False,
+    model: Annotated[Optional[Path], typer.Option(help="svm.skops from train-svm (default: train afresh).")] = None,
+):
+    """Monte Carlo over seeds for every fault and α_p → sweep.csv, sweep_summary.{csv,md}, figures."""
+    from .commands import parse_alphas, run_sweep
+
+    cfg = _config(config, set_)
+    if backend not in ("joblib", "dask"):
+        raise InputError(f"--backend {backend!r}: choose joblib or dask")
+    if scheduler and backend != "dask":
+        raise InputError("--scheduler goes with --backend dask")
+    if resume and out is None:
+        raise InputError("--resume needs --out: the folder of the sweep to continue")
+    faults = list(cfg.faults) if fault == "all" else [fault]
+    for name in faults:
+        if name not in cfg.faults and name not in cfg.scenarios.unknown:
+            raise InputError(f"--fault {name!r}: choose from {', '.join([*cfg.faults, *cfg.scenarios.unknown, 'all'])}")
+    run_sweep(config=cfg, out=_out(out, "sweep-alpha"), alphas=parse_alphas(alphas, cfg),
+              seeds=seeds or cfg.sweep.seeds, faults=faults, jobs=jobs, backend=backend,
+              scheduler=scheduler, resume=resume, model=model, log=_log)
+
+
 @app.command()
 @handle_errors
 def reproduce(

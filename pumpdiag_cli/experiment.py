@@ -122,3 +122,41 @@ def methods(diagnosis: Diagnosis) -> list[tuple[str, float, np.ndarray]]:
     out = [("MM", 1.0, diagnosis.p_mm), ("SVM", 0.0, diagnosis.p_svm)]
     out += [("SVM-MM", float(a), diagnosis.p_fused[:, i]) for i, a in enumerate(diagnosis.alphas)]
     return out
+
+
+SWEEP_COLUMNS = ("scenario", "alpha_p", "seed", "eps_d", "eps_i", "false_alarm_steps", "wrong_isolation_steps")
+
+
+def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_indices: Sequence[int],
+                alphas: Sequence[float]):
+    """ε_d, ε_i, false-alarm and wrong-isolation steps of one chunk of seeds at every α_p.
+
+    Filtering and the SVM run once for the chunk; all α_p values share one pass of the
+    recursion (α_p = 1 is the plain MM). Returns a DataFrame with :data:`SWEEP_COLUMNS`,
+    ordered by α_p, then seed. Depends only on its arguments, so chunks can run anywhere.
+    """
+    import pandas as pd
+
+    from .metrics import single_fault_metrics
+    from .simulate import scenario_by_name, simulate
+
+    scenario = scenario_by_name(config, scenario_name)
+    model_set = single_model_set(config)
+    y = simulate(config, scenario, seed_indices)
+    bank = run_bank(config, y, model_set)
+    p_svm = posterior(svm_model, bank.residual_normal, model_set.size)
+    alphas = np.asarray(alphas, dtype=float)
+    d = config.diagnosis
+    rec = mm_recursion(bank.loglik, d.floor, p_svm, alphas, d.feedback)
+    fault = scenario.faults[0]
+    true_index = model_set.states.index(fault) if fault in model_set.states else None
+    m = single_fault_metrics(rec.p_fused, true_index, scenario.onsets[0], scenario.ramp_steps, d.threshold)
+    n_seeds = len(seed_indices)
+    frame = pd.DataFrame({
+        "scenario": scenario_name,
+        "alpha_p": np.repeat(alphas, n_seeds),
+        "seed": np.tile(np.asarray(seed_indices), len(alphas)),
+    })
+    for key in SWEEP_COLUMNS[3:]:
+        frame[key] = np.swapaxes(m[key], 0, 1).reshape(-1)  # (seeds, A) → α-major rows
+    return frame

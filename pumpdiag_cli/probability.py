@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import logsumexp
 
 UNKNOWN = "unknown"
 
@@ -20,30 +19,48 @@ def apply_floor(p: np.ndarray, floor: float) -> np.ndarray:
     below the floor after renormalising are held at exactly ``floor`` and the others share
     the rest in their proportions, so the result sums to 1 and every entry is ≥ floor
     (a single max-then-divide would leave the small ones at floor/(1 + …) < floor).
-    Needs floor × (number of models) < 1.
+    Needs floor × (number of models) < 1. Models on the last axis.
     """
-    p = np.asarray(p, dtype=float)
+    return np.moveaxis(_floor_first(np.moveaxis(np.asarray(p, dtype=float), -1, 0), floor), 0, -1)
+
+
+def _floor_first(p: np.ndarray, floor: float) -> np.ndarray:
+    """:func:`apply_floor` with the models on the first axis (the fast layout)."""
+    total = p.sum(axis=0)
     if floor <= 0.0:
-        return p / p.sum(axis=-1, keepdims=True)
-    m = p.shape[-1]
+        return p / total
+    p = p / total
     clamped = p < floor
-    out = p
-    for _ in range(m):
-        free_mass = 1.0 - floor * clamped.sum(axis=-1, keepdims=True)
-        free_sum = np.where(clamped, 0.0, p).sum(axis=-1, keepdims=True)
-        out = np.where(clamped, floor, p * (free_mass / np.where(free_sum > 0, free_sum, 1.0)))
-        grown = clamped | (out < floor)
+    if not clamped.any():
+        return p
+    free = p
+    for _ in range(p.shape[0]):
+        free = np.where(clamped, 0.0, p)
+        free_mass = 1.0 - floor * clamped.sum(axis=0)
+        free_sum = free.sum(axis=0)
+        free *= free_mass / np.where(free_sum > 0, free_sum, 1.0)
+        grown = clamped | (free < floor)
         if np.array_equal(grown, clamped):
             break
         clamped = grown
-    return out
+    return np.where(clamped, floor, free)
 
 
 def bayes_update(log_prior: np.ndarray, loglik: np.ndarray) -> np.ndarray:
-    """Eq. 5 in log space: p_i ∝ f_i p_i,k−1, normalised by log-sum-exp; returns p."""
-    log_post = log_prior + loglik
-    log_post = log_post - logsumexp(log_post, axis=-1, keepdims=True)
-    return np.exp(log_post)
+    """Eq. 5 in log space: p_i ∝ f_i p_i,k−1, normalised by log-sum-exp; returns p.
+
+    The largest log-posterior is subtracted before exponentiating, so densities whose logs
+    are −1e4 (which underflow as raw numbers) still give exact, finite probabilities.
+    Models on the last axis.
+    """
+    return np.moveaxis(_bayes_first(np.moveaxis(log_prior + loglik, -1, 0)), 0, -1)
+
+
+def _bayes_first(log_post: np.ndarray) -> np.ndarray:
+    log_post = log_post - log_post.max(axis=0)
+    p = np.exp(log_post)
+    p /= p.sum(axis=0)
+    return p
 
 
 def initial_prior(n_models: int, floor: float) -> np.ndarray:
@@ -80,23 +97,30 @@ def mm_recursion(
     loglik = np.asarray(loglik, dtype=float)
     *lead, steps, m = loglik.shape
     alphas = np.array([1.0]) if alphas is None else np.asarray(alphas, dtype=float)
-    a = alphas[:, None]  # (A, 1) against (..., A, models)
     if p_svm is None:
         p_svm = np.full_like(loglik, 1.0 / m)
         if not np.all(alphas == 1.0):
             raise ValueError("p_svm is needed for α_p < 1")
     if prior is None:
         prior = np.broadcast_to(initial_prior(m, floor), (*lead, len(alphas), m))
-    p_mm = np.empty((*lead, len(alphas), steps, m))
+    # Work with the models on the first axis: the per-step normalisations then combine
+    # m contiguous slices instead of reducing many length-m rows.
+    ll = np.moveaxis(loglik, (-2, -1), (0, 1))[..., None]   # (steps, m, ..., 1)
+    svm = np.moveaxis(p_svm, (-2, -1), (0, 1))[..., None]   # (steps, m, ..., 1)
+    a = alphas                                              # (A,) against (m, ..., A)
+    p_mm = np.empty((steps, m, *lead, len(alphas)))
     p_fused = np.empty_like(p_mm)
-    current = np.array(prior, dtype=float)
+    current = np.moveaxis(np.array(prior, dtype=float), -1, 0)
     with np.errstate(divide="ignore"):
         for k in range(steps):
-            post = apply_floor(bayes_update(np.log(current), loglik[..., None, k, :]), floor)
-            fused = a * post + (1.0 - a) * p_svm[..., None, k, :]
-            p_mm[..., k, :] = post
-            p_fused[..., k, :] = fused
+            post = _floor_first(_bayes_first(np.log(current) + ll[k]), floor)
+            fused = a * post + (1.0 - a) * svm[k]
+            p_mm[k] = post
+            p_fused[k] = fused
             current = fused if feedback else post
+    # back to (..., A, steps, models)
+    p_mm = np.ascontiguousarray(np.moveaxis(p_mm, (0, 1), (-2, -1)))
+    p_fused = np.ascontiguousarray(np.moveaxis(p_fused, (0, 1), (-2, -1)))
     return Recursion(p_mm=p_mm, p_fused=p_fused)
 
 
