@@ -227,7 +227,12 @@ def format_validation_error(err: ValidationError, source: str) -> str:
             msg = "unknown key (misspelt?)"
         elif item["type"] == "missing":
             msg = "required key is missing"
-        lines.append(f"  {_format_loc(item['loc'])}: {msg}")
+        elif item["type"] == "value_error":
+            msg = str(item.get("ctx", {}).get("error", msg))  # our own text, without "Value error, "
+        if not item["loc"] and msg != item["msg"]:
+            lines.append(f"  {msg}")  # a cross-field check: its message names the fields itself
+        else:
+            lines.append(f"  {_format_loc(item['loc'])}: {msg}")
     return "\n".join(lines)
 
 
@@ -240,8 +245,12 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
         raise ConfigError(f"--set {text!r}: the key must be dotted names, like filter.ukf_alpha")
     try:
         value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {text!r}: the value is not valid YAML ({exc.__class__.__name__})") from None
+    except yaml.constructor.ConstructorError as exc:
+        raise ConfigError(f"--set {text!r}: refused: {_yaml_problem(exc)} (only plain YAML is read; "
+                          "python tags are never executed)") from None
+    except (yaml.YAMLError, ValueError, RecursionError) as exc:
+        # safe_load raises a bare ValueError for an impossible date (2001-13-45) or a bad !!int/!!float
+        raise ConfigError(f"--set {text!r}: the value is not valid YAML ({_yaml_problem(exc)})") from None
     return parts, value
 
 
@@ -262,17 +271,32 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return data
 
 
+def _yaml_problem(exc: BaseException) -> str:
+    problem = getattr(exc, "problem", None) or str(exc) or exc.__class__.__name__
+    return str(problem).strip()
+
+
+def _yaml_where(exc: BaseException) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    return f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+
+
 def parse_yaml(text: str, source: str) -> dict[str, Any]:
     """Parse YAML with ``safe_load`` only; a python tag or malformed YAML is a ConfigError."""
     try:
         data = yaml.safe_load(text)
     except yaml.constructor.ConstructorError as exc:
-        tag = getattr(exc, "problem", "") or str(exc)
-        raise ConfigError(f"{source}: refused: {tag.strip()} (only plain YAML is read; python tags are never executed)") from None
+        problem = _yaml_problem(exc)
+        if "tag" in problem:
+            raise ConfigError(f"{source}: refused{_yaml_where(exc)}: {problem} (only plain YAML is read; "
+                              "python tags are never executed)") from None
+        raise ConfigError(f"{source}: not valid YAML{_yaml_where(exc)}: {problem}") from None
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(f"{source}: not valid YAML{where}") from None
+        raise ConfigError(f"{source}: not valid YAML{_yaml_where(exc)}: {_yaml_problem(exc)}") from None
+    except (ValueError, RecursionError) as exc:
+        # safe_load raises a bare ValueError for an impossible date (2001-13-45) or a bad
+        # !!int/!!float, and RecursionError for absurdly deep nesting
+        raise ConfigError(f"{source}: not valid YAML: {exc.__class__.__name__}: {exc}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -54,11 +54,15 @@ def validate_measurements(frame: pd.DataFrame, source: str, units: Mapping[str, 
         raise InputError(f"{source}: column(s) {', '.join(dup)} appear more than once")
     missing = [c for c in CHANNELS if c not in columns]
     if missing:
+        # suggest only columns that are not already a channel or a known optional column
+        spare = [c for c in columns if c not in CHANNELS and c not in OPTIONAL]
         hints = []
         for c in missing:
-            close = difflib.get_close_matches(c, columns, n=1, cutoff=0.5)
+            close = difflib.get_close_matches(c, spare, n=1, cutoff=0.5)
             hints.append(f"{c} (did you mean {close[0]!r}?)" if close else c)
-        raise InputError(f"{source}: missing channel column(s): {', '.join(hints)}; need {', '.join(CHANNELS)}")
+        sep = next((s for s in (";", "\t", "|") if len(columns) == 1 and s in columns[0]), None)
+        note = f" (the header looks {sep!r}-separated; the file must be comma-separated)" if sep else ""
+        raise InputError(f"{source}: missing channel column(s): {', '.join(hints)}; need {', '.join(CHANNELS)}{note}")
     units = dict(units or {})
     for channel in units:
         if channel not in CHANNELS:
@@ -97,8 +101,19 @@ def _default_unit(channel: str) -> str:
     return {"N": "r/min", "M": "N·m", "p_i": "MPa", "p_o": "MPa", "q": "L/min"}[channel]
 
 
+def _check_no_empty(frame: pd.DataFrame, column: str, source: str) -> None:
+    """An empty cell in an id column would otherwise drop or mis-group its row."""
+    empty = frame[column].isna().to_numpy()
+    if empty.any():
+        raise InputError(f"{source}: row {int(np.argmax(empty)) + 1}, column {column}: empty cell")
+
+
 def _split_runs(frame: pd.DataFrame, source: str) -> list[tuple[tuple[str, int], np.ndarray]]:
     stem = "measurements"
+    id_column = "run" if "run" in frame else "scenario" if "scenario" in frame and "seed" in frame else None
+    for column in (id_column, "true_state"):
+        if column in frame:
+            _check_no_empty(frame, column, source)
     if "run" in frame:
         keys = frame["run"].astype(str)
         groups = []

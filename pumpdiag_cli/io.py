@@ -178,7 +178,7 @@ def load_models(path: Path, config: Config) -> dict[str, Any]:
         raise ModelFileError(f"model file not found: {path}")
     try:
         untrusted = sio.get_untrusted_types(file=path)
-    except (zipfile.BadZipFile, KeyError, ValueError, json.JSONDecodeError, OSError) as exc:
+    except Exception as exc:  # only reads schema.json, never builds objects; a bad schema raises anything
         raise ModelFileError(f"{path} is not a skops model file ({exc.__class__.__name__})") from None
     refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
     if refused:
@@ -195,7 +195,12 @@ def load_models(path: Path, config: Config) -> dict[str, Any]:
         raise ModelFileError(
             f"{path} was trained for another configuration (pump, faults, noise, filter or svm "
             "settings differ); run `pumpdiag train-svm` with this config")
-    return payload["sets"]
+    sets = payload.get("sets")
+    if not isinstance(sets, dict) or not sets or not all(
+            isinstance(v, dict) and isinstance(v.get("states"), list) and hasattr(v.get("model"), "predict_proba")
+            for v in sets.values()):
+        raise ModelFileError(f"{path} is not a pumpdiag model file (its model sets are missing or malformed)")
+    return sets
 
 
 # ---------------------------------------------------------------- measurement files
@@ -206,12 +211,18 @@ def read_measurements(path: Path, units: dict[str, str] | None = None):
 
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"measurement file not found: {path}")
+        raise InputError(f"measurement file {'is not a file' if path.exists() else 'not found'}: {path}")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: the file is empty")
     try:
         if path.suffix.lower() in (".parquet", ".pq"):
             frame = pd.read_parquet(path)
         else:
             frame = pd.read_csv(path, skipinitialspace=True)
+            header = pd.read_csv(path, skipinitialspace=True, header=None, nrows=1, dtype=str).iloc[0]
+            names = [str(name).strip() for name in header]
+            if len(names) == frame.shape[1] and len(set(names)) < len(names):
+                frame.columns = names  # pandas renames a repeated q to q.1; let validation refuse it
     except ImportError:
         raise InputError(f"{path}: reading Parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError, OSError) as exc:

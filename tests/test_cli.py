@@ -1,0 +1,151 @@
+"""The command line through typer's CliRunner: every command exits 0 and writes files that
+parse; bad configs exit 2 with a message naming the field and no traceback."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from pumpdiag_cli.cli import app
+
+runner = CliRunner()
+FAST = ["--set", "svm.train_steps_per_state=100", "--set", "monte_carlo.seeds=2"]
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_run_folder(folder):
+    cfg = yaml.safe_load((folder / "config.yaml").read_text())
+    assert cfg["diagnosis"]["threshold"] == 0.95
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["versions"]["pumpdiag"] and manifest["started"] <= manifest["finished"]
+    assert manifest["base_seed"] == cfg["monte_carlo"]["base_seed"]
+
+
+def test_help_lists_every_command():
+    result = invoke("--help")
+    assert result.exit_code == 0
+    for command in ("simulate", "train-svm", "diagnose", "sweep-alpha", "reproduce"):
+        assert command in result.output
+
+
+def test_simulate_writes_measurements_in_reported_units(tmp_path):
+    result = invoke("simulate", "--fault", "S2", "--seeds", "3", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    frame = pd.read_csv(tmp_path / "measurements.csv")
+    assert list(frame.columns) == ["scenario", "seed", "step", "ramp", "true_state", "N", "M", "p_i", "p_o", "q"]
+    assert len(frame) == 3 * 400 and set(frame["seed"]) == {0, 1, 2}
+    normal = frame[frame["step"] < 100]
+    # Table 1's operating point within the 1 % noise: 5000 r/min, 16 MPa, ~7 L/min
+    assert abs(normal["N"].mean() - 5000) < 10 and abs(normal["p_o"].mean() - 16) < 0.05
+    assert abs(normal["q"].mean() - 7.02) < 0.02
+    full = frame[frame["step"] >= 300]
+    assert abs(full["p_o"].mean() - 14) < 0.05          # S2: Δp_o = −2 MPa
+    assert (frame.loc[frame["step"] >= 100, "true_state"] == "S2").all()
+    assert (tmp_path / "measurements_S2.png").stat().st_size > 0 and (tmp_path / "measurements_S2.pdf").exists()
+    assert_run_folder(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("svm")
+    result = invoke("train-svm", *FAST, "--out", folder)
+    assert result.exit_code == 0, result.output
+    return folder
+
+
+def test_train_svm_writes_a_model_and_a_report(trained):
+    report = (trained / "svm_report.md").read_text()
+    assert "Held-out accuracy" in report and "Brier" in report and "Confusion matrix" in report
+    accuracy = json.loads((trained / "manifest.json").read_text())["holdout_accuracy"]["S0"]
+    assert accuracy > 0.9
+    assert (trained / "svm.skops").stat().st_size > 0
+    assert_run_folder(trained)
+
+
+def test_diagnose_writes_probabilities_metrics_table_and_figures(trained, tmp_path):
+    result = invoke("diagnose", *FAST, "--model", trained / "svm.skops", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    probs = pd.read_csv(tmp_path / "probabilities.csv")
+    assert list(probs.columns[:5]) == ["scenario", "seed", "step", "method", "alpha_p"]
+    p = probs[[f"p_S{i}" for i in range(5)]].to_numpy()
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, rtol=1e-9)
+    assert set(probs["method"]) == {"MM", "SVM", "SVM-MM"}
+    assert set(probs["alpha_p"]) == {1.0, 0.0, 0.98, 0.95}
+    assert set(probs["state"]) <= {"S0", "S1", "S2", "S3", "S4", "unknown"}
+    metrics = pd.read_csv(tmp_path / "metrics.csv", keep_default_na=True)
+    assert list(metrics.columns) == ["scenario", "seed", "method", "alpha_p", "eps_d", "eps_i",
+                                     "false_alarm_steps", "wrong_isolation_steps"]
+    assert len(metrics) == 4 * 2 * 4        # faults × seeds × methods
+    t3 = pd.read_csv(tmp_path / "table3.csv")
+    assert {"eps_d_median", "eps_d_lo", "eps_d_hi", "eps_d_never", "paper_eps_d"} <= set(t3.columns)
+    md = (tmp_path / "table3.md").read_text()
+    assert "| S1 | MM |" in md and "paper ε_d" in md
+    for fault in ("S1", "S2", "S3", "S4"):
+        assert (tmp_path / f"figure5_{fault}.png").stat().st_size > 10_000
+        assert (tmp_path / f"figure5_{fault}.pdf").exists()
+    assert_run_folder(tmp_path)
+
+
+def test_never_isolated_is_empty_in_csv_and_slash_in_markdown(tmp_path):
+    # a tiny ramp budget: 20 steps of fault cannot be isolated by the MM at this tuning
+    args = [*FAST, "--set", "schedule.ramp_steps=4", "--set", "schedule.fault_steps=1",
+            "--set", "diagnosis.threshold=0.9999"]
+    result = invoke("diagnose", *args, "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "metrics.csv").read_text().splitlines()
+    mm_rows = [line for line in text[1:] if ",MM," in line]
+    assert mm_rows and all(line.split(",")[5] == "" for line in mm_rows)    # eps_i empty
+    assert "/" in (tmp_path / "table3.md").read_text()
+
+
+def test_diagnose_reads_the_measurements_simulate_wrote(trained, tmp_path):
+    sim = tmp_path / "sim"
+    assert invoke("simulate", *FAST, "--fault", "S4", "--seeds", "2", "--out", sim).exit_code == 0
+    out = tmp_path / "diag"
+    result = invoke("diagnose", *FAST, "--model", trained / "svm.skops",
+                    "--measurements", sim / "measurements.csv", "--out", out)
+    assert result.exit_code == 0, result.output
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert set(metrics["scenario"]) == {"S4"} and set(metrics["seed"]) == {0, 1}
+    assert metrics["eps_d"].notna().all()
+
+
+def test_config_file_and_set_overrides_are_resolved_into_config_yaml(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("noise:\n  relative_sigma: 0.02\n")
+    result = invoke("simulate", "--config", cfg, "--set", "schedule.normal_steps=50", "--fault", "S1",
+                    "--seeds", "1", "--out", tmp_path / "run")
+    assert result.exit_code == 0, result.output
+    resolved = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())
+    assert resolved["noise"]["relative_sigma"] == 0.02 and resolved["schedule"]["normal_steps"] == 50
+    assert len(pd.read_csv(tmp_path / "run" / "measurements.csv")) == 350
+
+
+@pytest.mark.parametrize("text,field", [
+    ("noise:\n  relative_sigm: 0.01\n", "noise.relative_sigm"),
+    ("noise:\n  relative_sigma: -0.01\n", "noise.relative_sigma"),
+    ("diagnosis:\n  alpha_p: [0.98, 1.5]\n", "diagnosis.alpha_p"),
+])
+def test_bad_config_exits_2_naming_the_field(tmp_path, text, field):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text)
+    result = invoke("simulate", "--config", cfg, "--seeds", "1", "--out", tmp_path / "run")
+    assert result.exit_code == 2
+    assert field in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "run" / "measurements.csv").exists()
+
+
+def test_reproduce_writes_the_report(tmp_path):
+    result = invoke("reproduce", *FAST, "--set", "sweep.seeds=4", "--set", "sweep.chunk_seeds=2",
+                    "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "Table 3" in report and "paper ε_d" in report and "figure5_S1.png" in report
+    assert (tmp_path / "figure5_S4.png").exists() and (tmp_path / "table3.csv").exists()
+    assert "```yaml" in report
