@@ -1,0 +1,63 @@
+# The paper's scenario (Yu et al. 2022, Section 4; SPEC.md). These are also the built-in
+# defaults: every pumpdiag command runs with them when no --config is given.
+
+pump:                       # Table 1 operating point; geometry consistent with it (SPEC §1)
+  speed_rpm: 5000.0
+  outlet_pressure_mpa: 16.0
+  inlet_pressure_mpa: 0.28  # Table 1 gives 0.25–0.3
+  plungers: 9
+  plunger_diameter_mm: 6.0
+  distribution_radius_mm: 10.3
+  swash_angle_deg: 15.0
+
+faults:                     # Table 2; each change is added to the nominal value
+  S1: {name: shaft displacement, change: {d_swash_angle_deg: -2.0}}
+  S2: {name: pipeline leakage, change: {d_outlet_pressure_mpa: -2.0}}
+  S3: {name: piston sticking, change: {d_plungers: -1.0}}
+  S4: {name: spring breakage, change: {d_stroke: -0.02}}   # added to tan γ, as Eq. 21 writes it
+
+schedule:                   # 100 normal, 200 linear ramp, 100 full fault (400 steps)
+  normal_steps: 100
+  ramp_steps: 200
+  fault_steps: 100
+
+noise:
+  relative_sigma: 0.01      # "1 % Gaussian noise" on every channel
+
+filter:                     # every state model's UKF (SPEC §3)
+  ukf_alpha: 1.0
+  ukf_beta: 2.0
+  ukf_kappa: 0.0
+  process_noise_relative: [0.001, 0.001, 0.001]         # σ of w_k / nominal (N, M, p_i)
+  measurement_noise_relative: [0.05, 0.05, 0.05, 0.05, 0.05]  # the filter's R: 5 %, not the data's 1 %
+  initial_covariance_relative: [0.01, 0.01, 0.01]
+
+svm:                        # RBF SVC + per-class Platt sigmoids (Eq. 11)
+  C: 10.0
+  gamma: scale
+  train_steps_per_state: 400
+  settle_steps: 20
+  calibration_folds: 5
+
+diagnosis:
+  alpha_p: [0.98, 0.95]     # SVM-MM1 and SVM-MM2 of Table 3
+  threshold: 0.95           # Eq. 13
+  floor: 0.01               # min p^MM (Section 2.2)
+  feedback: true            # the fused vector is the next step's prior
+
+monte_carlo:
+  seeds: 20                 # noise seeds for diagnose / reproduce
+  base_seed: 20221968
+
+sweep:                      # sweep-alpha's default grid: 0.90, 0.905, …, 1.00 (21 values)
+  start: 0.90
+  stop: 1.00
+  step: 0.005
+  seeds: 200
+  chunk_seeds: 50
+
+scenarios:
+  single: [S1, S2, S3, S4]
+  pairs: [[S1, S2], [S3, S4]]         # Section 4.2, Table 4
+  unknown:                            # faults outside the catalogue
+    U1: {d_swash_angle_deg: 2.0}      # the swash plate tilting the other way
