@@ -54,7 +54,7 @@ sweep:                      # sweep-alpha's default grid: 0.90, 0.905, …, 1.00
   stop: 1.00
   step: 0.005
   seeds: 200
-  chunk_seeds: 50
+  chunk_seeds: 250
 
 scenarios:
   single: [S1, S2, S3, S4]

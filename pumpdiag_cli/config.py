@@ -101,7 +101,7 @@ class FilterConfig(Strict):
 
     Q, R and P₀ are diagonal, given as standard deviations relative to the nominal state
     (Q, P₀) or the nominal measurement (R). R deliberately exceeds the data's 1 %: see the
-    README, "Why R is 4 %".
+    README, "Why the filters assume 5 % noise".
     """
 
     ukf_alpha: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1.0
@@ -109,7 +109,7 @@ class FilterConfig(Strict):
     ukf_kappa: NonNegative = 0.0
     process_noise_relative: tuple[Positive, Positive, Positive] = (1e-3, 1e-3, 1e-3)
     measurement_noise_relative: tuple[Positive, Positive, Positive, Positive, Positive] = (
-        0.04, 0.04, 0.04, 0.04, 0.04)
+        0.05, 0.05, 0.05, 0.05, 0.05)
     initial_covariance_relative: tuple[Positive, Positive, Positive] = (0.01, 0.01, 0.01)
 
 
@@ -121,7 +121,6 @@ class SvmConfig(Strict):
     train_steps_per_state: Annotated[int, Field(ge=20, le=100_000)] = 400
     settle_steps: Annotated[int, Field(ge=0, le=10_000)] = 20
     calibration_folds: Annotated[int, Field(ge=2, le=20)] = 5
-    holdout_fraction: Annotated[float, Field(gt=0, lt=0.9, allow_inf_nan=False)] = 0.25
 
 
 class DiagnosisConfig(Strict):
@@ -145,7 +144,7 @@ class SweepConfig(Strict):
     stop: Probability = 1.00
     step: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.005
     seeds: Annotated[int, Field(ge=1, le=1_000_000)] = 200
-    chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 50
+    chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 250
 
 
 class ScenariosConfig(Strict):

@@ -1,0 +1,106 @@
+"""sweep-alpha: the same bytes at any worker count and on Dask, α_p = 1 is the MM of
+diagnose, and a killed sweep resumes to the same file."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from pumpdiag_cli.cli import app
+
+runner = CliRunner()
+FAST = ["--set", "svm.train_steps_per_state=100", "--set", "sweep.chunk_seeds=3"]
+SWEEP = ["sweep-alpha", *FAST, "--seeds", "6", "--alphas", "0.95,0.975,1"]
+
+
+def sweep(out, *extra):
+    result = runner.invoke(app, [*SWEEP, "--out", str(out), *map(str, extra)])
+    assert result.exit_code == 0, result.output
+    return (out / "sweep.csv").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    return out, sweep(out, "--jobs", "1")
+
+
+def test_sweep_writes_rows_summary_and_figures(serial):
+    out, data = serial
+    frame = pd.read_csv(out / "sweep.csv")
+    assert len(frame) == 4 * 3 * 6                        # faults × α_p × seeds
+    assert list(frame.columns) == ["scenario", "alpha_p", "seed", "eps_d", "eps_i",
+                                   "false_alarm_steps", "wrong_isolation_steps"]
+    summary = pd.read_csv(out / "sweep_summary.csv")
+    assert len(summary) == 12 and {"eps_d_median", "eps_d_lo", "eps_d_hi", "eps_i_never"} <= set(summary.columns)
+    assert "| S1 | 1 |" in (out / "sweep_summary.md").read_text()
+    for stem in ("sweep_eps", "sweep_tradeoff"):
+        assert (out / f"{stem}.png").stat().st_size > 10_000 and (out / f"{stem}.pdf").exists()
+
+
+def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
+    assert sweep(tmp_path, "--jobs", "2") == serial[1]
+
+
+def test_sweep_is_identical_on_a_dask_cluster(serial, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        data = sweep(tmp_path, "--backend", "dask", "--scheduler", cluster.scheduler_address)
+    assert data == serial[1]
+
+
+def test_alpha_one_rows_are_the_mm_rows_of_diagnose(serial, tmp_path):
+    out, _ = serial
+    result = runner.invoke(app, ["diagnose", *FAST, "--set", "monte_carlo.seeds=6",
+                                 "--model", str(out / "svm.skops"), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    mm = pd.read_csv(tmp_path / "metrics.csv").query("method == 'MM'")
+    swept = pd.read_csv(out / "sweep.csv").query("alpha_p == 1.0")
+    cols = ["scenario", "seed", "eps_d", "eps_i", "false_alarm_steps", "wrong_isolation_steps"]
+    left = mm[cols].sort_values(["scenario", "seed"]).reset_index(drop=True)
+    right = swept[cols].sort_values(["scenario", "seed"]).reset_index(drop=True)
+    pd.testing.assert_frame_equal(left, right, check_exact=True)
+
+
+def test_killed_sweep_resumes_to_the_same_bytes(tmp_path):
+    args = ["sweep-alpha", "--set", "svm.train_steps_per_state=100", "--set", "sweep.chunk_seeds=2",
+            "--fault", "S2", "--seeds", "14", "--alphas", "0.95,1"]
+    whole = tmp_path / "whole"
+    assert runner.invoke(app, [*args, "--out", str(whole)]).exit_code == 0
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "pumpdiag_cli.cli", *args, "--out", str(killed)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    chunks = killed / "chunks"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if chunks.exists() and len(list(chunks.glob("*.csv"))) >= 2:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list(chunks.glob("*.csv")))
+    assert 2 <= done < 7 and not (killed / "sweep.csv").exists()
+    result = runner.invoke(app, [*args, "--out", str(killed), "--resume"])
+    assert result.exit_code == 0, result.output
+    assert f"({done} already done)" in result.output
+    assert (killed / "sweep.csv").read_bytes() == (whole / "sweep.csv").read_bytes()
+
+
+def test_resume_refuses_a_sweep_with_other_settings(serial):
+    out, _ = serial
+    result = runner.invoke(app, [*SWEEP[:-2], "--alphas", "0.9,1", "--out", str(out), "--resume"])
+    assert result.exit_code == 2 and "other settings" in result.output
+
+
+@pytest.mark.parametrize("alphas", ["1.5", "0.9:0.8:0.01", "abc", "0.9:1.0:0"])
+def test_bad_alpha_grid_exits_2(tmp_path, alphas):
+    result = runner.invoke(app, ["sweep-alpha", "--alphas", alphas, "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "--alphas" in result.output and "Traceback" not in result.output
