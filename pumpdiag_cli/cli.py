@@ -129,12 +129,15 @@ def diagnose(
     model: Annotated[Optional[Path], typer.Option(help="svm.skops from train-svm (default: train afresh).")] = None,
     measurements: Annotated[Optional[Path], typer.Option(help="CSV or Parquet measurements (default: simulate the configured scenarios).")] = None,
     units: Annotated[Optional[list[str]], typer.Option(help="Unit of a channel in the file, CHANNEL=UNIT, e.g. p_o=bar, q=m3/s (repeatable).")] = None,
+    scenario: Annotated[str, typer.Option(help="single (Table 3), two-fault (Table 4), unknown, or all; ignored with --measurements.")] = "single",
 ):
     """Run MM, SVM and SVM-MM at each α_p → probabilities.csv, metrics.csv, Table 3, Figure 5."""
     from .commands import run_diagnose
 
+    if scenario not in ("single", "two-fault", "unknown", "all"):
+        raise InputError(f"--scenario {scenario!r}: choose single, two-fault, unknown or all")
     run_diagnose(config=_config(config, set_), out=_out(out, "diagnose"), model=model,
-                 measurements=measurements, units=_parse_units(units), log=_log)
+                 measurements=measurements, units=_parse_units(units), scenario=scenario, log=_log)
 
 
 @app.command("sweep-alpha")

@@ -142,18 +142,20 @@ def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
     return summary[cols], md
 
 
-def _figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int, index: int, out: Path) -> None:
+def _figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int, index: int, out: Path,
+             stem: str = "figure5") -> None:
     panels = [("MM", diagnosis.p_mm[index]), ("SVM", diagnosis.p_svm[index])]
     panels += [(f"SVM-MM (α_p = {a:g})", diagnosis.p_fused[index, i]) for i, a in enumerate(diagnosis.alphas)]
     fig = plots.probability_figure(panels, diagnosis.states, config.diagnosis.threshold,
-                                   f"Figure 5 ({scenario.name}): probabilities of each state, seed {seed}",
-                                   _ramp_spans(scenario))
-    io.save_figure(fig, out, f"figure5_{scenario.name}")
+                                   f"{'Figure 5' if stem == 'figure5' else 'Unknown fault'} ({scenario.name}): "
+                                   f"probabilities of each state, seed {seed}", _ramp_spans(scenario))
+    io.save_figure(fig, out, io.safe_child(out, f"{stem}_{scenario.name}").name)
     plots.close(fig)
 
 
 def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,
-                       out: Path, log: Log) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
+                       out: Path, log: Log, figure_stem: str = "figure5",
+                       ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
     """Simulate and diagnose each single-fault (or unknown-fault) scenario."""
     model_set = single_model_set(config)
     probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
@@ -165,7 +167,7 @@ def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[s
         probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
         mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
         counts["jitter"] += d.jitter
-        _figure5(config, scenario, d, 0, 0, out)
+        _figure5(config, scenario, d, 0, 0, out, figure_stem)
     return probs, mets, counts
 
 
@@ -220,22 +222,30 @@ def write_diagnosis(config: Config, out: Path, probs: list[pd.DataFrame], mets: 
 
 
 def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements: Path | None,
-                 units: dict[str, str] | None = None, log: Log = _quiet) -> Path:
-    """MM, SVM and SVM-MM on measurements from a file, or on fresh simulations."""
+                 units: dict[str, str] | None = None, scenario: str = "single", log: Log = _quiet) -> Path:
+    """MM, SVM and SVM-MM on measurements from a file, or on fresh simulations of the
+    configured scenarios: ``single`` (Table 3), ``two-fault`` (Table 4), ``unknown`` or ``all``."""
     started = _start(out, config)
     models = load_or_train(config, model, out, log)
+    seeds = config.monte_carlo.seeds
+    extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
     if measurements is not None:
         runs = io.read_measurements(measurements, units)
         probs, mets, counts = diagnose_runs(config, models, runs, out, log)
-        seeds_info: Any = sorted({f"{r.scenario}/{r.seed}" for r in runs})
+        write_diagnosis(config, out, probs, mets)
+        extra.update(seeds=sorted({f"{r.scenario}/{r.seed}" for r in runs}), measurements=str(measurements),
+                     cholesky_jitter=counts["jitter"], missing_steps=counts["missing_steps"])
     else:
-        probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single,
-                                                 config.monte_carlo.seeds, out, log)
-        seeds_info = list(range(config.monte_carlo.seeds))
-    write_diagnosis(config, out, probs, mets)
-    io.write_manifest(out, config, started, {"seeds": seeds_info, "measurements": str(measurements) if measurements else None,
-                                             "cholesky_jitter": counts["jitter"], "missing_steps": counts["missing_steps"]})
-    log(f"wrote {out / 'probabilities.csv'}")
+        if scenario in ("single", "all"):
+            probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log)
+            write_diagnosis(config, out, probs, mets)
+            extra["cholesky_jitter"] += counts["jitter"]
+        if scenario in ("two-fault", "all"):
+            diagnose_pairs(config, models, seeds, out, log)
+        if scenario in ("unknown", "all"):
+            diagnose_unknown(config, models, seeds, out, log)
+    io.write_manifest(out, config, started, extra)
+    log(f"wrote results to {out}")
     return out
 
 
@@ -276,31 +286,106 @@ def _reading_single(config: Config, t3: pd.DataFrame, claims) -> str:
 
 
 def run_reproduce(*, config: Config, out: Path, log: Log = _quiet) -> Path:
-    """Train, diagnose the paper's scenarios and write REPORT.md with Table 3 and Figure 5."""
+    """Train, diagnose the paper's scenarios, sweep α_p and write REPORT.md: Table 3 and
+    Figure 5, Table 4 and Figures 7–8, the unknown-fault result and the α_p trade-off."""
     from .report import build_report, claims_table, single_fault_claims
 
     started = _start(out, config)
     models, sets, evaluations = train_models(config, log)
-    io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
+    model_path = io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
     io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
     seeds = config.monte_carlo.seeds
     probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log)
     t3 = write_diagnosis(config, out, probs, mets)
     claims = single_fault_claims(t3, config.scenarios.single, config.diagnosis.alpha_p)
     t3_md = (out / "table3.md").read_text(encoding="utf-8").split("\n", 2)[2]
-    figures = "\n".join(f"![Figure 5, {s}](figure5_{s}.png)" for s in config.scenarios.single)
+    figures5 = "\n".join(f"![Figure 5, {s}](figure5_{s}.png)" for s in config.scenarios.single)
     sections = [
         ("Table 3: single faults, ours beside the paper's", t3_md),
-        ("The paper's claims, checked", claims_table(claims)),
-        ("Reading", _reading_single(config, t3, claims)),
-        ("Figure 5: probabilities over steps (seed 0; PDFs beside the PNGs)", figures),
-        ("SVM", f"Held-out accuracy {evaluations['S0'].accuracy:.3f}, Brier {evaluations['S0'].brier:.3f}; "
-                "see [svm_report.md](svm_report.md)."),
+        ("The paper's single-fault claims, checked", claims_table(claims)),
+        ("Reading of Table 3", _reading_single(config, t3, claims)),
+        ("Figure 5: probabilities over steps (seed 0; PDFs beside the PNGs)", figures5),
     ]
+    if config.scenarios.pairs:
+        t4, t4_md = diagnose_pairs(config, models, seeds, out, log)
+        figures = "\n".join(f"![Figure {7 + i}, {a}+{b}](figure{7 + i}_{a}+{b}.png)"
+                            for i, (a, b) in enumerate(config.scenarios.pairs))
+        sections += [("Table 4: two faults in sequence, ours beside the paper's", t4_md),
+                     ("Reading of Table 4", _reading_pairs(t4)),
+                     ("Figures 7–8: two faults, model-set switch marked (seed 0)", figures)]
+    if config.scenarios.unknown:
+        unknown, unknown_md = diagnose_unknown(config, models, seeds, out, log)
+        figures = "\n".join(f"![Unknown fault {n}](figure_unknown_{n}.png)" for n in config.scenarios.unknown)
+        sections += [("Faults outside the catalogue", unknown_md + "\n" + _reading_unknown(config, unknown) + "\n\n" + figures)]
+    summary = run_sweep(config=config, out=out, alphas=parse_alphas(None, config), seeds=config.sweep.seeds,
+                        faults=config.scenarios.single, model=model_path, log=log, manifest=False)
+    sections += [("α_p sweep", _reading_sweep(summary, config.sweep.seeds)
+                  + "\n\n![ε against α_p](sweep_eps.png)\n![trade-off](sweep_tradeoff.png)\n\n"
+                  + "Full table: [sweep_summary.md](sweep_summary.md).")]
+    sections.append(("SVM", f"Held-out accuracy {evaluations['S0'].accuracy:.3f}, Brier {evaluations['S0'].brier:.3f} "
+                     "for the single-fault set; all sets in [svm_report.md](svm_report.md)."))
     io.write_text(out / "REPORT.md", build_report(config, sections))
-    io.write_manifest(out, config, started, {"seeds": list(range(seeds)), "cholesky_jitter": counts["jitter"]})
+    io.write_manifest(out, config, started, {"seeds": list(range(seeds)), "sweep_seeds": config.sweep.seeds,
+                                             "cholesky_jitter": counts["jitter"]})
     log(f"wrote {out / 'REPORT.md'}")
     return out
+
+
+def _reading_pairs(t4: pd.DataFrame) -> str:
+    lines = []
+    for (scenario, fault), part in t4.groupby(["scenario", "fault"], sort=False):
+        mm = part[part["method"] == "MM"].iloc[0]
+        for r in part[part["method"] == "SVM-MM"].itertuples():
+            faster_d = r.eps_d_median <= mm.eps_d_median
+            faster_i = r.eps_i_median <= mm.eps_i_median
+            lines.append(f"{scenario}, {fault}: SVM-MM({r.alpha_p:g}) detects {'no later' if faster_d else '**later**'} "
+                         f"({r.eps_d_median:.3f} vs {mm.eps_d_median:.3f}) and isolates "
+                         f"{'no later' if faster_i else '**later**'} ({r.eps_i_median:.3f} vs {mm.eps_i_median:.3f}) "
+                         f"than the MM; {r.seeds - r.eps_i_never} of {r.seeds} seeds isolate it.")
+    return ("The paper's Table 4 claim is that SVM-MM diagnoses both faults faster than the MM once the model set "
+            "is updated. Here:\n\n- " + "\n- ".join(lines))
+
+
+def _reading_unknown(config: Config, unknown: pd.DataFrame) -> str:
+    after = config.schedule.ramp_steps + config.schedule.fault_steps
+    parts = []
+    for scenario, part in unknown.groupby("scenario", sort=False):
+        mm = part[part["method"] == "MM"].iloc[0]
+        best = part.loc[part["unknown_steps_mean"].idxmax()]
+        parts.append(
+            f"{scenario}: the MM reports \"unknown\" on {mm.unknown_steps_mean:.0f} of {after} steps after onset and "
+            f"holds a wrong catalogued fault on {mm.wrong_isolation_steps_mean:.0f}; the most \"unknown\" method is "
+            f"{tables.method_label(best.method, best.alpha_p)} ({best.unknown_steps_mean:.0f} steps).")
+    floor = config.diagnosis.floor
+    m = 1 + len(config.faults)
+    cap = 1 - (m - 1) * floor
+    no_floor = unknown[unknown["method"] == "MM, no floor"]
+    with_floor = unknown[unknown["method"] == "MM"]
+    compare = ""
+    if len(no_floor) and len(with_floor):
+        compare = (f" Without the floor the MM reports \"unknown\" on {no_floor['unknown_steps_mean'].mean():.0f} "
+                   f"steps on average (against {with_floor['unknown_steps_mean'].mean():.0f} with it): once a model "
+                   "wins, the others' probabilities fall to numbers so small that they cannot recover, so the winner is "
+                   "held whatever comes next.")
+    return ("The paper's conclusion claims that when no model fits, no probability passes the threshold and the "
+            "method reports an unknown state. " + " ".join(parts) + f" With {m} states the floor ({floor:g}) caps "
+            f"the winner at {cap:.2f}, above the {config.diagnosis.threshold:g} threshold, so the floor alone never "
+            "forces \"unknown\"; what it does is keep every model alive so the probabilities can move."
+            + compare + " \"Unknown\" therefore shows only while two or more models explain the data about "
+            "equally well. Eq. 5 compares models only with each other, so a change that one wrong model explains "
+            "best is reported as that fault, however badly it fits: the claim holds for changes that fall between "
+            "catalogued faults, not for changes that resemble one of them.")
+
+
+def _reading_sweep(summary: pd.DataFrame, seeds: int) -> str:
+    lines = [f"{seeds} seeds per fault, α_p from {summary['alpha_p'].min():g} to {summary['alpha_p'].max():g}."]
+    for scenario, part in summary.groupby("scenario", sort=False):
+        part = part.sort_values("alpha_p")
+        mm, lo = part.iloc[-1], part.iloc[0]
+        lines.append(f"- {scenario}: median ε_d {mm.eps_d_median:.3f} at α_p = {mm.alpha_p:g} (MM) → "
+                     f"{lo.eps_d_median:.3f} at {lo.alpha_p:g}; false-alarm steps {mm.false_alarm_steps_mean:.2f} → "
+                     f"{lo.false_alarm_steps_mean:.2f}; median ε_i {mm.eps_i_median:.3f} → {lo.eps_i_median:.3f}.")
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------- sweep-alpha
@@ -423,7 +508,7 @@ def sweep_summary_md(summary: pd.DataFrame) -> str:
 
 def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int, faults: Sequence[str],
               jobs: int = 1, backend: str = "joblib", scheduler: str | None = None, resume: bool = False,
-              model: Path | None = None, log: Log = _quiet) -> pd.DataFrame:
+              model: Path | None = None, log: Log = _quiet, manifest: bool = True) -> pd.DataFrame:
     """ε_d, ε_i, false alarms and wrong isolations for every fault × α_p × seed.
 
     Seeds run in chunks (``sweep.chunk_seeds``); each finished chunk is written atomically
@@ -447,7 +532,8 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
             for old in chunk_dir.glob("*.csv"):
                 old.unlink()
         io.write_text(plan_path, json.dumps(plan, indent=2) + "\n")
-    io.write_config(out, config)
+    if manifest:
+        io.write_config(out, config)
     model_path = out / "svm.skops"
     if model is not None:
         models = {k: v["model"] for k, v in io.load_models(model, config).items()}
@@ -493,8 +579,102 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     for fig, stem in ((plots.sweep_figure(summary), "sweep_eps"), (plots.tradeoff_figure(summary), "sweep_tradeoff")):
         io.save_figure(fig, out, stem)
         plots.close(fig)
-    io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
-                                             "jobs": jobs, "backend": backend, "resumed": resume,
-                                             "chunks": len(tasks), "chunks_run": len(todo)})
+    if manifest:
+        io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
+                                                 "jobs": jobs, "backend": backend, "resumed": resume,
+                                                 "chunks": len(tasks), "chunks_run": len(todo)})
     log(f"wrote {out / 'sweep.csv'}")
     return summary
+
+
+# ---------------------------------------------------------------- two faults, unknown faults
+
+def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path, log: Log) -> tuple[pd.DataFrame, str]:
+    """Two faults in sequence with the model-set update: Table 4 and Figures 7–8."""
+    from .experiment import diagnose_two_faults
+    from .metrics import two_fault_metrics
+    from .paper import TABLE4
+    from .simulate import two_faults
+
+    probs, mets = [], []
+    for i, (first, second) in enumerate(config.scenarios.pairs):
+        scenario = two_faults(config, first, second)
+        missing = [key for key in ("S0", first) if key not in models]
+        if missing:
+            raise InputError(f"the model file has no SVM for model set(s) {', '.join(missing)}; "
+                             "run train-svm with this config (it trains one per first fault)")
+        log(f"diagnosing {scenario.name}: {seeds} seeds × {scenario.steps} steps, model set switched at isolation")
+        y = simulate(config, scenario, range(seeds))
+        d = diagnose_two_faults(config, y, first, models, config.diagnosis.alpha_p)
+        m = two_fault_metrics(d.p, d.states, first, second, d.switch, scenario.onsets, scenario.ramp_steps,
+                              config.diagnosis.threshold)
+        probs.append(tables.two_fault_probabilities_frame(scenario.name, range(seeds), d, config.diagnosis.threshold))
+        mets.append(tables.two_fault_metrics_frame(scenario.name, range(seeds), d, m))
+        panels = [(tables.method_label(meth, a) + f", switch after step {d.switch[0, mi]}", d.p[0, mi])
+                  for mi, (meth, a) in enumerate(d.labels)]
+        fig = plots.probability_figure(panels, d.states, config.diagnosis.threshold,
+                                       f"Figure {7 + i} ({scenario.name}): two faults in sequence, seed 0",
+                                       _ramp_spans(scenario), switches=[int(s) if s >= 0 else None for s in d.switch[0]])
+        io.save_figure(fig, out, f"figure{7 + i}_{scenario.name}")
+        plots.close(fig)
+    io.write_csv(out / "probabilities_two_fault.csv", pd.concat(probs, ignore_index=True))
+    metrics = pd.concat(mets, ignore_index=True)
+    io.write_csv(out / "metrics_two_fault.csv", metrics)
+    t4 = tables.table4_frame(metrics)
+    t4["paper_eps_d"] = [TABLE4.get((s, f, a), (np.nan, np.nan))[0] for s, f, a in zip(t4["scenario"], t4["fault"], t4["alpha_p"])]
+    t4["paper_eps_i"] = [TABLE4.get((s, f, a), (np.nan, np.nan))[1] for s, f, a in zip(t4["scenario"], t4["fault"], t4["alpha_p"])]
+    io.write_csv(out / "table4.csv", t4)
+    rows = [[r.scenario, f"{r.fault} ({'first' if r.order == 1 else 'second'})", tables.method_label(r.method, r.alpha_p),
+             tables.fmt_interval(r.eps_d_median, r.eps_d_lo, r.eps_d_hi, r.eps_d_never, r.seeds),
+             tables.fmt_interval(r.eps_i_median, r.eps_i_lo, r.eps_i_hi, r.eps_i_never, r.seeds),
+             f"{r.false_alarm_steps_mean:.2f}", f"{r.wrong_isolation_steps_mean:.1f}",
+             *(("—", "—") if (r.scenario, r.fault, r.alpha_p) not in TABLE4 else
+               (tables.fmt(r.paper_eps_d), tables.fmt(r.paper_eps_i)))] for r in t4.itertuples()]
+    md = (f"Medians over {seeds} seeds with the central 90 % interval. The first fault's ε count from step "
+          f"{config.schedule.normal_steps}, the second's from the second onset (step "
+          f"{config.schedule.normal_steps + config.schedule.ramp_steps + config.schedule.fault_steps}); the model set "
+          "switches to {F, F+j} at each method's own isolation of the first fault. False alarms of the second fault: "
+          "steps between the switch and the second onset with p_F < threshold.\n\n"
+          + tables.markdown_table(["pair", "fault", "method", "ε_d median [90 %]", "ε_i median [90 %]",
+                                   "false-alarm steps", "wrong-isolation steps", "paper ε_d", "paper ε_i"], rows))
+    io.write_text(out / "table4.md", "# Table 4: two faults in sequence\n\n" + md)
+    return t4, md
+
+
+def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Path, log: Log) -> tuple[pd.DataFrame, str]:
+    """Faults outside the catalogue: how long each method says "unknown", how long it holds a
+    wrong catalogued fault."""
+    if not config.scenarios.unknown:
+        return pd.DataFrame(), "No unknown-fault scenario is configured (scenarios.unknown)."
+    _, mets, _ = diagnose_scenarios(config, models, list(config.scenarios.unknown), seeds, out, log,
+                                    figure_stem="figure_unknown")
+    # The floor's role: the same runs through the plain MM without it.
+    no_floor = config.model_copy(update={"diagnosis": config.diagnosis.model_copy(update={"floor": 0.0})})
+    for name in config.scenarios.unknown:
+        scenario = scenario_by_name(no_floor, name)
+        d = diagnose(no_floor, simulate(no_floor, scenario, range(seeds)), single_model_set(no_floor),
+                     models["S0"], [])
+        frame = tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold)
+        mets.append(frame[frame["method"] == "MM"].assign(method="MM, no floor"))
+    metrics = pd.concat(mets, ignore_index=True)
+    io.write_csv(out / "metrics_unknown.csv", metrics.drop(columns=["eps_i"]))
+    after = config.schedule.ramp_steps + config.schedule.fault_steps
+    rows, summary = [], []
+    for (scenario, method, alpha), part in metrics.groupby(["scenario", "method", "alpha_p"], sort=False):
+        change = config.scenarios.unknown[scenario].model_dump()
+        desc = ", ".join(f"{k} = {v:+g}" for k, v in change.items() if v)
+        rec = {"scenario": scenario, "change": desc, "method": method, "alpha_p": alpha, "seeds": len(part),
+               "eps_d_median": float(np.nanmedian(part["eps_d"])) if part["eps_d"].notna().any() else np.nan,
+               "unknown_steps_mean": float(part["unknown_steps"].mean()),
+               "wrong_isolation_steps_mean": float(part["wrong_isolation_steps"].mean()),
+               "steps_after_onset": after}
+        summary.append(rec)
+        rows.append([scenario, desc, tables.method_label(method, alpha), tables.fmt(rec["eps_d_median"]),
+                     f"{rec['unknown_steps_mean']:.1f} / {after}", f"{rec['wrong_isolation_steps_mean']:.1f} / {after}"])
+    frame = pd.DataFrame(summary)
+    io.write_csv(out / "unknown.csv", frame)
+    md = (f"Means over {seeds} seeds of the {after} steps after onset. \"Unknown\": no state above the threshold "
+          "(Eq. 13); \"wrong fault\": a catalogued fault held above it.\n\n"
+          + tables.markdown_table(["scenario", "change", "method", "ε_d median", "unknown steps", "wrong-fault steps"], rows))
+    io.write_text(out / "unknown.md", "# Faults outside the catalogue\n\n" + md)
+    return frame, md

@@ -15,8 +15,8 @@ from sklearn.pipeline import Pipeline
 from .bank import filter_tuning
 from .config import Config
 from .faults import NORMAL, combined_theta
-from .fastbank import FastBankRun, run_fast_bank
-from .probability import mm_recursion
+from .fastbank import FastBankRun, Restart, run_fast_bank
+from .probability import fused_recursion, mm_recursion
 from .pump import measure, measurement_model, operating_state
 from .simulate import generator
 from .svm import FIT_STREAM, HOLDOUT_STREAM, Evaluation, TrainingSet, evaluate, fit_svm, posterior
@@ -160,3 +160,65 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     for key in SWEEP_COLUMNS[3:]:
         frame[key] = np.swapaxes(m[key], 0, 1).reshape(-1)  # (seeds, A) → α-major rows
     return frame
+
+
+class TwoFaultDiagnosis(NamedTuple):
+    """Two faults in sequence, for every method; the model set switches per seed × method.
+
+    ``p`` holds, for each state in ``states`` (both sets together), its probability at each
+    step; NaN where that state is not in the set in use. ``switch`` is the step after which
+    the updated set took over (the first fault's isolation step), −1 if it never did.
+    """
+
+    states: tuple[str, ...]          # the single set, then the updated set's combined states
+    first_set: ModelSet
+    second_set: ModelSet
+    labels: tuple[tuple[str, float], ...]  # (method, α_p) along the method axis
+    p: np.ndarray                    # (seeds, methods, steps, len(states))
+    switch: np.ndarray               # (seeds, methods) int
+
+
+def diagnose_two_faults(config: Config, y: np.ndarray, first: str, svms: dict[str, Pipeline],
+                        alphas: Sequence[float]) -> TwoFaultDiagnosis:
+    """MM and SVM-MM on a two-fault run with the model-set update of SPEC §8.
+
+    1. The single set's bank, SVM and recursion run over all steps (MM is α_p = 1).
+    2. Each method switches at its own isolation step s of ``first``: the updated set
+       {F, F+j} starts after s from the F filter's posterior at s, with the updated set's
+       SVM and a fresh prior (F = normal). Seeds × methods are one batch of the new bank.
+    """
+    set1 = single_model_set(config)
+    set2 = updated_model_set(config, first)
+    d = config.diagnosis
+    labels = (("MM", 1.0), *(("SVM-MM", float(a)) for a in alphas))
+    alpha = np.array([a for _, a in labels])
+    n_seeds, steps, _ = y.shape
+    f1 = set1.states.index(first)
+    bank1 = run_fast_bank(y, measurement_model(set1.thetas, config.pump), filter_tuning(config), track=f1)
+    p_svm1 = posterior(svms[set1.key], bank1.residual_normal, set1.size)
+    stage1 = mm_recursion(bank1.loglik, d.floor, p_svm1, alpha, d.feedback).p_fused  # (seeds, M, steps, m1)
+    onset = config.schedule.normal_steps
+    from .metrics import isolation_step
+
+    switch = isolation_step(stage1[..., f1], onset, d.threshold)                     # (seeds, M)
+    seed_of_row = np.repeat(np.arange(n_seeds), len(labels))
+    after = switch.reshape(-1)
+    safe = np.maximum(after, 0)
+    restart = Restart(after, bank1.x[seed_of_row, safe], bank1.P[seed_of_row, safe])
+    bank2 = run_fast_bank(y[seed_of_row], measurement_model(set2.thetas, config.pump), filter_tuning(config),
+                          restart=restart)
+    p_svm2 = posterior(svms[set2.key], bank2.residual_normal, set2.size)
+    stage2 = fused_recursion(bank2.loglik, d.floor, p_svm2, np.tile(alpha, n_seeds), d.feedback,
+                             start=np.where(after >= 0, after, steps))
+    stage2 = stage2.p_fused.reshape(n_seeds, len(labels), steps, set2.size)
+
+    states = (*set1.states, *set2.states[1:])
+    p = np.full((n_seeds, len(labels), steps, len(states)), np.nan)
+    k = np.arange(steps)
+    before = (k[None, None, :] <= switch[..., None]) | (switch[..., None] < 0)        # set 1 in use
+    p[..., : set1.size] = np.where(before[..., None], stage1, np.nan)
+    second_cols = [states.index(s) for s in set2.states]
+    p2 = np.where(before[..., None], np.nan, stage2)
+    for j, col in enumerate(second_cols):
+        p[..., col] = np.where(before, p[..., col], p2[..., j])
+    return TwoFaultDiagnosis(states, set1, set2, labels, p, switch)

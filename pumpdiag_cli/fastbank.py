@@ -42,6 +42,20 @@ class FastBankRun(NamedTuple):
     missing_steps: int           # (seed, step) pairs with at least one channel missing
     residual: np.ndarray | None = None  # (seeds, steps, models, 5) if asked for
     S: np.ndarray | None = None         # (seeds, steps, models, 5, 5) if asked for
+    x: np.ndarray | None = None         # (seeds, steps, 3) posterior mean of model ``track``
+    P: np.ndarray | None = None         # (seeds, steps, 3, 3) its posterior covariance
+
+
+class Restart(NamedTuple):
+    """Start every model of a row afresh after step ``after`` from a given posterior.
+
+    Used when the model set is updated (SPEC §8): the new set's filters take over from the
+    isolated fault's filter. Rows with ``after`` = −1 start at step 0 from the tuning's x₀, P₀.
+    """
+
+    after: np.ndarray  # (seeds,) int
+    x: np.ndarray      # (seeds, 3)
+    P: np.ndarray      # (seeds, 3, 3)
 
 
 def _cholesky(A: dict[tuple[int, int], np.ndarray], n: int) -> tuple[dict, list[np.ndarray], int]:
@@ -80,12 +94,16 @@ def run_fast_bank(
     models: MeasurementModel,
     tuning: Tuning,
     keep_all: bool = False,
+    track: int | None = None,
+    restart: Restart | None = None,
 ) -> FastBankRun:
     """Filter ``y`` (seeds, steps, 5) with every model of ``models`` (arrays of shape (models,)).
 
     NaN channels in ``y`` are missing: the update uses the channels present, and a step with
     none is a prediction only (log-likelihood 0 for every model). ``keep_all`` also returns
-    every model's residual and innovation covariance (for tests).
+    every model's residual and innovation covariance (for tests); ``track`` returns the
+    posterior mean and covariance history of that one model; ``restart`` re-initialises
+    each row's filters after its own step (outputs up to that step are then meaningless).
     """
     y = np.asarray(y, dtype=float)
     n_seeds, steps, _ = y.shape
@@ -110,8 +128,17 @@ def run_fast_bank(
     missing_steps = int((~present_all.all(axis=-1)).sum())
     y_obs = np.where(present_all, y, 0.0)
     jitter = 0
+    track_x = np.empty((n_seeds, steps, N_X)) if track is not None else None
+    track_P = np.empty((n_seeds, steps, N_X, N_X)) if track is not None else None
+    if restart is not None:
+        after = np.asarray(restart.after)[:, None]
+        restart_steps = set(int(a) for a in np.unique(restart.after) if a >= 0)
 
     for k in range(steps):
+        if restart is not None and (k - 1) in restart_steps:
+            now = after == k - 1     # rows whose new filters start with this step
+            x = [np.where(now, restart.x[:, a, None], x[a]) for a in range(N_X)]
+            P = {ab: np.where(now, restart.P[:, ab[0], ab[1], None], P[ab]) for ab in _TRI_X}
         # 1. predict: the random walk leaves the mean, adds Q
         Pp = {ab: P[ab] + Q[ab] if Q[ab] != 0.0 else P[ab] for ab in _TRI_X}
         # 2. sigma points from (x̂, P̂): offsets are the columns of √(n+λ) chol(P̂)
@@ -158,10 +185,15 @@ def run_fast_bank(
         loglik[:, k, :] = -0.5 * (maha + logdet + n_present * LOG_2PI)
         for c in range(N_Y):
             res0[:, k, c] = e[c][:, 0]
+        if track is not None:
+            for a in range(N_X):
+                track_x[:, k, a] = x[a][:, track]
+            for a, b in _TRI_X:
+                track_P[:, k, a, b] = track_P[:, k, b, a] = P[a, b][:, track]
         if keep_all:
             for c in range(N_Y):
                 all_res[:, k, :, c] = e[c]
             for a, b in _TRI_Y:
                 all_S[:, k, :, a, b] = S[a, b]
                 all_S[:, k, :, b, a] = S[a, b]
-    return FastBankRun(loglik, res0, jitter, missing_steps, all_res, all_S)
+    return FastBankRun(loglik, res0, jitter, missing_steps, all_res, all_S, track_x, track_P)

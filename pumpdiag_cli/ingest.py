@@ -81,15 +81,17 @@ def validate_measurements(frame: pd.DataFrame, source: str, units: Mapping[str, 
             raise InputError(f"{source}: row {first + 1}, column {name}: infinite value")
         if np.isnan(values).all():
             raise InputError(f"{source}: column {name} has no values (all empty or NaN)")
+        unit = units.get(name, _default_unit(name))
         try:
-            values = values * factor(name, units.get(name, _default_unit(name)))
+            scale = factor(name, unit)
         except UnitError as exc:
             raise InputError(f"--units: {exc}") from None
         negative = values < 0
-        if negative.any():
+        if negative.any():  # checked before conversion, so the message shows the file's own number
             first = int(np.argmax(negative))
-            raise InputError(f"{source}: row {first + 1}, column {name}: negative value {values[first]:g} is physically impossible")
-        y[:, c] = values
+            raise InputError(f"{source}: row {first + 1}, column {name}: negative value {values[first]:g} {unit} "
+                             "is physically impossible")
+        y[:, c] = values * scale
     runs = _split_runs(frame, source)
     out = []
     for (scenario, seed), idx in runs:

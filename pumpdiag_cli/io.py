@@ -220,8 +220,8 @@ def read_measurements(path: Path, units: dict[str, str] | None = None):
         else:
             frame = pd.read_csv(path, skipinitialspace=True)
             header = pd.read_csv(path, skipinitialspace=True, header=None, nrows=1, dtype=str).iloc[0]
-            names = [str(name).strip() for name in header]
-            if len(names) == frame.shape[1] and len(set(names)) < len(names):
+            names = [own if pd.isna(name) else str(name).strip() for name, own in zip(header, frame.columns)]
+            if len(header) == frame.shape[1] and len(set(names)) < len(names):
                 frame.columns = names  # pandas renames a repeated q to q.1; let validation refuse it
     except ImportError:
         raise InputError(f"{path}: reading Parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None

@@ -104,3 +104,39 @@ class _quiet_nan:
 
     def __exit__(self, *exc):
         self._ctx.__exit__(*exc)
+
+
+def two_fault_metrics(p: np.ndarray, states: tuple[str, ...], first: str, second: str, switch: np.ndarray,
+                      onsets: tuple[int, int], ramp_steps: int, threshold: float) -> dict[str, np.ndarray]:
+    """ε of each fault of a two-fault run, the second measured from the second onset (SPEC §7).
+
+    ``p`` (..., steps, states) with NaN for states outside the set in use; ``switch`` (...)
+    the step after which the updated set {F, F+j} took over (−1: never). The second fault
+    can only be detected or isolated once the updated set is in use.
+    """
+    k0, k1 = onsets
+    steps = p.shape[-2]
+    k = np.arange(steps)
+    normal, f, fg = states.index("S0"), states.index(first), states.index(f"{first}+{second}")
+    p_normal, p_f, p_fg = p[..., normal], p[..., f], p[..., fg]
+    switched = switch >= 0
+    in_set2 = switched[..., None] & (k > switch[..., None])
+    start2 = np.where(switched, np.maximum(k1, switch + 1), steps)
+    det2 = first_step((p_f < threshold) & in_set2, start2)
+    iso2 = first_step((p_fg > threshold) & in_set2, start2)
+    others1 = [i for i, s in enumerate(states) if s != first and s != "S0" and "+" not in s]
+    others2 = [i for i, s in enumerate(states) if "+" in s and s != f"{first}+{second}"]
+    stop1 = np.where(switched, switch, steps)[..., None]
+    wrong1 = ((p[..., others1] > threshold).any(axis=-1) & (k >= k0) & (k < stop1)).sum(axis=-1)
+    wrong2 = ((p[..., others2] > threshold).any(axis=-1) & in_set2 & (k >= k1)).sum(axis=-1)
+    return {
+        "eps_d_1": epsilon(detection_step(p_normal, k0, threshold), k0, ramp_steps),
+        "eps_i_1": epsilon(switch, k0, ramp_steps),
+        "eps_d_2": epsilon(det2, k1, ramp_steps),
+        "eps_i_2": epsilon(iso2, k1, ramp_steps),
+        "false_alarm_steps_1": false_alarm_steps(p_normal, k0, threshold),
+        "false_alarm_steps_2": ((p_f < threshold) & in_set2 & (k < k1)).sum(axis=-1),
+        "wrong_isolation_steps_1": wrong1,
+        "wrong_isolation_steps_2": wrong2,
+        "switch_step": switch,
+    }

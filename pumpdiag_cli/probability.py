@@ -83,7 +83,6 @@ def mm_recursion(
     p_svm: np.ndarray | None = None,
     alphas: np.ndarray | None = None,
     feedback: bool = True,
-    prior: np.ndarray | None = None,
 ) -> Recursion:
     """Run Eq. 5 (with the floor) and Eq. 12 over steps for every α_p at once.
 
@@ -91,34 +90,57 @@ def mm_recursion(
     bank and the SVM, computed once; ``alphas`` (A,) adds an α_p axis before the steps, so a
     whole sweep is one pass. With ``feedback`` the fused vector is the next step's prior
     (the paper's correction effect); without it fusion is output-only and p_mm is the plain
-    MM. α_p = 1 is the plain MM either way. ``prior`` (..., A, models) replaces the initial
-    prior (the two-fault switch starts a new set from the floor).
+    MM. α_p = 1 is the plain MM either way.
     """
     loglik = np.asarray(loglik, dtype=float)
-    *lead, steps, m = loglik.shape
     alphas = np.array([1.0]) if alphas is None else np.asarray(alphas, dtype=float)
     if p_svm is None:
-        p_svm = np.full_like(loglik, 1.0 / m)
         if not np.all(alphas == 1.0):
             raise ValueError("p_svm is needed for α_p < 1")
-    if prior is None:
-        prior = np.broadcast_to(initial_prior(m, floor), (*lead, len(alphas), m))
-    # Work with the models on the first axis: the per-step normalisations then combine
-    # m contiguous slices instead of reducing many length-m rows.
-    ll = np.moveaxis(loglik, (-2, -1), (0, 1))[..., None]   # (steps, m, ..., 1)
-    svm = np.moveaxis(p_svm, (-2, -1), (0, 1))[..., None]   # (steps, m, ..., 1)
-    a = alphas                                              # (A,) against (m, ..., A)
-    p_mm = np.empty((steps, m, *lead, len(alphas)))
+        p_svm = np.full_like(loglik, 1.0 / loglik.shape[-1])
+    return fused_recursion(loglik[..., None, :, :], floor, np.asarray(p_svm)[..., None, :, :], alphas, feedback)
+
+
+def fused_recursion(
+    loglik: np.ndarray,
+    floor: float,
+    p_svm: np.ndarray,
+    alpha: np.ndarray,
+    feedback: bool = True,
+    start: np.ndarray | None = None,
+) -> Recursion:
+    """Eq. 5 + Eq. 12 with everything broadcast over the same leading axes.
+
+    ``loglik`` and ``p_svm`` (..., steps, models), ``alpha`` broadcastable to (...). With
+    ``start`` (...), the recursion of a row begins after step ``start`` from the initial
+    prior (normal = 1, then the floor); earlier steps of that row are NaN. This is how a
+    model set that takes over mid-run (SPEC §8) starts.
+    """
+    *_, steps, m = np.broadcast_shapes(np.shape(loglik), np.shape(p_svm))
+    lead = np.broadcast_shapes(np.shape(loglik)[:-2], np.shape(p_svm)[:-2], np.shape(alpha))
+    # Work with the models on the first axis and the steps before them: the per-step
+    # normalisations then combine m contiguous slices instead of reducing many short rows.
+    ll = np.moveaxis(np.broadcast_to(loglik, (*lead, steps, m)), (-2, -1), (0, 1))   # (steps, m, ...)
+    svm = np.moveaxis(np.broadcast_to(p_svm, (*lead, steps, m)), (-2, -1), (0, 1))
+    a = np.broadcast_to(alpha, lead)
+    prior0 = initial_prior(m, floor).reshape((m,) + (1,) * len(lead))
+    p_mm = np.empty((steps, m, *lead))
     p_fused = np.empty_like(p_mm)
-    current = np.moveaxis(np.array(prior, dtype=float), -1, 0)
-    with np.errstate(divide="ignore"):
+    current = np.broadcast_to(prior0, (m, *lead))
+    start = None if start is None else np.broadcast_to(start, lead)
+    with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(steps):
             post = _floor_first(_bayes_first(np.log(current) + ll[k]), floor)
             fused = a * post + (1.0 - a) * svm[k]
+            current = fused if feedback else post
+            if start is not None and (k <= start).any():
+                waiting = k <= start
+                post = np.where(waiting, np.nan, post)
+                fused = np.where(waiting, np.nan, fused)
+                current = np.where(waiting, prior0, current)
             p_mm[k] = post
             p_fused[k] = fused
-            current = fused if feedback else post
-    # back to (..., A, steps, models)
+    # back to (..., steps, models)
     p_mm = np.ascontiguousarray(np.moveaxis(p_mm, (0, 1), (-2, -1)))
     p_fused = np.ascontiguousarray(np.moveaxis(p_fused, (0, 1), (-2, -1)))
     return Recursion(p_mm=p_mm, p_fused=p_fused)

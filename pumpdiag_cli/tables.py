@@ -112,3 +112,60 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def two_fault_probabilities_frame(scenario: str, seeds: Sequence[int], d, threshold: float) -> pd.DataFrame:
+    """One row per seed × step × method of a two-fault run: p of every state of both sets
+    (empty when the state is not in the set in use), the set in use and the assessment."""
+    frames = []
+    n_seeds, _, steps, n_states = d.p.shape
+    k = np.arange(steps)
+    for mi, (method, alpha) in enumerate(d.labels):
+        p = d.p[:, mi]
+        part = pd.DataFrame({
+            "scenario": scenario,
+            "seed": np.repeat(np.asarray(seeds), steps),
+            "step": np.tile(k, n_seeds),
+            "method": method,
+            "alpha_p": alpha,
+            "model_set": np.where((k[None, :] > d.switch[:, mi, None]) & (d.switch[:, mi, None] >= 0),
+                                  d.second_set.key, d.first_set.key).reshape(-1),
+        })
+        for i, state in enumerate(d.states):
+            part[f"p_{state}"] = p[..., i].reshape(-1)
+        index = assess(np.nan_to_num(p, nan=0.0), threshold).reshape(-1)
+        part["state"] = state_names(d.states, index)
+        frames.append(part)
+    return pd.concat(frames, ignore_index=True)
+
+
+TWO_FAULT_COLUMNS = ("eps_d_1", "eps_i_1", "eps_d_2", "eps_i_2", "false_alarm_steps_1", "false_alarm_steps_2",
+                     "wrong_isolation_steps_1", "wrong_isolation_steps_2", "switch_step")
+
+
+def two_fault_metrics_frame(scenario: str, seeds: Sequence[int], d, metrics: dict[str, np.ndarray]) -> pd.DataFrame:
+    rows = []
+    for mi, (method, alpha) in enumerate(d.labels):
+        part = pd.DataFrame({"scenario": scenario, "seed": np.asarray(seeds), "method": method, "alpha_p": alpha})
+        for key in TWO_FAULT_COLUMNS:
+            part[key] = metrics[key][:, mi]
+        rows.append(part)
+    return pd.concat(rows, ignore_index=True)
+
+
+def table4_frame(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Per pair × fault (first, second) × method: medians with 90 % intervals and never counts."""
+    rows = []
+    for (scenario, method, alpha), part in metrics.groupby(["scenario", "method", "alpha_p"], sort=False):
+        first, second = scenario.split("+")
+        for which, fault in ((1, first), (2, second)):
+            row = {"scenario": scenario, "fault": fault, "order": which, "method": method, "alpha_p": alpha,
+                   "seeds": len(part)}
+            for col in ("eps_d", "eps_i"):
+                s = summarise(part[f"{col}_{which}"].to_numpy())
+                row.update({f"{col}_median": float(s["median"]), f"{col}_lo": float(s["lo"]),
+                            f"{col}_hi": float(s["hi"]), f"{col}_never": int(s["never"])})
+            row["false_alarm_steps_mean"] = float(part[f"false_alarm_steps_{which}"].mean())
+            row["wrong_isolation_steps_mean"] = float(part[f"wrong_isolation_steps_{which}"].mean())
+            rows.append(row)
+    return pd.DataFrame(rows)

@@ -148,4 +148,24 @@ def test_reproduce_writes_the_report(tmp_path):
     report = (tmp_path / "REPORT.md").read_text()
     assert "Table 3" in report and "paper ε_d" in report and "figure5_S1.png" in report
     assert (tmp_path / "figure5_S4.png").exists() and (tmp_path / "table3.csv").exists()
+    assert "Table 4" in report and "figure7_S1+S2.png" in report and "figure8_S3+S4.png" in report
+    assert (tmp_path / "figure7_S1+S2.png").exists() and (tmp_path / "table4.csv").exists()
+    assert "Faults outside the catalogue" in report and "unknown steps" in report
+    assert "α_p sweep" in report and (tmp_path / "sweep_eps.png").exists()
     assert "```yaml" in report
+
+
+def test_diagnose_two_fault_writes_table4_and_figures(tmp_path):
+    result = invoke("diagnose", *FAST, "--scenario", "two-fault", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    t4 = pd.read_csv(tmp_path / "table4.csv")
+    assert set(t4["scenario"]) == {"S1+S2", "S3+S4"} and set(t4["order"]) == {1, 2}
+    assert {"paper_eps_d", "eps_i_median", "eps_i_never"} <= set(t4.columns)
+    probs = pd.read_csv(tmp_path / "probabilities_two_fault.csv")
+    assert {"model_set", "p_S0", "p_S1+S2", "p_S3+S4", "state"} <= set(probs.columns)
+    assert probs["step"].max() == 699
+    metrics = pd.read_csv(tmp_path / "metrics_two_fault.csv")
+    assert {"eps_d_2", "eps_i_2", "switch_step"} <= set(metrics.columns)
+    assert "| S1+S2 | S2 (second) | MM |" in (tmp_path / "table4.md").read_text()
+    for stem in ("figure7_S1+S2", "figure8_S3+S4"):
+        assert (tmp_path / f"{stem}.png").stat().st_size > 10_000 and (tmp_path / f"{stem}.pdf").exists()
