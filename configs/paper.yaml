@@ -61,3 +61,5 @@ scenarios:
   pairs: [[S1, S2], [S3, S4]]         # Section 4.2, Table 4
   unknown:                            # faults outside the catalogue
     U1: {d_swash_angle_deg: 2.0}      # the swash plate tilting the other way
+
+input_units: {}             # units of measurement-file channels, e.g. {p_o: bar, q: m3/s}; --units wins

@@ -230,7 +230,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     seeds = config.monte_carlo.seeds
     extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
     if measurements is not None:
-        runs = io.read_measurements(measurements, units)
+        runs = io.read_measurements(measurements, {**config.input_units, **(units or {})})
         probs, mets, counts = diagnose_runs(config, models, runs, out, log)
         write_diagnosis(config, out, probs, mets)
         extra.update(seeds=sorted({f"{r.scenario}/{r.seed}" for r in runs}), measurements=str(measurements),

@@ -170,6 +170,20 @@ class Config(Strict):
     monte_carlo: MonteCarloConfig = MonteCarloConfig()
     sweep: SweepConfig = SweepConfig()
     scenarios: ScenariosConfig = ScenariosConfig()
+    #: Units of the channels in measurement files, e.g. {p_o: bar, q: m3/s}; --units wins.
+    input_units: dict[str, str] = {}
+
+    @field_validator("input_units")
+    @classmethod
+    def _known_units(cls, units: dict[str, str]) -> dict[str, str]:
+        from .units import UnitError, factor
+
+        for channel, unit in units.items():
+            try:
+                factor(channel, unit)
+            except UnitError as exc:
+                raise ValueError(str(exc)) from None
+        return units
 
     @field_validator("faults")
     @classmethod

@@ -19,7 +19,7 @@ import pandas as pd
 from .config import check_safe_name
 from .errors import InputError
 from .faults import NORMAL
-from .units import CHANNELS, UnitError, factor
+from .units import CHANNELS, INTERNAL_UNITS, UnitError, factor
 
 OPTIONAL = ("time", "step", "run", "scenario", "seed", "true_state", "ramp")
 #: Fewest steps a run needs: the filters settle over the first tens of steps.
@@ -166,7 +166,7 @@ def _make_run(frame: pd.DataFrame, idx: np.ndarray, y: np.ndarray, scenario: str
         if len(finite) == 0:
             raise InputError(f"{label}: column {name} has no values in this run")
         if len(finite) > 1 and np.ptp(finite) == 0:
-            raise InputError(f"{label}: column {name} is constant ({finite[0]:g}): a stuck or unfilled sensor channel")
+            raise InputError(f"{label}: column {name} is constant ({finite[0]:g} {INTERNAL_UNITS[name]}): a stuck or unfilled sensor channel")
     true_state = part["true_state"].astype(str).to_numpy() if "true_state" in part else None
     ramp = None
     if "ramp" in part:

@@ -51,10 +51,18 @@ def probability_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequenc
         ax.set_ylabel("p")
         ax.set_title(label, fontsize=9, loc="left")
         ax.set_ylim(-0.02, 1.02)
-    axes[0].legend(fontsize=7, ncol=4, loc="center left")
+    handles, labels = {}, []
+    for ax in axes:       # one entry per label, across panels (the switch may be in any)
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
     axes[-1].set_xlabel("step")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.legend([handles[lab] for lab in labels], labels, loc="lower center", ncol=min(len(labels), 6),
+               fontsize=7, frameon=False)
+    rows = -(-len(labels) // 6)
+    fig.tight_layout(rect=(0, 0.025 * rows + 0.01, 1, 1))
     return fig
 
 
