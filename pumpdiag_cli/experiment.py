@@ -137,7 +137,8 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     """
     import pandas as pd
 
-    from .metrics import single_fault_metrics
+    from .metrics import OnlineMetrics
+    from .probability import iterate_recursion
     from .simulate import scenario_by_name, simulate
 
     scenario = scenario_by_name(config, scenario_name)
@@ -147,11 +148,15 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     p_svm = posterior(svm_model, bank.residual_normal, model_set.size)
     alphas = np.asarray(alphas, dtype=float)
     d = config.diagnosis
-    rec = mm_recursion(bank.loglik, d.floor, p_svm, alphas, d.feedback)
     fault = scenario.faults[0]
     true_index = model_set.states.index(fault) if fault in model_set.states else None
-    m = single_fault_metrics(rec.p_fused, true_index, scenario.onsets[0], scenario.ramp_steps, d.threshold)
     n_seeds = len(seed_indices)
+    online = OnlineMetrics((n_seeds, len(alphas)), true_index, scenario.onsets[0], scenario.ramp_steps, d.threshold)
+    # α_p is an axis of the recursion; the metrics are gathered on the fly, so no
+    # (seeds × α_p × steps × models) history is ever held.
+    for k, _, fused in iterate_recursion(bank.loglik[:, None], d.floor, p_svm[:, None], alphas, d.feedback):
+        online.update(k, fused)
+    m = online.result()
     frame = pd.DataFrame({
         "scenario": scenario_name,
         "alpha_p": np.repeat(alphas, n_seeds),

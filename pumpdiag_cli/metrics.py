@@ -140,3 +140,44 @@ def two_fault_metrics(p: np.ndarray, states: tuple[str, ...], first: str, second
         "wrong_isolation_steps_2": wrong2,
         "switch_step": switch,
     }
+
+
+class OnlineMetrics:
+    """:func:`single_fault_metrics` accumulated step by step, for probabilities that are
+    never stored whole (a sweep's seeds × α_p × steps × models). Feed ``update(k, p)`` with
+    p of shape (models, ...) for k = 0, 1, …; ``result()`` gives the same dict."""
+
+    def __init__(self, shape: tuple[int, ...], true_index: int | None, onset: int, ramp_steps: int,
+                 threshold: float):
+        self.true_index, self.onset, self.ramp_steps, self.threshold = true_index, onset, ramp_steps, threshold
+        self.det = np.full(shape, -1)
+        self.iso = np.full(shape, -1)
+        self.false_alarm = np.zeros(shape, dtype=int)
+        self.wrong = np.zeros(shape, dtype=int)
+        self.unknown = np.zeros(shape, dtype=int)
+
+    def update(self, k: int, p: np.ndarray) -> None:
+        above = p > self.threshold
+        normal_low = p[0] < self.threshold
+        if k < self.onset:
+            self.false_alarm += normal_low
+            return
+        self.det = np.where((self.det < 0) & normal_low, k, self.det)
+        faults = list(range(1, len(p)))
+        if self.true_index is not None:
+            self.iso = np.where((self.iso < 0) & above[self.true_index], k, self.iso)
+            faults.remove(self.true_index)
+        if faults:
+            self.wrong += above[faults].any(axis=0)
+        self.unknown += ~above.any(axis=0)
+
+    def result(self) -> dict[str, np.ndarray]:
+        eps_i = (epsilon(self.iso, self.onset, self.ramp_steps) if self.true_index is not None
+                 else np.full(self.det.shape, np.nan))
+        return {
+            "eps_d": epsilon(self.det, self.onset, self.ramp_steps),
+            "eps_i": eps_i,
+            "false_alarm_steps": self.false_alarm,
+            "wrong_isolation_steps": self.wrong,
+            "unknown_steps": self.unknown,
+        }

@@ -24,12 +24,12 @@ def apply_floor(p: np.ndarray, floor: float) -> np.ndarray:
     return np.moveaxis(_floor_first(np.moveaxis(np.asarray(p, dtype=float), -1, 0), floor), 0, -1)
 
 
-def _floor_first(p: np.ndarray, floor: float) -> np.ndarray:
+def _floor_first(p: np.ndarray, floor: float, normalised: bool = False) -> np.ndarray:
     """:func:`apply_floor` with the models on the first axis (the fast layout)."""
-    total = p.sum(axis=0)
+    if not normalised:
+        p = p / p.sum(axis=0)
     if floor <= 0.0:
-        return p / total
-    p = p / total
+        return p
     clamped = p < floor
     if not clamped.any():
         return p
@@ -116,21 +116,39 @@ def fused_recursion(
     prior (normal = 1, then the floor); earlier steps of that row are NaN. This is how a
     model set that takes over mid-run (SPEC §8) starts.
     """
+    p_mm = p_fused = None
+    for k, post, fused in iterate_recursion(loglik, floor, p_svm, alpha, feedback, start):
+        if p_mm is None:
+            steps = np.shape(loglik)[-2]
+            p_mm = np.empty((steps, *post.shape))
+            p_fused = np.empty_like(p_mm)
+        p_mm[k] = post
+        p_fused[k] = fused
+    # (steps, models, ...) back to (..., steps, models)
+    p_mm = np.ascontiguousarray(np.moveaxis(p_mm, (0, 1), (-2, -1)))
+    p_fused = np.ascontiguousarray(np.moveaxis(p_fused, (0, 1), (-2, -1)))
+    return Recursion(p_mm=p_mm, p_fused=p_fused)
+
+
+def iterate_recursion(loglik, floor, p_svm, alpha, feedback=True, start=None):
+    """Yield (k, p_mm, p_fused) step by step, models on the FIRST axis: (m, ...).
+
+    The one implementation of the recursion; :func:`fused_recursion` collects it, and a
+    sweep consumes it on the fly so that no (seeds × α_p × steps × models) history is held.
+    """
     *_, steps, m = np.broadcast_shapes(np.shape(loglik), np.shape(p_svm))
     lead = np.broadcast_shapes(np.shape(loglik)[:-2], np.shape(p_svm)[:-2], np.shape(alpha))
-    # Work with the models on the first axis and the steps before them: the per-step
-    # normalisations then combine m contiguous slices instead of reducing many short rows.
-    ll = np.moveaxis(np.broadcast_to(loglik, (*lead, steps, m)), (-2, -1), (0, 1))   # (steps, m, ...)
-    svm = np.moveaxis(np.broadcast_to(p_svm, (*lead, steps, m)), (-2, -1), (0, 1))
+    # Models on the first axis and steps before them: the per-step normalisations then
+    # combine m contiguous slices instead of reducing many short rows.
+    ll = np.moveaxis(np.broadcast_to(loglik, (*np.shape(loglik)[:-2], steps, m)), (-2, -1), (0, 1))
+    svm = np.moveaxis(np.broadcast_to(p_svm, (*np.shape(p_svm)[:-2], steps, m)), (-2, -1), (0, 1))
     a = np.broadcast_to(alpha, lead)
     prior0 = initial_prior(m, floor).reshape((m,) + (1,) * len(lead))
-    p_mm = np.empty((steps, m, *lead))
-    p_fused = np.empty_like(p_mm)
     current = np.broadcast_to(prior0, (m, *lead))
     start = None if start is None else np.broadcast_to(start, lead)
     with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(steps):
-            post = _floor_first(_bayes_first(np.log(current) + ll[k]), floor)
+            post = _floor_first(_bayes_first(np.log(current) + ll[k]), floor, normalised=True)
             fused = a * post + (1.0 - a) * svm[k]
             current = fused if feedback else post
             if start is not None and (k <= start).any():
@@ -138,12 +156,7 @@ def fused_recursion(
                 post = np.where(waiting, np.nan, post)
                 fused = np.where(waiting, np.nan, fused)
                 current = np.where(waiting, prior0, current)
-            p_mm[k] = post
-            p_fused[k] = fused
-    # back to (..., steps, models)
-    p_mm = np.ascontiguousarray(np.moveaxis(p_mm, (0, 1), (-2, -1)))
-    p_fused = np.ascontiguousarray(np.moveaxis(p_fused, (0, 1), (-2, -1)))
-    return Recursion(p_mm=p_mm, p_fused=p_fused)
+            yield k, post, fused
 
 
 def assess(p: np.ndarray, threshold: float) -> np.ndarray:

@@ -67,3 +67,21 @@ def test_summary_ignores_never_in_the_median_and_counts_it():
     assert s["median"] == 0.2 and s["never"] == 1 and s["n"] == 4
     s = summarise(np.array([np.nan, np.nan]))
     assert np.isnan(s["median"]) and s["never"] == 2
+
+
+def test_online_metrics_equal_the_batch_metrics():
+    from pumpdiag_cli.metrics import OnlineMetrics
+
+    rng = np.random.default_rng(4)
+    # sticky random sequences so that crossings, alarms and wrong isolations all occur
+    logits = np.cumsum(rng.normal(scale=0.8, size=(6, 3, 60, 4)), axis=2)
+    p = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+    for true_index in (2, None):
+        batch = single_fault_metrics(p, true_index, onset=15, ramp_steps=20, threshold=0.9)
+        online = OnlineMetrics((6, 3), true_index, onset=15, ramp_steps=20, threshold=0.9)
+        for k in range(60):
+            online.update(k, np.moveaxis(p[:, :, k], -1, 0))
+        got = online.result()
+        for key, value in batch.items():
+            np.testing.assert_array_equal(got[key], value, err_msg=key)
+        assert np.nansum(batch["eps_d"]) > 0 and batch["false_alarm_steps"].sum() > 0
