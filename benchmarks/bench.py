@@ -389,6 +389,10 @@ def bench_sweep(n_seeds: int) -> float | None:
         except subprocess.TimeoutExpired:
             print(f"sweep-alpha: not available (timed out after {SWEEP_TIMEOUT_S:.0f} s)", flush=True)
             return None
+        except OSError as exc:  # no such executable: what a shell would report as 127
+            print("sweep-alpha: not available (exit code 127)", flush=True)
+            line("  reason", str(exc))
+            return None
         seconds = time.perf_counter() - start
     if proc.returncode != 0:
         print(f"sweep-alpha: not available (exit code {proc.returncode})", flush=True)
