@@ -32,7 +32,7 @@ def _ramp_spans(scenario: Scenario) -> list[tuple[int, int]]:
 
 
 def _start(folder: Path, config: Config) -> str:
-    io.write_config(folder, config)
+    """The start time; nothing is written until the inputs have been checked."""
     return io.now()
 
 
@@ -226,11 +226,13 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     """MM, SVM and SVM-MM on measurements from a file, or on fresh simulations of the
     configured scenarios: ``single`` (Table 3), ``two-fault`` (Table 4), ``unknown`` or ``all``."""
     started = _start(out, config)
+    runs = None
+    if measurements is not None:   # check every input before anything is written
+        runs = io.read_measurements(measurements, {**config.input_units, **(units or {})})
     models = load_or_train(config, model, out, log)
     seeds = config.monte_carlo.seeds
     extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
-    if measurements is not None:
-        runs = io.read_measurements(measurements, {**config.input_units, **(units or {})})
+    if runs is not None:
         probs, mets, counts = diagnose_runs(config, models, runs, out, log)
         write_diagnosis(config, out, probs, mets)
         extra.update(seeds=sorted({f"{r.scenario}/{r.seed}" for r in runs}), measurements=str(measurements),
@@ -532,8 +534,6 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
             for old in chunk_dir.glob("*.csv"):
                 old.unlink()
         io.write_text(plan_path, json.dumps(plan, indent=2) + "\n")
-    if manifest:
-        io.write_config(out, config)
     model_path = out / "svm.skops"
     if model is not None:
         models = {k: v["model"] for k, v in io.load_models(model, config).items()}

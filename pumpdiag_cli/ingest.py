@@ -165,7 +165,9 @@ def _make_run(frame: pd.DataFrame, idx: np.ndarray, y: np.ndarray, scenario: str
         finite = col[~np.isnan(col)]
         if len(finite) == 0:
             raise InputError(f"{label}: column {name} has no values in this run")
-        if len(finite) > 1 and np.ptp(finite) == 0:
+        if len(finite) == 1:
+            raise InputError(f"{label}: column {name} has a single value in {len(col)} steps: too little to filter")
+        if np.ptp(finite) == 0:
             raise InputError(f"{label}: column {name} is constant ({finite[0]:g} {INTERNAL_UNITS[name]}): a stuck or unfilled sensor channel")
     true_state = part["true_state"].astype(str).to_numpy() if "true_state" in part else None
     ramp = None

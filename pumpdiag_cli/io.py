@@ -12,7 +12,6 @@ import os
 import platform
 import sys
 import tempfile
-import zipfile
 from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
@@ -103,8 +102,7 @@ def run_folder(out: Path | None, command: str, results: Path = Path("results")) 
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    return out  # created by the first file written, so a run refused up front leaves nothing
 
 
 def versions() -> dict[str, str]:
@@ -122,7 +120,9 @@ def now() -> str:
 
 
 def write_manifest(folder: Path, config: Config, started: str, extra: dict[str, Any]) -> Path:
-    """``manifest.json``: versions, command line, seeds, times, and what the run counted."""
+    """``config.yaml`` (the resolved config) and ``manifest.json``: versions, command line,
+    seeds, times, and what the run counted. Written last, when the run has succeeded."""
+    write_config(folder, config)
     manifest = {
         "pumpdiag": __version__,
         "versions": versions(),

@@ -566,3 +566,28 @@ def test_missing_cells_are_diagnosed_and_marked(tmp_path, model_path, s1_y):
         assert sorted(part.loc[part["missing"].astype(bool), "step"].tolist()) == sorted(holes), (method, alpha)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["missing_steps"] == len(holes)
+
+
+def test_refused_measurements_leave_no_run_folder(tmp_path):
+    from typer.testing import CliRunner
+
+    from pumpdiag_cli.cli import app
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("N,M,p_i,p_o\n" + "5000,3.5,0.28,16\n" * 40)
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, ["diagnose", "--measurements", str(bad), "--out", str(out)])
+    assert result.exit_code == 2 and "q" in result.stderr
+    assert not out.exists()
+
+
+def test_channel_with_a_single_value_is_refused(tmp_path):
+    from pumpdiag_cli.errors import InputError
+    from pumpdiag_cli.io import read_measurements
+
+    rows = ["N,M,p_i,p_o,q"] + [f"{5000 + i},{3.5 + 0.01 * i},{'' if i else 0.28},{16 + 0.01 * i},{7 + 0.01 * i}"
+                                for i in range(40)]
+    path = tmp_path / "one.csv"
+    path.write_text("\n".join(rows) + "\n")
+    with pytest.raises(InputError, match="p_i has a single value"):
+        read_measurements(path)
