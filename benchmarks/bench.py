@@ -9,8 +9,10 @@ What is measured, and why:
 
 1. **Fast bank, per filter step.** :func:`pumpdiag_cli.fastbank.run_fast_bank` filters
    every (seed, model) pair of a batch at once. The whole call on 1,000 seeds × 5 models ×
-   400 steps is timed (best of 3) and divided by filters × steps: this is the cost the
-   Monte Carlo sweeps pay per filter step.
+   400 steps is timed (best of 3) and divided by filters × steps, for both of its paths:
+   the shared-covariance path the sweeps run (the covariances of an affine measurement
+   model do not depend on the data, so they are computed once per model) and the general
+   structure-of-arrays UKF used with missing data and model-set restarts.
 2. **filterpy, per filter step.** The same filter run one filter at a time through
    filterpy's ``UnscentedKalmanFilter`` (random-walk ``fx``, ``hx`` = pumpdiag's
    ``measure``, the same Q, R, P₀, x₀ and Merwe weights), i.e. what a straightforward
@@ -163,13 +165,20 @@ def fast_bank(setup: Setup, y: np.ndarray, keep_all: bool = False) -> FastBankRu
     return run_fast_bank(y, measurement_model(setup.model_set.thetas, setup.cfg.pump), setup.tuning, keep_all)
 
 
-def bench_fast_bank(setup: Setup, y: np.ndarray, repeats: int) -> tuple[float, FastBankRun]:
+BANK_MODES = {
+    "shared": "shared covariances (what the pipeline runs without missing data)",
+    "general": "general structure-of-arrays UKF (missing data, model-set restarts)",
+}
+
+
+def bench_fast_bank(setup: Setup, y: np.ndarray, repeats: int, mode: str) -> tuple[float, FastBankRun]:
     """Seconds per filter step of the fast bank on the batch ``y``, and its output."""
     models = measurement_model(setup.model_set.thetas, setup.cfg.pump)
-    seconds, run = best_time(lambda: run_fast_bank(y, models, setup.tuning), repeats)
+    seconds, run = best_time(lambda: run_fast_bank(y, models, setup.tuning, shared=mode == "shared"), repeats)
     n_seeds, steps, _ = y.shape
     filters = n_seeds * setup.model_set.size
-    heading(f"1. fast bank ({n_seeds} seeds x {setup.model_set.size} models x {steps} steps, best of {repeats})")
+    heading(f"1. fast bank, {BANK_MODES[mode]} ({n_seeds} seeds x {setup.model_set.size} models x {steps} steps, "
+            f"best of {repeats})")
     line("filters in one batch", f"{filters:,}")
     line("whole run_fast_bank call", f"{seconds:.3f} s")
     per_step = seconds / (filters * steps)
@@ -290,6 +299,18 @@ def check_agreement(setup: Setup, y: np.ndarray, filterpy_runs: dict[str, tuple[
             passed = diff <= TOLERANCE
             ok &= passed
             line(f"max rel. diff {quantity} [hx {name}]", f"{diff:.2e}  {'PASS' if passed else 'FAIL'}")
+    # the shared-covariance path returns model 0's residual and every log-likelihood
+    shared = run_fast_bank(y, measurement_model(setup.model_set.thetas, setup.cfg.pump), setup.tuning, shared=True)
+    _, out = filterpy_runs["measure"]
+    scale = np.sqrt(np.diagonal(out.S[:, :, 0], axis1=-2, axis2=-1))
+    checks = {
+        "residual of model 0 [shared]": np.max(np.abs(shared.residual_normal - out.residual[:, :, 0]) / scale),
+        "log-likelihood [shared]": np.max(np.abs(shared.loglik - out.loglik) / np.maximum(np.abs(out.loglik), 1.0)),
+    }
+    for quantity, diff in checks.items():
+        passed = diff <= TOLERANCE
+        ok &= passed
+        line(f"max rel. diff {quantity}", f"{diff:.2e}  {'PASS' if passed else 'FAIL'}")
     line("agreement", "PASS" if ok else "FAIL")
     return ok
 
@@ -421,26 +442,32 @@ def main(argv: list[str] | None = None) -> int:
     setup = make_setup()
     y = simulate_batch(setup.cfg, max(sizes.bank_seeds, sizes.filterpy_seeds))
     steps = y.shape[1]
-    bank_step, bank_run = bench_fast_bank(setup, y[:sizes.bank_seeds], sizes.repeats)
+    banks = {mode: bench_fast_bank(setup, y[:sizes.bank_seeds], sizes.repeats, mode) for mode in BANK_MODES}
+    bank_run = banks["shared"][1]
     subset = y[:sizes.filterpy_seeds]
     filterpy_runs = bench_filterpy(setup, subset, sizes.repeats)
     agree = check_agreement(setup, subset, filterpy_runs)
 
     heading("4. speed-up, filterpy / fast bank per filter step")
-    speedups = {name: per_step / bank_step for name, (per_step, _) in filterpy_runs.items()}
-    for name, ratio in speedups.items():
-        line(f"speed-up [hx {name}]", f"{ratio:,.0f}x  (target >= {TARGET_SPEEDUP:.0f}x: {verdict(ratio >= TARGET_SPEEDUP)})")
+    speedups = {(mode, name): per_step / banks[mode][0]
+                for mode in BANK_MODES for name, (per_step, _) in filterpy_runs.items()}
+    for (mode, name), ratio in speedups.items():
+        line(f"speed-up, {mode} bank [hx {name}]",
+             f"{ratio:,.0f}x  (target >= {TARGET_SPEEDUP:.0f}x: {verdict(ratio >= TARGET_SPEEDUP)})")
 
     svm_sample = bench_svm(setup, bank_run.residual_normal, sizes.svm_samples, sizes.repeats)
     traced_peak, history_bytes = bench_memory(sizes.memory_seeds, setup.model_set.size, steps)
     sweep_s = None if args.skip_sweep else bench_sweep(sizes.sweep_seeds)
 
     heading("summary")
-    line("fast bank per filter step", f"{bank_step * 1e9:.0f} ns ({sizes.bank_seeds * setup.model_set.size:,} filters)")
+    for mode in BANK_MODES:
+        line(f"fast bank per filter step, {mode}",
+             f"{banks[mode][0] * 1e9:.0f} ns ({sizes.bank_seeds * setup.model_set.size:,} filters)")
     for name, (per_step, _) in filterpy_runs.items():
         line(f"filterpy per filter step [hx {name}]", f"{per_step * 1e6:.1f} us")
-    for name, ratio in speedups.items():
-        line(f"speed-up [hx {name}] (target >= {TARGET_SPEEDUP:.0f}x)", f"{ratio:,.0f}x {verdict(ratio >= TARGET_SPEEDUP)}")
+    for (mode, name), ratio in speedups.items():
+        line(f"speed-up, {mode} bank [hx {name}] (target >= {TARGET_SPEEDUP:.0f}x)",
+             f"{ratio:,.0f}x {verdict(ratio >= TARGET_SPEEDUP)}")
     line(f"agreement with filterpy (relative {TOLERANCE:g})", "PASS" if agree else "FAIL")
     line(f"SVM posterior per sample (target <= {TARGET_SVM_US:g} us)",
          f"{svm_sample * 1e6:.2f} us {verdict(svm_sample * 1e6 <= TARGET_SVM_US)}")

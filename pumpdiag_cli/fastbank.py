@@ -25,8 +25,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .bank import Tuning
-from .pump import MeasurementModel, measure_components
-from .ukf import JITTER, LOG_2PI
+from .pump import MeasurementModel, affine_form, measure_components
+from .ukf import JITTER, LOG_2PI, ukf_step
 
 N_X, N_Y = 3, 5
 _TRI_X = [(a, b) for a in range(N_X) for b in range(a + 1)]
@@ -96,6 +96,7 @@ def run_fast_bank(
     keep_all: bool = False,
     track: int | None = None,
     restart: Restart | None = None,
+    shared: bool | None = None,
 ) -> FastBankRun:
     """Filter ``y`` (seeds, steps, 5) with every model of ``models`` (arrays of shape (models,)).
 
@@ -104,7 +105,15 @@ def run_fast_bank(
     every model's residual and innovation covariance (for tests); ``track`` returns the
     posterior mean and covariance history of that one model; ``restart`` re-initialises
     each row's filters after its own step (outputs up to that step are then meaningless).
+
+    ``shared`` (default: whenever it applies) takes the shared-covariance path of
+    :func:`_run_shared`: with no missing data, no restarts and nothing else asked for, every
+    seed of a model has the same covariances, computed once.
     """
+    if shared is None:
+        shared = not (keep_all or track is not None or restart is not None or np.isnan(y).any())
+    if shared:
+        return _run_shared(np.asarray(y, dtype=float), models, tuning)
     y = np.asarray(y, dtype=float)
     n_seeds, steps, _ = y.shape
     n_models = np.shape(models.flow_gain)[0]
@@ -197,3 +206,52 @@ def run_fast_bank(
                 all_S[:, k, :, a, b] = S[a, b]
                 all_S[:, k, :, b, a] = S[a, b]
     return FastBankRun(loglik, res0, jitter, missing_steps, all_res, all_S, track_x, track_P)
+
+
+def _run_shared(y: np.ndarray, models: MeasurementModel, tuning: Tuning) -> FastBankRun:
+    """The same filters when every seed of a model shares its covariances.
+
+    Eq. 21 is affine in the state for a fixed θ (:func:`pump.affine_form`), so the unscented
+    transform is exact and P, P_yy and the gain follow a recursion that never sees the
+    data. It runs once per model (the reference :func:`ukf.ukf_step` on the model axis);
+    then each filter only carries its mean: ŷ = H x + b, e = y − ŷ, x ← x + K e,
+    w = C⁻¹ e and log f = −½(wᵀw + log|P_yy| + n log 2π), three small batched products a
+    step for all seeds at once. Not valid with missing channels (they make the covariances
+    differ between seeds), so :func:`run_fast_bank` only takes this path without them.
+    """
+    n_seeds, steps, _ = y.shape
+    model = MeasurementModel(*(np.asarray(a, dtype=float) for a in models))
+    n_models = np.shape(model.flow_gain)[0]
+    H, b = affine_form(model)                                # (M, 5, 3), (M, 5)
+    column = MeasurementModel(*(a[:, None] for a in model))   # against (M, 2n+1)
+
+    def h(chi):
+        return np.stack(measure_components(chi[..., 0], chi[..., 1], chi[..., 2], column), axis=-1)
+
+    x_cov = np.broadcast_to(tuning.x0, (n_models, N_X)).copy()
+    P = np.broadcast_to(tuning.P0, (n_models, N_X, N_X)).copy()
+    gains = np.empty((steps, n_models, N_X, N_Y))
+    whiten = np.empty((steps, n_models, N_Y, N_Y))
+    logdet = np.empty((steps, n_models))
+    jitter = 0
+    zeros = np.zeros((n_models, N_Y))
+    for k in range(steps):
+        step = ukf_step(x_cov, P, zeros, tuning.Q, tuning.R, tuning.weights, h)
+        P = step.P
+        jitter += step.jitter
+        gains[k] = step.K
+        whiten[k] = np.linalg.inv(step.L_S)
+        logdet[k] = 2.0 * np.log(np.diagonal(step.L_S, axis1=-2, axis2=-1)).sum(axis=-1)
+
+    obs = np.ascontiguousarray(np.moveaxis(y, 0, -1))        # (steps, 5, seeds)
+    x = np.broadcast_to(tuning.x0[None, :, None], (n_models, N_X, n_seeds)).copy()
+    bias = b[..., None]
+    loglik = np.empty((n_seeds, steps, n_models))
+    res0 = np.empty((n_seeds, steps, N_Y))
+    for k in range(steps):
+        e = obs[k][None] - (H @ x + bias)                        # (M, 5, seeds)
+        x += gains[k] @ e
+        w = whiten[k] @ e
+        loglik[:, k, :] = (-0.5 * ((w * w).sum(axis=1) + logdet[k][:, None] + N_Y * LOG_2PI)).T
+        res0[:, k, :] = e[0].T
+    return FastBankRun(loglik, res0, jitter, 0)

@@ -74,6 +74,24 @@ def measure_components(n, m, p_i, model: MeasurementModel):
     return n, m, p_i, p_o, q
 
 
+def affine_form(model: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
+    """H (..., 5, 3) and b (..., 5) with g(x) = H x + b.
+
+    For a fixed θ, Eq. 21 is affine in the state (q ∝ N, p_o affine in M and p_i), so an
+    unscented filter's covariances do not depend on the data: :mod:`fastbank` uses this to
+    share them across seeds. A test checks g against H x + b.
+    """
+    shape = np.shape(model.flow_gain)
+    H = np.zeros((*shape, 5, 3))
+    H[..., 0, 0] = H[..., 1, 1] = H[..., 2, 2] = 1.0
+    H[..., 3, 1] = model.pressure_gain
+    H[..., 3, 2] = 1.0
+    H[..., 4, 0] = model.flow_gain
+    b = np.zeros((*shape, 5))
+    b[..., 3] = model.pressure_offset
+    return H, b
+
+
 def measure(x: np.ndarray, theta: np.ndarray, pump: PumpConfig) -> np.ndarray:
     """The measurement model y = g(x, θ) of Eq. 21 (with the M the print dropped restored).
 

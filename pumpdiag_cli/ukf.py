@@ -38,6 +38,8 @@ class StepResult(NamedTuple):
     S: np.ndarray         # (..., m, m) innovation covariance P_yy (Eq. A8)
     loglik: np.ndarray    # (...,) log f(y | model) of Eq. 4 over the channels present
     jitter: int           # how many matrices needed diagonal jitter in this step
+    K: np.ndarray | None = None  # (..., n, m) the gain P_xy P_yy⁻¹
+    L_S: np.ndarray | None = None  # (..., m, m) lower Cholesky factor of S
 
 
 def unscented_weights(n: int, alpha: float, beta: float, kappa: float) -> UnscentedWeights:
@@ -156,4 +158,4 @@ def ukf_step(
     white = np.linalg.solve(L_S, residual[..., None])[..., 0]
     logdet = 2.0 * np.log(np.diagonal(L_S, axis1=-2, axis2=-1)).sum(axis=-1)
     loglik = -0.5 * ((white**2).sum(axis=-1) + logdet + n_present * LOG_2PI)
-    return StepResult(x=x_post, P=P_post, residual=residual, S=S, loglik=loglik, jitter=jitter)
+    return StepResult(x=x_post, P=P_post, residual=residual, S=S, loglik=loglik, jitter=jitter, K=K, L_S=L_S)

@@ -200,3 +200,31 @@ def test_fast_bank_prediction_only_and_tuning_with_full_covariances():
     kf_b = kalman_filter(x30, P30, y[0, 31:], H[i], b[i], Q, tuning.R)
     ll = np.array([r[4] for r in kf_a] + [0.0] + [r[4] for r in kf_b])
     np.testing.assert_allclose(fast.loglik[0, :, i], ll, rtol=1e-8, atol=1e-12)
+
+
+def test_shared_covariance_bank_equals_the_general_bank():
+    config = Config()
+    ms = single_model_set(config)
+    y = simulate(config, single_fault(config, "S1"), range(6))
+    models = measurement_model(ms.thetas, config.pump)
+    general = run_fast_bank(y, models, filter_tuning(config), shared=False)
+    shared = run_fast_bank(y, models, filter_tuning(config), shared=True)
+    ref = run_bank(config, y, ms.thetas)
+    scale = np.sqrt(np.diagonal(ref.S[:, :, 0], axis1=-2, axis2=-1))
+    assert relative_to_scale(shared.residual_normal, general.residual_normal, scale) < 1e-9
+    np.testing.assert_allclose(shared.loglik, general.loglik, rtol=1e-9)
+    np.testing.assert_allclose(shared.loglik, ref.loglik, rtol=1e-9)
+    # the default takes the shared path only when it applies
+    y[0, 10, 2] = np.nan
+    auto = run_fast_bank(y, models, filter_tuning(config))
+    assert auto.missing_steps == 1 and np.isfinite(auto.loglik).all()
+
+
+def test_measurement_model_is_affine_in_the_state():
+    from pumpdiag_cli.pump import affine_form, measure
+
+    config = Config()
+    ms = single_model_set(config)
+    H, b = affine_form(measurement_model(ms.thetas, config.pump))
+    x = np.random.default_rng(0).normal(size=(10, 1, 3)) * [500.0, 0.3, 0.03] + [5000.0, 3.5, 0.28]
+    np.testing.assert_allclose(measure(x, ms.thetas, config.pump), np.einsum("mab,kmb->kma", H, np.broadcast_to(x, (10, 5, 3))) + b, rtol=1e-13)
