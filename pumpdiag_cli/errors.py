@@ -21,3 +21,7 @@ class InputError(PumpdiagError):
 
 class ModelFileError(InputError):
     """A model file cannot be loaded safely (wrong format, untrusted types, wrong config)."""
+
+
+class NumericalError(PumpdiagError):
+    """The filters met numbers they cannot work with (NaN or inf in a covariance)."""

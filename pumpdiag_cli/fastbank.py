@@ -26,6 +26,7 @@ import numpy as np
 
 from .bank import Tuning
 from .pump import MeasurementModel, affine_form, measure_components
+from .errors import NumericalError
 from .ukf import JITTER, LOG_2PI, ukf_step
 
 N_X, N_Y = 3, 5
@@ -112,8 +113,16 @@ def run_fast_bank(
     """
     if shared is None:
         shared = not (keep_all or track is not None or restart is not None or np.isnan(y).any())
-    if shared:
-        return _run_shared(np.asarray(y, dtype=float), models, tuning)
+    run = _run_shared(np.asarray(y, dtype=float), models, tuning) if shared else \
+        _run_general(y, models, tuning, keep_all, track, restart)
+    if not np.isfinite(run.loglik).all():
+        raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
+                             "(Q, R, initial covariance) and the measurement scale")
+    return run
+
+
+def _run_general(y, models, tuning, keep_all, track, restart) -> FastBankRun:
+    """The structure-of-arrays UKF (see the module docstring)."""
     y = np.asarray(y, dtype=float)
     n_seeds, steps, _ = y.shape
     n_models = np.shape(models.flow_gain)[0]

@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .errors import NumericalError
+
 LOG_2PI = math.log(2.0 * math.pi)
 #: Relative jitter added to the diagonal when a Cholesky factorisation fails, grown ×10 up
 #: to :data:`MAX_JITTER_TRIES` times. Every use is counted and reported in the manifest.
@@ -60,17 +62,22 @@ def unscented_weights(n: int, alpha: float, beta: float, kappa: float) -> Unscen
 
 
 def robust_cholesky(A: np.ndarray) -> tuple[np.ndarray, int]:
-    """Lower Cholesky factors of a batch of symmetric matrices, with counted jitter.
+    """Lower Cholesky factors of a batch of symmetric matrices, with counted repairs.
 
-    A matrix that is not numerically positive definite gets ``JITTER × mean diagonal`` added
-    to its diagonal, grown tenfold until it factors; the number of matrices that needed it
-    is returned. Raises ``np.linalg.LinAlgError`` only if a matrix has non-finite entries or
-    stays indefinite after :data:`MAX_JITTER_TRIES` growths.
+    A matrix that is not numerically positive definite gets ``JITTER × mean |diagonal|``
+    added to its diagonal, grown tenfold up to :data:`MAX_JITTER_TRIES` times; one that is
+    still indefinite (a covariance that rounding drove negative) has its eigenvalues raised
+    to that jitter instead. The number of matrices repaired is returned. Non-finite entries
+    raise :class:`NumericalError`: there is nothing sound to repair.
     """
     try:
-        return np.linalg.cholesky(A), 0
+        L = np.linalg.cholesky(A)
+        if np.isfinite(L).all():
+            return L, 0
     except np.linalg.LinAlgError:
         pass
+    if not np.all(np.isfinite(A)):
+        raise NumericalError("a covariance matrix has non-finite entries (NaN or inf in the data or the tuning?)")
     flat = A.reshape(-1, *A.shape[-2:]).copy()
     n = flat.shape[-1]
     bad = np.zeros(len(flat), dtype=bool)
@@ -79,7 +86,7 @@ def robust_cholesky(A: np.ndarray) -> tuple[np.ndarray, int]:
             np.linalg.cholesky(flat[i])
         except np.linalg.LinAlgError:
             bad[i] = True
-    scale = np.abs(np.trace(flat[bad], axis1=-2, axis2=-1)) / n
+    scale = np.abs(np.diagonal(flat[bad], axis1=-2, axis2=-1)).mean(axis=-1)
     scale = np.where(scale > 0, scale, 1.0)
     jitter = JITTER
     for _ in range(MAX_JITTER_TRIES):
@@ -89,15 +96,23 @@ def robust_cholesky(A: np.ndarray) -> tuple[np.ndarray, int]:
             return np.linalg.cholesky(trial).reshape(A.shape), int(bad.sum())
         except np.linalg.LinAlgError:
             jitter *= 10.0
-    raise np.linalg.LinAlgError("covariance not positive definite even after jitter")
+    w, v = np.linalg.eigh(flat[bad])
+    w = np.maximum(w, (jitter * scale)[:, None])
+    flat[bad] = (v * w[:, None, :]) @ np.swapaxes(v, -1, -2)
+    flat[bad] = 0.5 * (flat[bad] + np.swapaxes(flat[bad], -1, -2))
+    return np.linalg.cholesky(flat).reshape(A.shape), int(bad.sum())
 
 
 def sigma_points(x: np.ndarray, P: np.ndarray, weights: UnscentedWeights) -> tuple[np.ndarray, int]:
     """The 2n+1 sigma points of (x, P) (Eq. A3): shape (..., 2n+1, n), and the jitter count."""
     L, jitter = robust_cholesky(P)
+    return _points(x, L, weights), jitter
+
+
+def _points(x: np.ndarray, L: np.ndarray, weights: UnscentedWeights) -> np.ndarray:
     offsets = weights.scale * np.swapaxes(L, -1, -2)  # rows are the columns of √((n+λ)P)
     centre = x[..., None, :]
-    return np.concatenate([centre, centre + offsets, centre - offsets], axis=-2), jitter
+    return np.concatenate([centre, centre + offsets, centre - offsets], axis=-2)
 
 
 def symmetrize(P: np.ndarray) -> np.ndarray:
@@ -128,7 +143,10 @@ def ukf_step(
     """
     x_pred = x
     P_pred = symmetrize(P + Q)
-    chi, jitter = sigma_points(x_pred, P_pred, weights)
+    L, jitter = robust_cholesky(P_pred)
+    if jitter:   # update against the covariance the points were actually drawn from
+        P_pred = L @ np.swapaxes(L, -1, -2)
+    chi = _points(x_pred, L, weights)
     gy = h(chi)
     y_hat = np.einsum("i,...im->...m", weights.wm, gy)
     dy = gy - y_hat[..., None, :]

@@ -83,3 +83,17 @@ def test_fast_bank_counts_jitter_for_a_degenerate_start_and_stays_finite():
     run = run_fast_bank(y, measurement_model(THETAS, CONFIG.pump), tuning)
     assert run.jitter > 0
     assert np.all(np.isfinite(run.loglik)) and np.all(np.isfinite(run.residual_normal))
+
+
+def test_indefinite_covariance_is_repaired_and_non_finite_is_a_typed_error():
+    import pytest
+
+    from pumpdiag_cli.errors import NumericalError
+
+    A = np.array([[[1.0, 0.0, 0.0], [0.0, -1e-3, 0.0], [0.0, 0.0, 2.0]]])   # rounding gone wrong
+    L, repaired = robust_cholesky(A)
+    assert repaired == 1 and np.all(np.isfinite(L))
+    B = L[0] @ L[0].T
+    assert np.all(np.linalg.eigvalsh(B) > 0) and np.allclose(np.diag(B)[[0, 2]], [1.0, 2.0])
+    with pytest.raises(NumericalError):
+        robust_cholesky(np.array([[np.nan, 0.0], [0.0, 1.0]]))
