@@ -253,37 +253,74 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
 
 # ---------------------------------------------------------------- reproduce
 
+def fault_signatures(config: Config) -> dict[str, np.ndarray]:
+    """Relative change of each measured channel at each catalogued fault's full size."""
+    from .faults import combined_theta
+    from .pump import measure, nominal_measurement, operating_state
+
+    y0 = nominal_measurement(config.pump)
+    x0 = operating_state(config.pump)
+    return {f: measure(x0, combined_theta(config, (f,)), config.pump) / y0 - 1.0 for f in config.faults}
+
+
 def _reading_single(config: Config, t3: pd.DataFrame, claims) -> str:
     """The honest reading of Table 3, written from the numbers."""
+    from .paper import TABLE3
+    from .units import CHANNELS
+
     failed = [c for c in claims if not c[2]]
+    mm = t3[t3["method"] == "MM"].set_index("scenario")
+    lo, hi = mm["eps_d_median"].min(), mm["eps_d_median"].max()
     lines = []
     if not failed:
-        lines.append("Every single-fault claim the paper makes holds here over all seeds' medians: the plain MM "
-                     "detects around the middle of the ramp, SVM-MM detects earlier, more so at the smaller α_p, "
-                     "and SVM-MM(0.98) isolates no later than the MM.")
+        lines.append(f"Every single-fault claim the paper makes holds here over the seeds' medians: the plain MM "
+                     f"detects well into the ramp (median ε_d {lo:.2f}–{hi:.2f}; the paper's single runs 0.43–0.79), "
+                     "SVM-MM detects earlier, no later at the smaller α_p, and SVM-MM(0.98) isolates no later than "
+                     "the MM.")
     else:
         lines.append("These claims do **not** hold in this run: " + "; ".join(f"{f}: {c}" for f, c, _ in failed) + ".")
-    mm = t3[t3["method"] == "MM"].set_index("scenario")
+    signatures = fault_signatures(config)
     late = [s for s in mm.index if not math.isnan(mm.loc[s, "eps_i_median"]) and mm.loc[s, "eps_i_median"] > 1.0]
-    if late:
+    for fault in late:
+        sig = signatures[fault]
+        cos = {g: float(sig @ v / (np.linalg.norm(sig) * np.linalg.norm(v))) for g, v in signatures.items() if g != fault}
+        twin = max(cos, key=cos.get)
+        moved = lambda v: ", ".join(f"{CHANNELS[c]} {100 * v[c]:+.1f} %" for c in range(len(v)) if abs(v[c]) > 1e-9)  # noqa: E731
+        ratio = np.linalg.norm(signatures[twin]) / np.linalg.norm(sig)
         lines.append(
-            f"The MM isolates {', '.join(late)} only after the ramp has ended (median ε_i > 1). For S1 this is "
-            "the geometry of SPEC §1: a swash-plate change of −2° moves (q, p_o) by (−13.8 %, +15.8 %) and one "
-            "stuck plunger by (−11.1 %, +12.3 %), nearly the same direction, so S1's ramp passes through S3 "
-            "at about 80 % of its course and the bank holds S3 there (the wrong-isolation column) — the same "
-            "kind of confusion the paper reports between S4 and S3.")
+            f"The MM isolates {fault} only after its ramp has ended (median ε_i {mm.loc[fault, 'eps_i_median']:.2f}). "
+            f"This is the geometry, not the filter: at full size {fault} moves the measurements by ({moved(sig)}) "
+            f"and {twin} by ({moved(signatures[twin])}), almost the same direction (cosine {cos[twin]:.4f}), so "
+            f"{fault}'s ramp passes through {twin}'s signature at about {100 * ratio:.0f} % of its course and the "
+            f"bank holds {twin} there (the wrong-isolation column) — the kind of confusion the paper reports "
+            "between S4 and S3.")
     wrong = t3[(t3["method"] == "MM") & (t3["wrong_isolation_steps_mean"] > 1)]
     if len(wrong):
+        fused = t3[t3["method"] == "SVM-MM"]
+        shorter = [r.scenario for r in wrong.itertuples()
+                   if (fused[fused["scenario"] == r.scenario]["wrong_isolation_steps_mean"] < r.wrong_isolation_steps_mean).all()]
         lines.append("Wrong isolations by the MM (mean steps after onset with another fault above the threshold): "
-                     + ", ".join(f"{r.scenario} {r.wrong_isolation_steps_mean:.0f}" for r in wrong.itertuples()) + ".")
+                     + ", ".join(f"{r.scenario} {r.wrong_isolation_steps_mean:.0f}" for r in wrong.itertuples())
+                     + (f"; SVM-MM at every α_p shortens them for {', '.join(shorter)}." if shorter else "."))
     fa = t3[t3["method"] == "SVM-MM"]
     if len(fa):
         lines.append("The price of the SVM's help is false alarms before onset: up to "
                      f"{fa['false_alarm_steps_mean'].max():.1f} steps on average for SVM-MM against "
                      f"{t3[t3['method'] == 'MM']['false_alarm_steps_mean'].max():.1f} for the MM; the paper's "
                      "\"more fluctuation near the threshold at 0.95\" shows up as these.")
-    lines.append("Our numbers are medians over noise seeds, the paper's single runs on a geometry and tuning it "
-                 "does not print, so the comparison is of shape, not digits.")
+    d = config.diagnosis
+    cap = 1.0 - (1 + len(config.faults) - 1) * d.floor
+    a = min(d.alpha_p)
+    need = (d.threshold - a * cap) / (1.0 - a) if a < 1 else float("nan")
+    earlier = [f for f in mm.index if (f, 1.0) in TABLE3 and mm.loc[f, "eps_d_median"] < TABLE3[f, 1.0][0]]
+    ours = t3[(t3["method"] == "SVM-MM") & (abs(t3["alpha_p"] - a) < 1e-12)]["eps_d_median"]
+    lines.append(
+        "Our numbers are medians over noise seeds, the paper's single runs on a geometry and tuning it does not "
+        "print, so the comparison is of shape, not digits. Our MM detects earlier than the paper's for "
+        f"{', '.join(earlier) if earlier else 'no fault'}. Our SVM-MM({a:g}) detects at median ε_d "
+        f"{ours.min():.2f}–{ours.max():.2f}, not at the paper's ≈ 0.01: with the floor the MM's S0 probability is at "
+        f"most {cap:.2f}, so the fused one falls below {d.threshold:g} only once the SVM's S0 probability drops under "
+        f"{need:.2f}, and our SVM stays confident of the normal state early in the ramp.")
     return "\n\n".join(lines)
 
 
