@@ -31,6 +31,13 @@ def serial(tmp_path_factory):
     return out, sweep(out, "--jobs", "1")
 
 
+def test_sweep_stays_quiet_without_a_terminal(tmp_path):
+    result = runner.invoke(app, [*SWEEP, "--fault", "S1", "--out", str(tmp_path)])
+    assert result.exit_code == 0
+    assert "━" not in result.output and "%" not in result.output     # no progress bar
+    assert "wrote" in result.output
+
+
 def test_sweep_writes_rows_summary_and_figures(serial):
     out, data = serial
     frame = pd.read_csv(out / "sweep.csv")
