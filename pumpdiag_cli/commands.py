@@ -142,19 +142,24 @@ def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
     return summary[cols], md
 
 
+FIGURE_TITLES = {"figure5": "Figure 5", "figure_unknown": "Unknown fault", "figure_run": "Measured run"}
+
+
 def _figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int, index: int, out: Path,
-             stem: str = "figure5") -> None:
+             kind: str = "figure5") -> None:
+    """Figure 5's panels (MM, SVM, each SVM-MM) for run ``index`` of ``diagnosis``."""
     panels = [("MM", diagnosis.p_mm[index]), ("SVM", diagnosis.p_svm[index])]
     panels += [(f"SVM-MM (α_p = {a:g})", diagnosis.p_fused[index, i]) for i, a in enumerate(diagnosis.alphas)]
     fig = plots.probability_figure(panels, diagnosis.states, config.diagnosis.threshold,
-                                   f"{'Figure 5' if stem == 'figure5' else 'Unknown fault'} ({scenario.name}): "
-                                   f"probabilities of each state, seed {seed}", _ramp_spans(scenario))
-    io.save_figure(fig, out, io.safe_child(out, f"{stem}_{scenario.name}").name)
+                                   f"{FIGURE_TITLES[kind]} ({scenario.name}): probabilities of each state, seed {seed}",
+                                   _ramp_spans(scenario) if scenario.faults != ("S0",) else [])
+    stem = f"{kind}_{scenario.name}" + (f"_{seed}" if kind == "figure_run" else "")
+    io.save_figure(fig, out, io.safe_child(out, stem).name)
     plots.close(fig)
 
 
 def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,
-                       out: Path, log: Log, figure_stem: str = "figure5",
+                       out: Path, log: Log, figure_kind: str = "figure5",
                        ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
     """Simulate and diagnose each single-fault (or unknown-fault) scenario."""
     model_set = single_model_set(config)
@@ -167,44 +172,59 @@ def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[s
         probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
         mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
         counts["jitter"] += d.jitter
-        _figure5(config, scenario, d, 0, 0, out, figure_stem)
+        _figure5(config, scenario, d, 0, 0, out, figure_kind)
     return probs, mets, counts
+
+
+#: At most this many probability figures for a measurement file (one per run).
+MAX_RUN_FIGURES = 20
+
+
+def _truth(config: Config, run: Run) -> Scenario:
+    """What a run's ``true_state`` and ``ramp`` columns say happened (onset, fault, T)."""
+    steps = len(run.y)
+    abnormal = np.flatnonzero(run.true_state != "S0") if run.true_state is not None else []
+    if len(abnormal) == 0:   # no truth, or normal throughout: nothing to measure from
+        return Scenario(run.scenario, ("S0",), np.zeros((steps, 4)), np.zeros(steps), np.full(steps, "S0"), (steps,), 1)
+    onset = int(abnormal[0])
+    ramp_steps = config.schedule.ramp_steps
+    if run.ramp is not None and (run.ramp >= 1).any():
+        ramp_steps = max(int(np.argmax(run.ramp >= 1)) - onset + 1, 1)
+    ramp = run.ramp if run.ramp is not None else np.zeros(steps)
+    return Scenario(run.scenario, (str(run.true_state[onset]),), np.zeros((steps, 4)), ramp, run.true_state,
+                    (onset,), ramp_steps)
 
 
 def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], out: Path, log: Log,
                   ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
-    """Diagnose measured runs; metrics where the file gives the true state."""
-    from .simulate import Scenario as _Scenario
-
+    """Diagnose measured runs, runs of equal length as one batch; metrics where the file
+    gives the true state."""
     model_set = single_model_set(config)
     probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
-    for run in runs:
-        d = diagnose(config, run.y[None], model_set, models[model_set.key], config.diagnosis.alpha_p)
+    by_length: dict[int, list[int]] = {}
+    for i, run in enumerate(runs):
+        by_length.setdefault(len(run.y), []).append(i)
+    figures = 0
+    for length, members in by_length.items():
+        log(f"diagnosing {len(members)} run(s) of {length} steps")
+        d = diagnose(config, np.stack([runs[i].y for i in members]), model_set, models[model_set.key],
+                     config.diagnosis.alpha_p)
         counts["jitter"] += d.jitter
         counts["missing_steps"] += d.missing_steps
-        frame = tables.probabilities_frame(run.scenario, [run.seed], d, config.diagnosis.threshold)
-        frame.insert(3, "missing", np.tile(np.isnan(run.y).any(axis=1), len(methods(d))))
-        probs.append(frame)
-        steps = len(run.y)
-        onset = None
-        if run.true_state is not None:
-            abnormal = np.flatnonzero(run.true_state != "S0")
-            onset = int(abnormal[0]) if len(abnormal) else None
-        if onset is not None:
-            fault = str(run.true_state[onset])
-            ramp_steps = config.schedule.ramp_steps
-            if run.ramp is not None and (run.ramp >= 1).any():
-                ramp_steps = int(np.argmax(run.ramp >= 1)) - onset + 1
-            scenario = _Scenario(run.scenario, (fault,), np.zeros((steps, 4)),
-                                 run.ramp if run.ramp is not None else np.zeros(steps),
-                                 run.true_state, (onset,), max(ramp_steps, 1))
-            mets.append(tables.metrics_frame(scenario, [run.seed], d, config.diagnosis.threshold))
-            if run.seed == min(r.seed for r in runs if r.scenario == run.scenario):
-                _figure5(config, scenario, d, run.seed, 0, out)
-        else:
-            scenario = _Scenario(run.scenario, ("S0",), np.zeros((steps, 4)), np.zeros(steps),
-                                 np.full(steps, "S0"), (steps,), 1)
-            _figure5(config, scenario, d, run.seed, 0, out)
+        for row, i in enumerate(members):
+            run = runs[i]
+            one = d._replace(p_mm=d.p_mm[row:row + 1], p_svm=d.p_svm[row:row + 1], p_fused=d.p_fused[row:row + 1])
+            frame = tables.probabilities_frame(run.scenario, [run.seed], one, config.diagnosis.threshold)
+            frame.insert(3, "missing", np.tile(np.isnan(run.y).any(axis=1), len(methods(one))))
+            probs.append(frame)
+            scenario = _truth(config, run)
+            if scenario.faults != ("S0",):
+                mets.append(tables.metrics_frame(scenario, [run.seed], one, config.diagnosis.threshold))
+            if figures < MAX_RUN_FIGURES:
+                _figure5(config, scenario, one, run.seed, 0, out, "figure_run")
+                figures += 1
+    if len(runs) > MAX_RUN_FIGURES:
+        log(f"plotted the first {MAX_RUN_FIGURES} of {len(runs)} runs")
     return probs, mets, counts
 
 
@@ -684,7 +704,7 @@ def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Pa
     if not config.scenarios.unknown:
         return pd.DataFrame(), "No unknown-fault scenario is configured (scenarios.unknown)."
     _, mets, _ = diagnose_scenarios(config, models, list(config.scenarios.unknown), seeds, out, log,
-                                    figure_stem="figure_unknown")
+                                    figure_kind="figure_unknown")
     # The floor's role: the same runs through the plain MM without it.
     no_floor = config.model_copy(update={"diagnosis": config.diagnosis.model_copy(update={"floor": 0.0})})
     for name in config.scenarios.unknown:

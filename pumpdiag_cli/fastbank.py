@@ -19,7 +19,6 @@ entry (a counted, modified Cholesky) instead of failing.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
