@@ -84,12 +84,20 @@ def train_models(config: Config, log: Log = _quiet) -> tuple[dict[str, Any], dic
     return models, sets, evaluations
 
 
+def write_models(out: Path, config: Config, models: dict[str, Any], sets: dict[str, ModelSet],
+                 evaluations: dict[str, Any] | None = None) -> Path:
+    """svm.skops (every set's SVM together) and, with evaluations, svm_report.md."""
+    path = io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
+    if evaluations is not None:
+        io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    return path
+
+
 def run_train_svm(*, config: Config, out: Path, log: Log = _quiet) -> Path:
     """Train every SVM the configured scenarios need; write svm.skops and svm_report.md."""
     started = _start(out, config)
     models, sets, evaluations = train_models(config, log)
-    path = io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
-    io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    path = write_models(out, config, models, sets, evaluations)
     io.write_manifest(out, config, started, {
         "model_sets": {k: list(s.states) for k, s in sets.items()},
         "holdout_accuracy": {k: ev.accuracy for k, ev in evaluations.items()},
@@ -98,13 +106,17 @@ def run_train_svm(*, config: Config, out: Path, log: Log = _quiet) -> Path:
     return path
 
 
+def load_models(path: Path, config: Config) -> dict[str, Any]:
+    """{model-set key: fitted SVM} from a model file."""
+    return {k: v["model"] for k, v in io.load_models(path, config).items()}
+
+
 def load_or_train(config: Config, model: Path | None, out: Path, log: Log) -> dict[str, Any]:
     """Models from ``--model``, or freshly trained and saved beside the results."""
     if model is not None:
-        return {k: v["model"] for k, v in io.load_models(model, config).items()}
+        return load_models(model, config)
     models, sets, evaluations = train_models(config, log)
-    io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
-    io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    write_models(out, config, models, sets, evaluations)
     return models
 
 
@@ -351,8 +363,7 @@ def run_reproduce(*, config: Config, out: Path, log: Log = _quiet) -> Path:
 
     started = _start(out, config)
     models, sets, evaluations = train_models(config, log)
-    model_path = io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
-    io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+    model_path = write_models(out, config, models, sets, evaluations)
     seeds = config.monte_carlo.seeds
     probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log)
     t3 = write_diagnosis(config, out, probs, mets)
@@ -592,19 +603,15 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
                 old.unlink()
         io.write_text(plan_path, json.dumps(plan, indent=2) + "\n")
     model_path = out / "svm.skops"
-    if model is not None:
-        models = {k: v["model"] for k, v in io.load_models(model, config).items()}
-    elif resume and model_path.exists():
-        models = {k: v["model"] for k, v in io.load_models(model_path, config).items()}
+    ms = single_model_set(config)
+    if model is not None or (resume and model_path.exists()):
+        models = load_models(model or model_path, config)
     else:
         log("training the SVM")
-        from .experiment import train_svm as _train
-
-        ms = single_model_set(config)
-        fitted, _ = _train(config, ms)
+        fitted, evaluation = train_svm(config, ms)
         models = {ms.key: fitted}
-        io.save_models(model_path, config, models, {ms.key: list(ms.states)})
-    svm_model = models[single_model_set(config).key]
+        write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})
+    svm_model = models[ms.key]
 
     tasks = _chunks(faults, seeds, config.sweep.chunk_seeds)
     todo = [i for i, (name, s) in enumerate(tasks) if not (resume and _chunk_path(chunk_dir, name, s).exists())]

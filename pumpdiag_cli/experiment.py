@@ -16,7 +16,8 @@ from .bank import filter_tuning
 from .config import Config
 from .faults import NORMAL, combined_theta
 from .fastbank import FastBankRun, Restart, run_fast_bank
-from .probability import fused_recursion, mm_recursion
+from .metrics import OnlineMetrics, isolation_step
+from .probability import fused_recursion, iterate_recursion, mm_recursion
 from .pump import measure, measurement_model, operating_state
 from .simulate import generator
 from .svm import FIT_STREAM, HOLDOUT_STREAM, Evaluation, TrainingSet, evaluate, fit_svm, posterior
@@ -56,7 +57,7 @@ def model_sets_needed(config: Config) -> list[ModelSet]:
     return sets + [updated_model_set(config, f) for f in firsts]
 
 
-def run_bank(config: Config, y: np.ndarray, model_set: ModelSet, keep_all: bool = False) -> FastBankRun:
+def filter_model_set(config: Config, y: np.ndarray, model_set: ModelSet, keep_all: bool = False) -> FastBankRun:
     """The fast filter bank of ``model_set`` over measurements ``y`` (seeds, steps, 5)."""
     return run_fast_bank(y, measurement_model(model_set.thetas, config.pump), filter_tuning(config), keep_all)
 
@@ -78,7 +79,7 @@ def training_set(config: Config, model_set: ModelSet, stream: int) -> TrainingSe
     ])
     y = clean[:, None, :] * (1.0 + config.noise.relative_sigma * eps)
     normal_only = ModelSet(model_set.key, model_set.states[:1], model_set.thetas[:1])
-    residual = run_bank(config, y, normal_only).residual_normal[:, svm.settle_steps:, :]
+    residual = filter_model_set(config, y, normal_only).residual_normal[:, svm.settle_steps:, :]
     labels = np.repeat(np.arange(model_set.size), residual.shape[1])
     return TrainingSet(residual.reshape(-1, residual.shape[-1]), labels)
 
@@ -108,7 +109,7 @@ def diagnose(config: Config, y: np.ndarray, model_set: ModelSet, svm_model: Pipe
 
     The bank and the SVM run once; the α_p axis only enters the cheap recursion.
     """
-    bank = run_bank(config, y, model_set)
+    bank = filter_model_set(config, y, model_set)
     p_svm = posterior(svm_model, bank.residual_normal, model_set.size)
     alphas = np.asarray(alphas, dtype=float)
     d = config.diagnosis
@@ -137,14 +138,12 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     """
     import pandas as pd
 
-    from .metrics import OnlineMetrics
-    from .probability import iterate_recursion
     from .simulate import scenario_by_name, simulate
 
     scenario = scenario_by_name(config, scenario_name)
     model_set = single_model_set(config)
     y = simulate(config, scenario, seed_indices)
-    bank = run_bank(config, y, model_set)
+    bank = filter_model_set(config, y, model_set)
     p_svm = posterior(svm_model, bank.residual_normal, model_set.size)
     alphas = np.asarray(alphas, dtype=float)
     d = config.diagnosis
@@ -203,8 +202,6 @@ def diagnose_two_faults(config: Config, y: np.ndarray, first: str, svms: dict[st
     p_svm1 = posterior(svms[set1.key], bank1.residual_normal, set1.size)
     stage1 = mm_recursion(bank1.loglik, d.floor, p_svm1, alpha, d.feedback).p_fused  # (seeds, M, steps, m1)
     onset = config.schedule.normal_steps
-    from .metrics import isolation_step
-
     switch = isolation_step(stage1[..., f1], onset, d.threshold)                     # (seeds, M)
     seed_of_row = np.repeat(np.arange(n_seeds), len(labels))
     after = switch.reshape(-1)

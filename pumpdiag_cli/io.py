@@ -32,7 +32,8 @@ TRUSTED_TYPES: tuple[str, ...] = (
 )
 MODEL_FORMAT = "pumpdiag-svm"
 MODEL_FORMAT_VERSION = 1
-DEPENDENCIES = ("numpy", "scipy", "scikit-learn", "pandas", "pydantic", "skops", "typer", "pyyaml", "matplotlib")
+DEPENDENCIES = ("numpy", "scipy", "scikit-learn", "pandas", "pydantic", "skops", "typer", "pyyaml", "matplotlib",
+                "joblib", "rich", "distributed", "pyarrow")
 
 
 # ---------------------------------------------------------------- atomic writes

@@ -5,7 +5,7 @@ import numpy as np
 from helpers import default_svm
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import run_bank, single_model_set, training_set
+from pumpdiag_cli.experiment import filter_model_set, single_model_set, training_set
 from pumpdiag_cli.simulate import single_fault, simulate
 from pumpdiag_cli.svm import posterior
 
@@ -15,7 +15,7 @@ def test_fast_posterior_equals_predict_proba():
     model, _ = default_svm()
     ms = single_model_set(config)
     y = simulate(config, single_fault(config, "S3"), range(12))
-    residuals = run_bank(config, y, ms).residual_normal
+    residuals = filter_model_set(config, y, ms).residual_normal
     # and points far outside the training data, where the kernel underflows
     far = np.random.default_rng(0).normal(scale=50.0, size=(500, 5))
     for X in (residuals.reshape(-1, 5), far):
@@ -49,6 +49,6 @@ def test_training_data_come_from_streams_no_test_run_uses():
     assert not np.allclose(fit.features, holdout.features)
     # the S0 training residuals differ from any simulated scenario's residuals (other streams)
     y = simulate(config, single_fault(config, "S1"), [0])
-    test_res = run_bank(config, y, ms).residual_normal[0, 20:100]
+    test_res = filter_model_set(config, y, ms).residual_normal[0, 20:100]
     train_s0 = fit.features[fit.labels == 0][:80]
     assert not np.isclose(test_res, train_s0).all(axis=1).any()
