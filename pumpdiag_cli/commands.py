@@ -171,9 +171,10 @@ def _figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int
 
 
 def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,
-                       out: Path, log: Log, figure_kind: str = "figure5",
+                       out: Path, log: Log, kind: str = "figure5", diagnoses: list | None = None,
                        ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
-    """Simulate and diagnose each single-fault (or unknown-fault) scenario."""
+    """Simulate and diagnose each single-fault (or unknown-fault) scenario; ``diagnoses``,
+    if given, collects (scenario, Diagnosis) pairs for further use."""
     model_set = single_model_set(config)
     probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
     for name in names:
@@ -184,7 +185,9 @@ def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[s
         probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
         mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
         counts["jitter"] += d.jitter
-        _figure5(config, scenario, d, 0, 0, out, figure_kind)
+        _figure5(config, scenario, d, 0, 0, out, kind)
+        if diagnoses is not None:
+            diagnoses.append((scenario, d))
     return probs, mets, counts
 
 
@@ -710,15 +713,16 @@ def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Pa
     wrong catalogued fault."""
     if not config.scenarios.unknown:
         return pd.DataFrame(), "No unknown-fault scenario is configured (scenarios.unknown)."
+    from .probability import mm_recursion
+
+    runs: list = []
     _, mets, _ = diagnose_scenarios(config, models, list(config.scenarios.unknown), seeds, out, log,
-                                    figure_kind="figure_unknown")
-    # The floor's role: the same runs through the plain MM without it.
-    no_floor = config.model_copy(update={"diagnosis": config.diagnosis.model_copy(update={"floor": 0.0})})
-    for name in config.scenarios.unknown:
-        scenario = scenario_by_name(no_floor, name)
-        d = diagnose(no_floor, simulate(no_floor, scenario, range(seeds)), single_model_set(no_floor),
-                     models["S0"], [])
-        frame = tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold)
+                                    kind="figure_unknown", diagnoses=runs)
+    for scenario, d in runs:
+        # The floor's role: the same filters' likelihoods through the plain MM without it.
+        p_no_floor = mm_recursion(d.loglik, 0.0).p_fused[:, 0]
+        plain = d._replace(alphas=np.zeros(0), p_mm=p_no_floor, p_fused=d.p_fused[:, :0])
+        frame = tables.metrics_frame(scenario, range(seeds), plain, config.diagnosis.threshold)
         mets.append(frame[frame["method"] == "MM"].assign(method="MM, no floor"))
     metrics = pd.concat(mets, ignore_index=True)
     io.write_csv(out / "metrics_unknown.csv", metrics.drop(columns=["eps_i"]))

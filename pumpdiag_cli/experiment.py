@@ -101,6 +101,7 @@ class Diagnosis(NamedTuple):
     p_fused: np.ndarray    # (seeds, A, steps, m) SVM-MM at each α_p
     jitter: int
     missing_steps: int
+    loglik: np.ndarray     # (seeds, steps, m) the bank's log-likelihoods, for other recursions
 
 
 def diagnose(config: Config, y: np.ndarray, model_set: ModelSet, svm_model: Pipeline,
@@ -115,7 +116,7 @@ def diagnose(config: Config, y: np.ndarray, model_set: ModelSet, svm_model: Pipe
     d = config.diagnosis
     rec = mm_recursion(bank.loglik, d.floor, p_svm, np.concatenate([[1.0], alphas]), d.feedback)
     return Diagnosis(model_set.states, alphas, rec.p_fused[:, 0], p_svm, rec.p_fused[:, 1:],
-                     bank.jitter, bank.missing_steps)
+                     bank.jitter, bank.missing_steps, bank.loglik)
 
 
 def methods(diagnosis: Diagnosis) -> list[tuple[str, float, np.ndarray]]:
