@@ -595,6 +595,11 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     chunk_dir = out / "chunks"
     plan = sweep_plan(config, faults, seeds, alphas, config.sweep.chunk_seeds)
     plan_path = out / "sweep_plan.json"
+    model_path = out / "svm.skops"
+    ms = single_model_set(config)
+    models = None
+    if model is not None or (resume and model_path.exists()):   # checked before anything is written
+        models = load_models(model or model_path, config)
     if resume:
         if not plan_path.exists():
             raise InputError(f"--resume: {out} holds no sweep to resume (no sweep_plan.json)")
@@ -605,11 +610,7 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
             for old in chunk_dir.glob("*.csv"):
                 old.unlink()
         io.write_text(plan_path, json.dumps(plan, indent=2) + "\n")
-    model_path = out / "svm.skops"
-    ms = single_model_set(config)
-    if model is not None or (resume and model_path.exists()):
-        models = load_models(model or model_path, config)
-    else:
+    if models is None:
         log("training the SVM")
         fitted, evaluation = train_svm(config, ms)
         models = {ms.key: fitted}

@@ -110,3 +110,12 @@ def test_resume_refuses_a_sweep_with_other_settings(serial):
 def test_bad_alpha_grid_exits_2(tmp_path, alphas):
     result = runner.invoke(app, ["sweep-alpha", "--alphas", alphas, "--out", str(tmp_path)])
     assert result.exit_code == 2 and "--alphas" in result.output and "Traceback" not in result.output
+
+
+def test_sweep_with_a_bad_model_file_exits_2_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.skops"
+    bad.write_bytes(b"not a zip")
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["sweep-alpha", "--model", str(bad), "--out", str(out)])
+    assert result.exit_code == 2 and "not a skops model file" in result.output
+    assert not out.exists()
