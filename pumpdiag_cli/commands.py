@@ -452,12 +452,28 @@ def _reading_unknown(config: Config, unknown: pd.DataFrame) -> str:
 
 def _reading_sweep(summary: pd.DataFrame, seeds: int) -> str:
     lines = [f"{seeds} seeds per fault, α_p from {summary['alpha_p'].min():g} to {summary['alpha_p'].max():g}."]
+    knees = []
     for scenario, part in summary.groupby("scenario", sort=False):
         part = part.sort_values("alpha_p")
         mm, lo = part.iloc[-1], part.iloc[0]
         lines.append(f"- {scenario}: median ε_d {mm.eps_d_median:.3f} at α_p = {mm.alpha_p:g} (MM) → "
                      f"{lo.eps_d_median:.3f} at {lo.alpha_p:g}; false-alarm steps {mm.false_alarm_steps_mean:.2f} → "
                      f"{lo.false_alarm_steps_mean:.2f}; median ε_i {mm.eps_i_median:.3f} → {lo.eps_i_median:.3f}.")
+        best = part["eps_d_median"].min()
+        knee = part[part["eps_d_median"] <= best + 0.01]["alpha_p"].max()
+        knees.append((scenario, knee, knee <= part["alpha_p"].min() + 1e-12))
+    lines.append("")
+    text = ("The largest α_p whose median ε_d is within 0.01 of the best over the grid: "
+            + ", ".join(f"{s} {k:g}" for s, k, _ in knees) + ". ")
+    plateau = [s for s, _, at_end in knees if not at_end]
+    still = [s for s, _, at_end in knees if at_end]
+    if plateau:
+        text += (f"Below it, for {', '.join(plateau)}, detection no longer speeds up while the false alarms before "
+                 "onset keep growing as α_p falls")
+        text += f"; {', '.join(still)} still gains down to the grid's end." if still else "."
+    else:
+        text += "Every fault still gains down to the grid's end."
+    lines.append(text)
     return "\n".join(lines)
 
 
