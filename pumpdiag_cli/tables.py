@@ -77,6 +77,13 @@ def metrics_frame(scenario: Scenario, seeds: Sequence[int], diagnosis: Diagnosis
     return pd.concat(rows, ignore_index=True)
 
 
+def _eps_columns(name: str, values: pd.Series) -> dict[str, float | int]:
+    """<name>_median, _lo, _hi (90 % interval) and _never of one ε column over seeds."""
+    s = summarise(values.to_numpy())
+    return {f"{name}_median": float(s["median"]), f"{name}_lo": float(s["lo"]),
+            f"{name}_hi": float(s["hi"]), f"{name}_never": int(s["never"])}
+
+
 def summary_frame(metrics: pd.DataFrame, keys: Sequence[str] = ("scenario", "method", "alpha_p")) -> pd.DataFrame:
     """Per group: median ε_d and ε_i with a 90 % interval over seeds, and the never counts."""
     rows = []
@@ -84,11 +91,7 @@ def summary_frame(metrics: pd.DataFrame, keys: Sequence[str] = ("scenario", "met
         row = dict(zip(keys, group if isinstance(group, tuple) else (group,)))
         row["seeds"] = len(part)
         for col in ("eps_d", "eps_i"):
-            s = summarise(part[col].to_numpy())
-            row[f"{col}_median"] = float(s["median"])
-            row[f"{col}_lo"] = float(s["lo"])
-            row[f"{col}_hi"] = float(s["hi"])
-            row[f"{col}_never"] = int(s["never"])
+            row.update(_eps_columns(col, part[col]))
         for col in ("false_alarm_steps", "wrong_isolation_steps", "unknown_steps"):
             if col in part:
                 row[f"{col}_mean"] = float(part[col].mean())
@@ -162,9 +165,7 @@ def table4_frame(metrics: pd.DataFrame) -> pd.DataFrame:
             row = {"scenario": scenario, "fault": fault, "order": which, "method": method, "alpha_p": alpha,
                    "seeds": len(part)}
             for col in ("eps_d", "eps_i"):
-                s = summarise(part[f"{col}_{which}"].to_numpy())
-                row.update({f"{col}_median": float(s["median"]), f"{col}_lo": float(s["lo"]),
-                            f"{col}_hi": float(s["hi"]), f"{col}_never": int(s["never"])})
+                row.update(_eps_columns(col, part[f"{col}_{which}"]))
             row["false_alarm_steps_mean"] = float(part[f"false_alarm_steps_{which}"].mean())
             row["wrong_isolation_steps_mean"] = float(part[f"wrong_isolation_steps_{which}"].mean())
             rows.append(row)
