@@ -90,15 +90,17 @@ def simulate(
                  seeds=seeds or cfg.monte_carlo.seeds, log=_log)
 
 
-def _check_scenario(cfg, name: str) -> None:
+def _check_scenario(cfg, name: str, pairs: bool = True) -> None:
+    """``--fault``: a catalogue fault, an unknown-fault key, or (where ``pairs``) F+G."""
     parts = name.split("+")
     known = set(cfg.faults)
-    if len(parts) == 2 and all(p in known for p in parts) and parts[0] != parts[1]:
+    if pairs and len(parts) == 2 and all(p in known for p in parts) and parts[0] != parts[1]:
         return
     if len(parts) == 1 and (name in known or name in cfg.scenarios.unknown):
         return
     choices = ", ".join([*cfg.faults, *cfg.scenarios.unknown, "all"])
-    raise InputError(f"--fault {name!r}: not a scenario; choose from {choices} or a pair like S1+S2")
+    raise InputError(f"--fault {name!r}: not a scenario; choose from {choices}"
+                     + (" or a pair like S1+S2" if pairs else ""))
 
 
 @app.command("train-svm")
@@ -167,8 +169,7 @@ def sweep_alpha(
         raise InputError("--resume needs --out: the folder of the sweep to continue")
     faults = list(cfg.faults) if fault == "all" else [fault]
     for name in faults:
-        if name not in cfg.faults and name not in cfg.scenarios.unknown:
-            raise InputError(f"--fault {name!r}: choose from {', '.join([*cfg.faults, *cfg.scenarios.unknown, 'all'])}")
+        _check_scenario(cfg, name, pairs=False)
     run_sweep(config=cfg, out=_out(out, "sweep-alpha"), alphas=parse_alphas(alphas, cfg),
               seeds=seeds or cfg.sweep.seeds, faults=faults, jobs=jobs, backend=backend,
               scheduler=scheduler, resume=resume, model=model, log=_log)
