@@ -9,16 +9,15 @@ run on steady data of every state of the model set, from noise streams keyed
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-from sklearn.calibration import CalibratedClassifierCV
-from sklearn.model_selection import StratifiedKFold
-from sklearn.pipeline import Pipeline
-from sklearn.preprocessing import StandardScaler
-from sklearn.svm import SVC
 
 from .config import Config, SvmConfig
+
+if TYPE_CHECKING:   # scikit-learn is imported where a model is built or fitted, not to evaluate one
+    from sklearn.pipeline import Pipeline
+    from sklearn.svm import SVC
 
 #: Noise-stream index of the fitting data and of the held-out data of each state.
 FIT_STREAM, HOLDOUT_STREAM = 0, 1
@@ -26,6 +25,12 @@ FIT_STREAM, HOLDOUT_STREAM = 0, 1
 
 def make_svm(svm: SvmConfig, random_state: int) -> Pipeline:
     """Scaler, RBF SVC and per-class sigmoid calibration (Eq. 11) as one estimator."""
+    from sklearn.calibration import CalibratedClassifierCV
+    from sklearn.model_selection import StratifiedKFold
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
     svc = SVC(kernel="rbf", C=svm.C, gamma=svm.gamma, decision_function_shape="ovr")
     folds = StratifiedKFold(n_splits=svm.calibration_folds, shuffle=True, random_state=random_state)
     return Pipeline([
@@ -44,21 +49,66 @@ def fit_svm(config: Config, training: TrainingSet, random_state: int) -> Pipelin
     return make_svm(config.svm, random_state).fit(training.features, training.labels)
 
 
-def posterior(model: Pipeline, residuals: np.ndarray, n_states: int, block: int = 4096) -> np.ndarray:
+class PosteriorModel(NamedTuple):
+    """A fitted posterior model of :func:`make_svm` as plain arrays.
+
+    What :func:`posterior` evaluates: it pickles small and evaluates without scikit-learn
+    (a sweep's workers never import it). Built by :func:`posterior_model`.
+    """
+
+    classes: np.ndarray    # (c,) the state indices the model was trained on, in its column order
+    mean: np.ndarray       # (5,) the scaler's mean
+    scale: np.ndarray      # (5,) and scale
+    support: np.ndarray    # (n_sv, 5) support vectors (standardised residuals)
+    gamma: float           # the RBF kernel's γ
+    ovo: np.ndarray        # (n_sv, c(c−1)/2) libsvm's one-vs-one dual coefficients as one matrix
+    intercept: np.ndarray  # (c(c−1)/2,) libsvm's intercepts
+    slope: np.ndarray      # (c,) Platt sigmoids' a (Eq. 11)
+    offset: np.ndarray     # (c,) and b
+
+
+def posterior_model(model: Pipeline | PosteriorModel) -> PosteriorModel | Pipeline:
+    """The arrays of a fitted :func:`make_svm` pipeline; a pipeline of another layout (a
+    two-class model, an ensemble of calibrators) is returned as it is and evaluated by
+    its own ``predict_proba``."""
+    if isinstance(model, PosteriorModel):
+        return model
+    calibrated = model.named_steps["svm"]
+    if len(calibrated.calibrated_classifiers_) != 1 or len(calibrated.classes_) < 3:
+        return model
+    scaler = model.named_steps["scale"]
+    inner = calibrated.calibrated_classifiers_[0]
+    svc = inner.estimator
+    return PosteriorModel(
+        classes=np.asarray(model.classes_, dtype=int), mean=np.asarray(scaler.mean_, dtype=float),
+        scale=np.asarray(scaler.scale_, dtype=float), support=np.asarray(svc.support_vectors_, dtype=float),
+        gamma=float(svc._gamma), ovo=_ovo_coefficients(svc), intercept=np.asarray(svc.intercept_, dtype=float),
+        slope=np.array([c.a_ for c in inner.calibrators], dtype=float),
+        offset=np.array([c.b_ for c in inner.calibrators], dtype=float))
+
+
+def posterior(model: Pipeline | PosteriorModel, residuals: np.ndarray, n_states: int, block: int = 4096) -> np.ndarray:
     """p^SVM for residuals of any leading shape (..., 5) → (..., n_states), in one call.
 
     Columns follow the model-set order; a state the model never saw gets probability 0.
-    The fitted model is evaluated with matrix products (RBF kernel against the support
-    vectors, one-vs-one sums, scikit-learn's one-vs-rest transform, the per-class sigmoids,
-    normalisation) in blocks of ``block`` samples, which is the arithmetic of
-    ``model.predict_proba`` at a fraction of its cost; the tests hold the two equal.
+    ``model`` is a fitted pipeline or its :class:`PosteriorModel`. It is evaluated with
+    matrix products (RBF kernel against the support vectors, one-vs-one sums,
+    scikit-learn's one-vs-rest transform, the per-class sigmoids, normalisation) in blocks
+    of ``block`` samples, which is the arithmetic of ``predict_proba`` at a fraction of its
+    cost; the tests hold the two equal.
     """
+    arrays = posterior_model(model)
     residuals = np.asarray(residuals, dtype=float)
     flat = residuals.reshape(-1, residuals.shape[-1])
-    parts = [_predict_proba(model, flat[i:i + block]) for i in range(0, len(flat), block)]
-    proba = np.concatenate(parts) if parts else np.zeros((0, len(model.classes_)))
+    if isinstance(arrays, PosteriorModel):
+        classes = arrays.classes
+        parts = [_predict_proba(arrays, flat[i:i + block]) for i in range(0, len(flat), block)]
+    else:
+        classes = np.asarray(arrays.classes_, dtype=int)
+        parts = [arrays.predict_proba(flat[i:i + block]) for i in range(0, len(flat), block)]
+    proba = np.concatenate(parts) if parts else np.zeros((0, len(classes)))
     out = np.zeros((len(flat), n_states))
-    out[:, np.asarray(model.classes_, dtype=int)] = proba
+    out[:, classes] = proba
     return out.reshape(*residuals.shape[:-1], n_states)
 
 
@@ -77,25 +127,19 @@ def _ovo_coefficients(svc: SVC) -> np.ndarray:
     return C
 
 
-def _predict_proba(model: Pipeline, X: np.ndarray) -> np.ndarray:
-    """``model.predict_proba(X)`` for the pipeline of :func:`make_svm`, written out."""
-    scaler = model.named_steps["scale"]
-    calibrated = model.named_steps["svm"]
-    if len(calibrated.calibrated_classifiers_) != 1 or len(calibrated.classes_) < 3:
-        return model.predict_proba(X)
-    inner = calibrated.calibrated_classifiers_[0]
-    svc = inner.estimator
-    Z = scaler.transform(X)
-    sv = svc.support_vectors_
+def _predict_proba(model: PosteriorModel, X: np.ndarray) -> np.ndarray:
+    """``predict_proba(X)`` of the pipeline of :func:`make_svm`, written out."""
+    Z = (X - model.mean) / model.scale
+    sv = model.support
     K = Z @ sv.T                                                   # (n, n_sv): exp(−γ‖z − s‖²)
     K *= -2.0
     K += (Z**2).sum(axis=1)[:, None]
     K += (sv**2).sum(axis=1)[None, :]
     np.maximum(K, 0.0, out=K)
-    K *= -svc._gamma
+    K *= -model.gamma
     np.exp(K, out=K)
-    n_classes = len(svc.classes_)
-    dec = K @ _ovo_coefficients(svc) + svc.intercept_             # (n, n_pairs), libsvm's values
+    n_classes = len(model.classes)
+    dec = K @ model.ovo + model.intercept                         # (n, n_pairs), libsvm's values
     votes = np.zeros((len(Z), n_classes))
     conf = np.zeros((len(Z), n_classes))
     k = 0
@@ -107,9 +151,7 @@ def _predict_proba(model: Pipeline, X: np.ndarray) -> np.ndarray:
             votes[:, j] += dec[:, k] < 0
             k += 1
     h = votes + conf / (3.0 * (np.abs(conf) + 1.0))
-    proba = np.empty_like(h)
-    for c, calibrator in enumerate(inner.calibrators):             # Eq. 11, per class
-        proba[:, c] = 1.0 / (1.0 + np.exp(calibrator.a_ * h[:, c] + calibrator.b_))
+    proba = 1.0 / (1.0 + np.exp(model.slope * h + model.offset))  # Eq. 11, per class
     total = proba.sum(axis=1, keepdims=True)
     proba = np.divide(proba, total, out=np.full_like(proba, 1.0 / n_classes), where=total != 0)
     proba[(1.0 < proba) & (proba <= 1.0 + 1e-5)] = 1.0
