@@ -145,17 +145,18 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                             W0[t, 2, l] = w2
                             W0[t, 3, l] = w3
                             W0[t, 4, l] = w4
-            for l in range(nl):
-                s = s0 + l
-                for t in range(nt):
-                    k = k0 + t
-                    for m in range(n_models):
-                        loglik[s, k, m] = LL[t, m, l]
+            for t in range(nt):   # lanes innermost: contiguous reads, one output row per lane
+                k = k0 + t
+                for m in range(n_models):
+                    for l in range(nl):
+                        loglik[s0 + l, k, m] = LL[t, m, l]
+                for c in range(5):
+                    for l in range(nl):
+                        res0[s0 + l, k, c] = E0[t, c, l]
+                if keep_white:
                     for c in range(5):
-                        res0[s, k, c] = E0[t, c, l]
-                    if keep_white:
-                        for c in range(5):
-                            white0[s, k, c] = W0[t, c, l]
+                        for l in range(nl):
+                            white0[s0 + l, k, c] = W0[t, c, l]
         for l in range(nl):
             for m in range(n_models):
                 for a in range(3):
