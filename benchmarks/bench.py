@@ -561,17 +561,26 @@ def long_run_probe(steps: int, block: int, before_tree: str | None) -> dict[str,
     cfg, ms = setup.cfg, setup.model_set
     model, _ = train_svm(cfg, ms)
     clean = measure(operating_state(cfg.pump), ms.thetas[[0, 1]], cfg.pump)           # S0, S1
-    eps = generator(cfg.monte_carlo.base_seed, "bench-long-run", 0).standard_normal((1, steps, 5))
-    y = np.where(np.arange(steps)[None, :, None] < steps // 2, clean[0], clean[1]) * (1 + cfg.noise.relative_sigma * eps)
-    del eps
+    noise = generator(cfg.monte_carlo.base_seed, "bench-long-run", 0)
+
+    def measurements(first: int, n: int) -> np.ndarray:
+        """Steps first … first + n − 1 (one keyed stream drawn in order: any block size gives
+        the same numbers)."""
+        k = np.arange(first, first + n)[None, :, None]
+        return np.where(k < steps // 2, clean[0], clean[1]) * (1 + cfg.noise.relative_sigma * noise.standard_normal((1, n, 5)))
+
     alphas = [0.98, 0.95]
     rss_before = max_rss_bytes()
     start, cpu_start = time.perf_counter(), time.process_time()
-    if before_tree is None:
+    if before_tree is None:   # the measurements are made block by block too: memory flat in the steps
         decided = 0
-        for part in diagnose_blocks(cfg, y, ms, model, alphas, block_steps=block):
+        blocks = (measurements(k, min(block, steps - k)) for k in range(0, steps, block))
+        for part in diagnose_blocks(cfg, blocks, ms, model, alphas, block_steps=block):
             decided += int((part.diagnosis.p_mm.max(axis=-1) > cfg.diagnosis.threshold).sum())  # then dropped
+        y_bytes = block * 5 * 8
     else:
+        y = measurements(0, steps)
+        y_bytes = y.nbytes
         from pumpdiag_cli.probability import fused_recursion
         from pumpdiag_cli.svm import posterior
 
@@ -582,24 +591,32 @@ def long_run_probe(steps: int, block: int, before_tree: str | None) -> dict[str,
         decided = int((rec.p_fused[:, 0].max(axis=-1) > cfg.diagnosis.threshold).sum())
     seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return {"seconds": seconds, "cpu": cpu, "max_rss": max_rss_bytes(), "rss_before": rss_before, "decided": decided,
-            "input": y.nbytes}
+            "input": y_bytes}
 
 
-def bench_long_run(steps: int, before_tree: Path | None) -> dict[str, dict[str, float]]:
-    heading(f"8. one run of {steps:,} steps (1 seed x 5 models, MM + 2 SVM-MM weights), fresh process each")
+def bench_long_run(steps_list: list[int], before_tree: Path | None) -> dict[str, dict[str, float]]:
+    shown = " and ".join(f"{n:,}" for n in steps_list)
+    heading(f"8. one run of {shown} steps (1 seed x 5 models, MM + 2 SVM-MM weights), fresh process each")
     out = {}
-    runs = [("after", steps, None)] + ([("before", BEFORE_LONG_STEPS, str(before_tree))] if before_tree else [])
+    runs = [(f"after {n}", n, None) for n in steps_list]
+    runs += [("before", BEFORE_LONG_STEPS, str(before_tree))] if before_tree else []
     for label, n_steps, tree in runs:
         with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
             probe = pool.submit(long_run_probe, n_steps, LONG_BLOCK, tree).result()
         out[label] = probe
         how = f"in blocks of {LONG_BLOCK:,} steps" if tree is None else f"one pass, {tree}"
-        line(f"{label}: {n_steps:,} steps, {how}",
-             f"{probe['seconds']:.1f} s wall ({probe['cpu']:.1f} s CPU), max RSS {probe['max_rss'] / 1e6:,.0f} MB")
+        line(f"{label.split()[0]}: {n_steps:,} steps, {how}",
+             f"{probe['seconds']:.1f} s wall ({probe['cpu']:.1f} s CPU, {probe['seconds'] / n_steps * 1e6:.2f} us a step), "
+             f"max RSS {probe['max_rss'] / 1e6:,.0f} MB")
         line("  of which before the run (imports, data, SVM)", f"{probe['rss_before'] / 1e6:,.0f} MB")
         if tree is not None:
-            line(f"  scaled to {steps:,} steps (linear)",
-                 f"{probe['seconds'] * steps / n_steps:.0f} s wall ({probe['cpu'] * steps / n_steps:.0f} s CPU)")
+            line(f"  scaled to {steps_list[0]:,} steps (linear)",
+                 f"{probe['seconds'] * steps_list[0] / n_steps:.0f} s wall "
+                 f"({probe['cpu'] * steps_list[0] / n_steps:.0f} s CPU)")
+    afters = [out[f"after {n}"] for n in steps_list]
+    if len(afters) > 1:
+        line(f"max RSS at {steps_list[-1]:,} / at {steps_list[0]:,} steps",
+             f"{afters[-1]['max_rss'] / afters[0]['max_rss']:.2f} (1.00: memory flat in the steps)")
     return out
 
 
@@ -647,6 +664,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true", help="reduced sizes: a smoke test of well under a minute")
     parser.add_argument("--skip-sweep", action="store_true", help="do not run pumpdiag sweep-alpha")
     parser.add_argument("--skip-long", action="store_true", help="do not run the 1,000,000-step run")
+    parser.add_argument("--long-steps", type=lambda text: [int(float(v)) for v in text.split(",")], default=None,
+                        metavar="N[,N...]", help="steps of the long run(s), e.g. 1e6,1e7 (memory flat: same max RSS)")
+    parser.add_argument("--long-only", action="store_true", help="run only the long run(s)")
     parser.add_argument("--wall", action="store_true", help="time with the wall clock instead of the CPU time")
     parser.add_argument("--before", type=Path, default=None, metavar="TREE",
                         help="an older checkout (e.g. from `git archive`) whose fastbank.py is timed beside this one")
@@ -667,6 +687,9 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         pass
 
+    if args.long_only:
+        bench_long_run(args.long_steps or [sizes.long_steps], args.before)
+        return 0
     setup = make_setup()
     shared = bench_shared_sizes(setup, sizes.bank_filters, sizes.repeats, args.before)
     y = simulate_batch(setup.cfg, max(sizes.bank_seeds, sizes.filterpy_seeds))
@@ -693,7 +716,8 @@ def main(argv: list[str] | None = None) -> int:
     recursion = bench_recursion(setup, bank_run.loglik, p_svm, sizes.repeats)
     svm_sample = bench_svm(setup, bank_run.residual_normal, sizes.svm_samples, sizes.repeats)
     traced_peak, history_bytes = bench_memory(sizes.memory_seeds, setup.model_set.size, steps)
-    long_run = None if args.skip_long else bench_long_run(sizes.long_steps, args.before)
+    long_steps = args.long_steps or [sizes.long_steps]
+    long_run = None if args.skip_long else bench_long_run(long_steps, args.before)
     sweep_s = None if args.skip_sweep else bench_sweep(sizes.sweep_seeds)
 
     heading("summary")
@@ -718,11 +742,13 @@ def main(argv: list[str] | None = None) -> int:
     line(f"fast-bank tracemalloc peak ({sizes.memory_seeds} seeds)",
          f"{traced_peak / 1e6:,.1f} MB (full P, S history: {history_bytes / 1e6:,.0f} MB)")
     if long_run is not None:
-        after = long_run["after"]
-        ok = after["seconds"] <= TARGET_LONG_S and after["max_rss"] / 1e6 <= TARGET_LONG_MB
-        line(f"one run of {sizes.long_steps:,} steps (target <= {TARGET_LONG_S:g} s, <= {TARGET_LONG_MB:g} MB)",
-             f"{after['seconds']:.1f} s wall ({after['cpu']:.1f} s CPU), {after['max_rss'] / 1e6:,.0f} MB max RSS "
-             f"{verdict(ok) if sizes.long_steps == LONG_STEPS else '(reduced size)'}")
+        for n in long_steps:
+            after = long_run[f"after {n}"]
+            ok = after["seconds"] <= TARGET_LONG_S and after["max_rss"] / 1e6 <= TARGET_LONG_MB
+            judged = verdict(ok) if n == LONG_STEPS else "(memory target only)" if n > LONG_STEPS else "(reduced size)"
+            line(f"one run of {n:,} steps (target at {LONG_STEPS:,}: <= {TARGET_LONG_S:g} s, <= {TARGET_LONG_MB:g} MB)",
+                 f"{after['seconds']:.1f} s wall ({after['cpu']:.1f} s CPU), {after['max_rss'] / 1e6:,.0f} MB max RSS "
+                 f"{judged}")
         if "before" in long_run:
             b = long_run["before"]
             line(f"  before, {BEFORE_LONG_STEPS:,} steps in one pass",
