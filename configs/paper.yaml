@@ -102,7 +102,11 @@ prognosis:                  # beyond the paper: severity s of the isolated fault
   write: true               # diagnose writes severity.csv, prognosis.csv/.md and severity figures
   limit: {severity: 1.0}    # end of life: s = 1, or e.g. {channel: q, relative_change: -0.10}
                             # or {channel: p_o, absolute_change: -2.0} (MPa), at the operating point
-  rate_change: 1.0          # process noise: ṡ may drift by this × 1/T over one ramp length
+  rate_change: [0.1, 4.0]   # IMM of constant-velocity models: ṡ may drift by c × 1/T over one ramp
+                            # length; first the quiet model, then the manoeuvre model(s); one value = one filter
+  switch_probability: 0.005 # IMM: P(quiet → manoeuvre) per step
+  manoeuvre_steps: 7.0      # IMM: mean steps in a manoeuvre model before returning to the quiet one
+  state_noise: 0.1          # × the diagnosis filters' Q on (N, M, p_i) in the severity filter
   interval: 0.90            # central interval of ŝ, ṡ and the RUL
   alpha: 0.2                # α of the prognostic horizon and α–λ accuracy (Saxena et al. 2008)
   lam: 0.5                  # λ of α–λ accuracy

@@ -490,17 +490,27 @@ class ChannelLimit(Strict):
         return self
 
 
+#: The severity filter's rate change c (README, "Severity and remaining useful life").
+RateChange = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)]
+
+
 class PrognosisConfig(Strict):
     """Severity estimation after isolation and the remaining useful life (beyond the paper).
 
     ``rate_change`` sets the severity filter's process noise: the standard deviation of the
-    change of the rate ṡ over one ramp length, in units of 1/T (the rate of the linear ramp);
-    see the README, "Severity and remaining useful life".
+    change of the rate ṡ over one ramp length, in units of 1/T (the rate of the linear ramp),
+    one value per model of the interacting multiple model (the first is the quiet model,
+    left with ``switch_probability`` per step; the others are manoeuvre models held
+    ``manoeuvre_steps`` on average); ``state_noise`` scales the diagnosis filters' Q on
+    (N, M, p_i). See the README, "Severity and remaining useful life".
     """
 
     write: bool = True
     limit: Annotated[SeverityLimit | ChannelLimit, Field(union_mode="left_to_right")] = SeverityLimit()
-    rate_change: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0
+    rate_change: RateChange | Annotated[tuple[RateChange, ...], Field(min_length=1, max_length=4)] = (0.1, 4.0)
+    switch_probability: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = 0.005
+    manoeuvre_steps: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False, strict=True)] = 7.0
+    state_noise: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)] = 0.1
     interval: OpenProbability = 0.90
     alpha: OpenProbability = 0.2
     lam: OpenProbability = 0.5

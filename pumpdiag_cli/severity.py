@@ -30,7 +30,7 @@ import numpy as np
 from .bank import filter_tuning
 from .config import Config
 from .pump import measure, measurement_model
-from .ukf import JITTER, UnscentedWeights, ukf_step, unscented_weights
+from .ukf import JITTER, LOG_2PI, UnscentedWeights, ukf_step, unscented_weights
 
 N_AUG = 5     # (N, M, p_i, s, ṡ)
 S, RATE = 3, 4
@@ -42,35 +42,41 @@ PRIOR_RATE_SD = 3.0
 
 
 class SeverityTuning(NamedTuple):
-    """The constants of every severity filter."""
+    """The constants of every severity filter: one constant-velocity model per rate change c."""
 
     x0: np.ndarray        # (5,) prior mean: the operating point, s = 0, ṡ = 0
     P0: np.ndarray        # (5, 5)
-    Q: np.ndarray         # (5, 5)
+    Q: np.ndarray         # (models, 5, 5) process noise of each model (they differ on (s, ṡ) only)
     F: np.ndarray         # (5, 5) the constant-velocity transition
+    log_switch: np.ndarray   # (models, models) log Π, Π[i, j] = P(model j now | model i before)
     sigma: float          # relative measurement noise assumed (the data's)
     weights: UnscentedWeights
 
 
 class SeverityRun(NamedTuple):
-    """Severity filter outputs; NaN before each row's start. Rows as the inputs'."""
+    """Severity filter outputs; NaN before each row's start. Rows as the inputs'.
+
+    With several models (the IMM), ``s``, ``rate`` and ``cov`` are the moments of the
+    mixture over the models (the moment-matched Gaussian of (s, ṡ))."""
 
     s: np.ndarray         # (rows, steps) posterior mean of s
     rate: np.ndarray      # (rows, steps) posterior mean of ṡ (per step)
     cov: np.ndarray       # (rows, steps, 2, 2) posterior covariance of (s, ṡ)
-    x: np.ndarray         # (rows, 5) the last posterior mean
+    modes: np.ndarray     # (rows, steps, models) posterior model probabilities
+    x: np.ndarray         # (rows, 5) the last posterior mean (of the mixture)
     jitter: int
 
 
 def severity_tuning(config: Config) -> SeverityTuning:
-    """Q, P₀ and F of the augmented filter (see the module docstring)."""
+    """Q, P₀, F and Π of the severity filter(s) (see the module docstring)."""
     base = filter_tuning(config)
-    f = config.filter
+    f, p = config.filter, config.prognosis
     t = config.schedule.ramp_steps
-    q = (config.prognosis.rate_change / t) ** 2 / t      # white-noise acceleration intensity
-    Q = np.zeros((N_AUG, N_AUG))
-    Q[:3, :3] = base.Q
-    Q[3:, 3:] = q * np.array([[1.0 / 3.0, 0.5], [0.5, 1.0]])
+    rates = np.atleast_1d(np.asarray(p.rate_change, dtype=float))
+    q = (rates / t) ** 2 / t      # white-noise acceleration intensity of each model
+    Q = np.zeros((len(rates), N_AUG, N_AUG))
+    Q[:, :3, :3] = p.state_noise * base.Q
+    Q[:, 3:, 3:] = q[:, None, None] * np.array([[1.0 / 3.0, 0.5], [0.5, 1.0]])
     P0 = np.zeros((N_AUG, N_AUG))
     P0[:3, :3] = base.P0
     P0[S, S] = PRIOR_SEVERITY_SD ** 2
@@ -78,7 +84,20 @@ def severity_tuning(config: Config) -> SeverityTuning:
     F = np.eye(N_AUG)
     F[S, RATE] = 1.0
     x0 = np.concatenate([base.x0, [0.0, 0.0]])
-    return SeverityTuning(x0, P0, Q, F, config.noise.relative_sigma,
+    n = len(rates)
+    with np.errstate(divide="ignore"):
+        if n == 1:
+            log_switch = np.zeros((1, 1))
+        else:
+            # model 0 is the quiet one: it is left with probability p per step (to each
+            # manoeuvre model alike); a manoeuvre model returns to it after τ steps on average
+            pi = np.zeros((n, n))
+            pi[0, 1:] = p.switch_probability / (n - 1)
+            pi[0, 0] = 1.0 - p.switch_probability
+            pi[1:, 0] = 1.0 / p.manoeuvre_steps
+            pi[np.arange(1, n), np.arange(1, n)] = 1.0 - 1.0 / p.manoeuvre_steps
+            log_switch = np.log(pi)
+    return SeverityTuning(x0, P0, Q, F, log_switch, config.noise.relative_sigma,
                           unscented_weights(N_AUG, f.ukf_alpha, f.ukf_beta, f.ukf_kappa))
 
 
@@ -121,8 +140,9 @@ def _forward(C: np.ndarray, b: np.ndarray) -> np.ndarray:
     return z
 
 
-def _step(x, P, y, present, tuning: SeverityTuning, base, delta, pump):
-    """One predict/update of every row; batch on the last axis (x (5, rows), P (5, 5, rows)).
+def _step(x, P, y, present, Q, tuning: SeverityTuning, base, delta, pump):
+    """One predict/update of every row; batch on the last axis (x (5, rows), P (5, 5, rows),
+    Q (5, 5, rows or 1)). Returns the posterior, the log-likelihood of y (rows,) and the jitter.
 
     The same filter as :func:`pumpdiag_cli.ukf.ukf_step` after the linear prediction
     (a test holds them equal), written for the batch on the last axis so that each numpy
@@ -135,7 +155,7 @@ def _step(x, P, y, present, tuning: SeverityTuning, base, delta, pump):
     P = P.copy()
     P[S] = P[S] + P[RATE]
     P[:, S] = P[:, S] + P[:, RATE]
-    P = P + tuning.Q[..., None]
+    P = P + Q
     # R from the predicted measurement: the data's noise is relative to what is measured
     y_pred = _h(x[None], base, delta, pump)[0]
     r_diag = (tuning.sigma * y_pred) ** 2
@@ -157,19 +177,52 @@ def _step(x, P, y, present, tuning: SeverityTuning, base, delta, pump):
     idx = np.arange(m)
     Syy[idx, idx] += r_diag
     e = y - y_hat
+    n_present = m
     if present is not None and not present.all():
         both = present[:, None] & present[None, :]
         Syy = np.where(both, Syy, 0.0)
         Syy[idx, idx] = np.where(present, Syy[idx, idx], 1.0)
         Pxy = np.where(present[None], Pxy, 0.0)
         e = np.where(present, e, 0.0)
+        n_present = present.sum(axis=0)
     C, jit = _cholesky(Syy)
     U = _forward(C, np.swapaxes(Pxy, 0, 1))                 # C⁻¹ P_xyᵀ, (5 y, 5 x, rows)
     wv = _forward(C, e)
     x = x + (U * wv[:, None]).sum(axis=0)
     P = P - (U[:, :, None] * U[:, None, :]).sum(axis=0)
     P = 0.5 * (P + np.swapaxes(P, 0, 1))
-    return x, P, jitter + jit
+    loglik = -0.5 * ((wv * wv).sum(axis=0) + 2.0 * np.log(C[idx, idx]).sum(axis=0) + n_present * LOG_2PI)
+    return x, P, loglik, jitter + jit
+
+
+def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    top = np.max(a, axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    return np.squeeze(top, axis=axis) + np.log(np.exp(a - top).sum(axis=axis))
+
+
+def _mix(x, P, log_mu, log_switch):
+    """IMM interaction: each model j starts the step from the mixture of every model i's
+    posterior weighted by P(i before | j now) ∝ Π[i, j] μ_i (moment-matched).
+
+    x (5, models, rows), P (5, 5, models, rows), log μ (models, rows). Returns the mixed
+    x, P and log c_j = log Σ_i Π[i, j] μ_i, the predicted model probabilities."""
+    joint = log_switch[:, :, None] + log_mu[:, None, :]                 # (i, j, rows)
+    log_c = _logsumexp(joint, axis=0)                                   # (j, rows)
+    w = np.exp(joint - log_c[None])                                     # μ_{i|j}, Σ_i = 1
+    x0 = (w[None] * x[:, :, None]).sum(axis=1)                          # (5, j, rows)
+    d = x[:, :, None] - x0[:, None]                                     # (5, i, j, rows)
+    P0 = (w * (P[:, :, :, None] + d[:, None] * d[None])).sum(axis=2)   # (5, 5, j, rows)
+    return x0, P0, log_c
+
+
+def _moments(x, P, mu):
+    """Mean and covariance of the mixture Σ_j μ_j N(x_j, P_j); x (n, models, rows),
+    P (n, n, models, rows), μ (models, rows)."""
+    mean = (mu[None] * x).sum(axis=1)
+    d = x - mean[:, None]
+    cov = (mu * (P + d[:, None] * d[None])).sum(axis=2)
+    return mean, cov
 
 
 def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, delta_theta: np.ndarray,
@@ -178,12 +231,14 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     (rows, 4) from measurements ``y`` (rows, steps, 5); NaN channels are missing.
 
     Row r's filter starts from the prior at step ``start[r]`` (default 0) and outputs NaN
-    before it. All rows run as one batch; the loop is over steps only. ``reference`` runs
-    the same filter through :func:`pumpdiag_cli.ukf.ukf_step` (slower; for tests).
+    before it. All rows and models run as one batch; the loop is over steps only.
+    ``reference`` runs the same filter through :func:`pumpdiag_cli.ukf.ukf_step` with the
+    IMM's interaction written per model (slower; for tests).
     """
     y = np.asarray(y, dtype=float)
     rows, steps, _ = y.shape
     tuning = severity_tuning(config)
+    n_models = len(tuning.Q)
     start = np.zeros(rows, dtype=int) if start is None else np.asarray(start, dtype=int)
     pump = config.pump
     present_all = ~np.isnan(y)
@@ -191,62 +246,105 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     out_s = np.full((rows, steps), np.nan)
     out_rate = np.full((rows, steps), np.nan)
     out_cov = np.full((rows, steps, 2, 2), np.nan)
+    out_modes = np.full((rows, steps, n_models), np.nan)
     if reference:
         return _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
-                                   out_s, out_rate, out_cov)
-    base = np.ascontiguousarray(np.asarray(base_theta, dtype=float).T)      # (4, rows)
-    delta = np.ascontiguousarray(np.asarray(delta_theta, dtype=float).T)
-    x = np.repeat(tuning.x0[:, None], rows, axis=1)
-    P = np.repeat(tuning.P0[..., None], rows, axis=2)
+                                   out_s, out_rate, out_cov, out_modes)
+    batch = n_models * rows                 # model-major: column j·rows + r is model j of row r
+    base = np.tile(np.asarray(base_theta, dtype=float).T, (1, n_models))      # (4, batch)
+    delta = np.tile(np.asarray(delta_theta, dtype=float).T, (1, n_models))
+    Q = np.ascontiguousarray(np.repeat(np.moveaxis(tuning.Q, 0, -1), rows, axis=-1))  # (5, 5, batch)
+    x = np.repeat(tuning.x0[:, None], batch, axis=1)
+    P = np.repeat(tuning.P0[..., None], batch, axis=2)
+    log_mu = np.full((n_models, rows), -np.log(n_models))
     obs = np.ascontiguousarray(np.moveaxis(y_obs, 0, -1))                    # (steps, 5, rows)
     present = np.moveaxis(present_all, 0, -1)
     jitter = 0
     for k in range(max(int(start.min()) if rows else steps, 0), steps):
         active = start <= k
-        x_new, P_new, jit = _step(x, P, obs[k], present[k], tuning, base, delta, pump)
-        jitter += jit
-        if active.all():
-            x, P = x_new, P_new
+        if n_models > 1:
+            x_mix, P_mix, log_c = _mix(x.reshape(N_AUG, n_models, rows), P.reshape(N_AUG, N_AUG, n_models, rows),
+                                       log_mu, tuning.log_switch)
+            x_mix, P_mix = x_mix.reshape(N_AUG, batch), P_mix.reshape(N_AUG, N_AUG, batch)
+            y_k, pres_k = np.tile(obs[k], (1, n_models)), np.tile(present[k], (1, n_models))
         else:
-            x = np.where(active, x_new, x)
-            P = np.where(active, P_new, P)
-        out_s[:, k] = np.where(active, x[S], np.nan)
-        out_rate[:, k] = np.where(active, x[RATE], np.nan)
-        for a, b in ((0, 0), (0, 1), (1, 1)):
-            out_cov[:, k, a, b] = np.where(active, P[S + a, S + b], np.nan)
-        out_cov[:, k, 1, 0] = out_cov[:, k, 0, 1]
-    return SeverityRun(out_s, out_rate, out_cov, x.T.copy(), jitter)
+            x_mix, P_mix, log_c, y_k, pres_k = x, P, log_mu, obs[k], present[k]
+        x_new, P_new, loglik, jit = _step(x_mix, P_mix, y_k, pres_k, Q, tuning, base, delta, pump)
+        jitter += jit
+        post = log_c + loglik.reshape(n_models, rows)
+        log_mu_new = post - _logsumexp(post, axis=0)[None]
+        if active.all():
+            x, P, log_mu = x_new, P_new, log_mu_new
+        else:
+            act = np.tile(active, n_models)
+            x = np.where(act, x_new, x)
+            P = np.where(act, P_new, P)
+            log_mu = np.where(active, log_mu_new, log_mu)
+        mu = np.exp(log_mu)
+        if n_models > 1:
+            mean, cov = _moments(x[S:].reshape(2, n_models, rows), P[S:, S:].reshape(2, 2, n_models, rows), mu)
+        else:
+            mean, cov = x[S:], P[S:, S:]
+        out_s[:, k] = np.where(active, mean[0], np.nan)
+        out_rate[:, k] = np.where(active, mean[1], np.nan)
+        out_cov[:, k] = np.where(active[:, None, None], np.moveaxis(cov, -1, 0), np.nan)
+        out_modes[:, k] = np.where(active[:, None], mu.T, np.nan)
+    last, _ = _moments(x.reshape(N_AUG, n_models, rows), P.reshape(N_AUG, N_AUG, n_models, rows), np.exp(log_mu))
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, last.T.copy(), jitter)
 
 
-def _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate, out_cov):
+def _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate,
+                        out_cov, out_modes):
+    """The IMM of :func:`estimate_severity` the textbook way (Bar-Shalom, Li & Kirubarajan,
+    2001, §11.6.6), rows on the leading axis, one :func:`ukf_step` per model."""
+    from scipy.special import logsumexp
+
     rows, steps, m = y_obs.shape
     base = np.asarray(base_theta, dtype=float)[:, None, :]     # against (rows, 2n+1, 4)
     delta = np.asarray(delta_theta, dtype=float)[:, None, :]
     pump = config.pump
+    n_models = len(tuning.Q)
+    pi = np.exp(tuning.log_switch)
 
     def h(chi: np.ndarray) -> np.ndarray:
         return measure(chi[..., :3], base + chi[..., S:S + 1] * delta, pump)
 
-    x = np.broadcast_to(tuning.x0, (rows, N_AUG)).copy()
-    P = np.broadcast_to(tuning.P0, (rows, N_AUG, N_AUG)).copy()
+    x = np.broadcast_to(tuning.x0, (n_models, rows, N_AUG)).copy()
+    P = np.broadcast_to(tuning.P0, (n_models, rows, N_AUG, N_AUG)).copy()
+    mu = np.full((rows, n_models), 1.0 / n_models)
     F, Ft = tuning.F, tuning.F.T
     jitter = 0
     for k in range(max(int(start.min()) if rows else steps, 0), steps):
         active = start <= k
-        x_pred = x @ Ft
-        P_pred = F @ P @ Ft
-        y_pred = measure(x_pred[:, :3], base[:, 0] + x_pred[:, S:S + 1] * delta[:, 0], pump)
-        R = ((tuning.sigma * y_pred) ** 2)[..., :, None] * np.eye(m)
-        present = present_all[:, k]
-        step = ukf_step(x_pred, P_pred, y_obs[:, k], tuning.Q, R, tuning.weights, h,
-                        None if present.all() else present)
-        jitter += step.jitter
-        x = np.where(active[:, None], step.x, x)
-        P = np.where(active[:, None, None], step.P, P)
-        out_s[active, k] = x[active, S]
-        out_rate[active, k] = x[active, RATE]
-        out_cov[active, k] = P[active][:, 3:, 3:]
-    return SeverityRun(out_s, out_rate, out_cov, x, jitter)
+        c = mu @ pi                                                  # (rows, j)
+        x_new, P_new, loglik = np.empty_like(x), np.empty_like(P), np.empty((rows, n_models))
+        for j in range(n_models):
+            w = mu * pi[:, j] / c[:, j:j + 1]                         # (rows, i)
+            x0 = np.einsum("ri,ira->ra", w, x)
+            d = x - x0[None]
+            P0 = np.einsum("ri,irab->rab", w, P + d[..., :, None] * d[..., None, :])
+            x_pred = x0 @ Ft
+            P_pred = F @ P0 @ Ft
+            y_pred = measure(x_pred[:, :3], base[:, 0] + x_pred[:, S:S + 1] * delta[:, 0], pump)
+            R = ((tuning.sigma * y_pred) ** 2)[..., :, None] * np.eye(m)
+            present = present_all[:, k]
+            step = ukf_step(x_pred, P_pred, y_obs[:, k], tuning.Q[j], R, tuning.weights, h,
+                            None if present.all() else present)
+            jitter += step.jitter
+            x_new[j], P_new[j], loglik[:, j] = step.x, step.P, step.loglik
+        log_post = np.log(c) + loglik
+        mu_new = np.exp(log_post - logsumexp(log_post, axis=1, keepdims=True))
+        x = np.where(active[None, :, None], x_new, x)
+        P = np.where(active[None, :, None, None], P_new, P)
+        mu = np.where(active[:, None], mu_new, mu)
+        mean = np.einsum("rj,jra->ra", mu, x)
+        d = x - mean[None]
+        cov = np.einsum("rj,jrab->rab", mu, P + d[..., :, None] * d[..., None, :])
+        out_s[active, k] = mean[active, S]
+        out_rate[active, k] = mean[active, RATE]
+        out_cov[active, k] = cov[active][:, 3:, 3:]
+        out_modes[active, k] = mu[active]
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, np.einsum("rj,jra->ra", mu, x), jitter)
 
 
 def z_of(probability: float) -> float:

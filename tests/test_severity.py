@@ -57,7 +57,55 @@ def test_batched_filter_equals_the_reference_ukf_step():
     np.testing.assert_allclose(fast.s[ok], ref.s[ok], rtol=0, atol=1e-10)
     np.testing.assert_allclose(fast.rate[ok], ref.rate[ok], rtol=0, atol=1e-12)
     np.testing.assert_allclose(fast.cov[ok], ref.cov[ok], rtol=1e-8, atol=1e-16)
+    np.testing.assert_allclose(fast.modes[ok], ref.modes[ok], rtol=0, atol=1e-10)
     assert np.isnan(fast.s[3, :150]).all() and not np.isnan(fast.s[3, 150:]).any()
+    np.testing.assert_allclose(fast.modes[ok].sum(axis=-1), 1.0, rtol=0, atol=1e-12)   # a distribution
+    assert fast.modes.shape[-1] == 2                                   # the default is a two-model IMM
+
+
+def test_imm_of_equal_models_is_the_single_filter_and_its_modes_follow_the_markov_chain():
+    """Two equal models: every mixed estimate is that of the one filter (to 1e-12), and
+    since their likelihoods are equal the model probabilities are μ₀ Πᵏ, the chain alone."""
+    y = simulate(Config(), single_fault(Config(), "S4"), range(4))
+    yy, base, delta = rows_for_faults(Config(), y, ("S4", "S2"))
+    one = estimate_severity(load_config(None, ["prognosis.rate_change=0.7"]), yy, base, delta)
+    config = load_config(None, ["prognosis.rate_change=[0.7, 0.7]", "prognosis.switch_probability=0.1",
+                                "prognosis.manoeuvre_steps=3"])
+    two = estimate_severity(config, yy, base, delta)
+    np.testing.assert_allclose(two.s, one.s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(two.rate, one.rate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(two.cov, one.cov, rtol=1e-9, atol=1e-16)
+    pi = np.array([[0.9, 0.1], [1 / 3, 2 / 3]])
+    mu, chain = np.array([0.5, 0.5]), []
+    for _ in range(y.shape[1]):
+        mu = mu @ pi
+        chain.append(mu)
+    np.testing.assert_allclose(two.modes, np.broadcast_to(chain, two.modes.shape), rtol=0, atol=1e-12)
+    assert np.array_equal(one.modes, np.ones_like(one.modes))
+
+
+def test_imm_follows_the_ramp_and_its_end_where_either_single_model_fails():
+    """On the linear ramp the IMM's quiet model gives a steadier rate than the manoeuvre
+    model alone, and the manoeuvre model keeps the interval honest after the ramp's end,
+    where the quiet model alone stops covering the truth (100 seeds of S2)."""
+    base_config = Config()
+    scenario = single_fault(base_config, "S2")
+    y = simulate(base_config, scenario, range(100))
+    yy, base, delta = rows_for_faults(base_config, y, ("S2",))
+    truth = scenario.ramp
+
+    def run(*overrides):
+        r = estimate_severity(load_config(None, list(overrides)), yy, base, delta)
+        iv = severity_interval(r, 0.90)
+        after = ((iv["s_lo"] <= truth) & (truth <= iv["s_hi"]))[:, 300:].mean()
+        rate_error = np.sqrt(np.mean((r.rate[:, 199] * 200 - 1.0) ** 2))    # at half the ramp, in units of 1/T
+        return after, rate_error
+
+    imm_after, imm_rate = run()
+    quiet_after, quiet_rate = run("prognosis.rate_change=0.1")
+    loud_after, loud_rate = run("prognosis.rate_change=4.0")
+    assert 0.85 <= imm_after <= 0.95 and quiet_after < 0.7
+    assert imm_rate < 0.75 * loud_rate
 
 
 def test_rul_quantiles_solve_the_forecast_distribution():
@@ -133,6 +181,11 @@ def test_profiles():
     ("prognosis.limit={channel: q, relative_change: -0.1, absolute_change: -1}", "exactly one"),
     ("prognosis.limit={severity: 0}", "prognosis.limit"),
     ("prognosis.interval=1.5", "prognosis.interval"),
+    ("prognosis.rate_change=[]", "prognosis.rate_change"),
+    ("prognosis.rate_change=[0.1, -1]", "prognosis.rate_change"),
+    ("prognosis.switch_probability=0.9", "prognosis.switch_probability"),
+    ("prognosis.manoeuvre_steps=0.5", "prognosis.manoeuvre_steps"),
+    ("prognosis.state_noise=0", "prognosis.state_noise"),
 ])
 def test_bad_prognosis_config_names_the_field(override, message):
     with pytest.raises(ConfigError, match="(?s)" + message.replace(".", r"\.").replace("(", r"\(")):
