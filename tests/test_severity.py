@@ -1,5 +1,6 @@
 """Severity estimation, RUL forecast and severity profiles (issue 10)."""
 
+import importlib.util
 import math
 
 import numpy as np
@@ -50,7 +51,7 @@ def test_batched_filter_equals_the_reference_ukf_step():
     y[2, 200, :] = np.nan
     yy, base, delta = rows_for_faults(config, y, ("S1", "S3"))
     start = np.array([0, 0, 5, 150, 230, 0, 0, 399, 10, 20, 30, 40])
-    fast = estimate_severity(config, yy, base, delta, start)
+    fast = estimate_severity(config, yy, base, delta, start, compiled=False)
     ref = estimate_severity(config, yy, base, delta, start, reference=True)
     assert np.array_equal(np.isnan(fast.s), np.isnan(ref.s))
     ok = ~np.isnan(ref.s)
@@ -61,6 +62,25 @@ def test_batched_filter_equals_the_reference_ukf_step():
     assert np.isnan(fast.s[3, :150]).all() and not np.isnan(fast.s[3, 150:]).any()
     np.testing.assert_allclose(fast.modes[ok].sum(axis=-1), 1.0, rtol=0, atol=1e-12)   # a distribution
     assert fast.modes.shape[-1] == 2                                   # the default is a two-model IMM
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba (the fast extra) not installed")
+def test_compiled_imm_equals_the_numpy_batch():
+    """The numba loop is the numpy batch path, missing data, per-row starts and a pump with
+    losses included."""
+    config = load_config(None, ["pump.volumetric_efficiency=0.95", "pump.hydromechanical_efficiency=0.9"])
+    y = simulate(config, single_fault(config, "S3"), range(5))
+    y[1, 150:160, 3] = np.nan
+    y[2, 200, :] = np.nan
+    yy, base, delta = rows_for_faults(config, y, ("S1", "S3", "S4"))
+    start = np.arange(15) * 25
+    ref = estimate_severity(config, yy, base, delta, start, compiled=False)
+    fast = estimate_severity(config, yy, base, delta, start, compiled=True)
+    assert np.array_equal(np.isnan(fast.s), np.isnan(ref.s)) and fast.jitter == ref.jitter
+    ok = ~np.isnan(ref.s)
+    for a, b in ((fast.s, ref.s), (fast.rate, ref.rate), (fast.cov, ref.cov), (fast.modes, ref.modes)):
+        np.testing.assert_allclose(a[ok], b[ok], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-12, atol=1e-12)
 
 
 def test_imm_of_equal_models_is_the_single_filter_and_its_modes_follow_the_markov_chain():
