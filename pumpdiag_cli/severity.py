@@ -51,7 +51,7 @@ class SeverityTuning(NamedTuple):
     Q: np.ndarray         # (models, 5, 5) process noise of each model (they differ on (s, ṡ) only)
     F: np.ndarray         # (5, 5) the constant-velocity transition
     log_switch: np.ndarray   # (models, models) log Π, Π[i, j] = P(model j now | model i before)
-    sigma: float          # relative measurement noise assumed (the data's)
+    sigma: np.ndarray     # (5,) relative measurement noise assumed per channel (the data's)
     weights: UnscentedWeights
 
 
@@ -99,7 +99,8 @@ def severity_tuning(config: Config) -> SeverityTuning:
             pi[1:, 0] = 1.0 / p.manoeuvre_steps
             pi[np.arange(1, n), np.arange(1, n)] = 1.0 - 1.0 / p.manoeuvre_steps
             log_switch = np.log(pi)
-    return SeverityTuning(x0, P0, Q, F, log_switch, config.noise.relative_sigma,
+    sigma = np.broadcast_to(np.asarray(config.noise.relative_sigma, dtype=float), (5,)).copy()
+    return SeverityTuning(x0, P0, Q, F, log_switch, sigma,
                           unscented_weights(N_AUG, f.ukf_alpha, f.ukf_beta, f.ukf_kappa))
 
 
@@ -160,7 +161,7 @@ def _step(x, P, y, present, Q, tuning: SeverityTuning, base, delta, pump):
     P = P + Q
     # R from the predicted measurement: the data's noise is relative to what is measured
     y_pred = _h(x[None], base, delta, pump)[0]
-    r_diag = (tuning.sigma * y_pred) ** 2
+    r_diag = (tuning.sigma[:, None] * y_pred) ** 2
     L, jitter = _cholesky(P)
     off = w.scale * np.moveaxis(L, 1, 0)                    # off[i] = column i of √(n+λ) L
     chi = np.concatenate([x[None], x[None] + off, x[None] - off])    # (2n+1, 5, rows)
@@ -567,7 +568,7 @@ def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm
                             v += wc[p] * (Y[p, a] - yh[a]) * (Y[p, b] - yh[b])
                         Syy[a, b] = v
                         Syy[b, a] = v
-                    Syy[a, a] += (sigma * e[a]) ** 2
+                    Syy[a, a] += (sigma[a] * e[a]) ** 2
                 for a in range(n):
                     for b in range(m):
                         v = 0.0
@@ -689,7 +690,7 @@ def _estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_the
     out_x = np.empty((len(y_obs), N_AUG))
     jitter = _KERNEL["imm"](np.ascontiguousarray(y_obs), np.ascontiguousarray(present_all), start.astype(np.int64),
                             np.ascontiguousarray(base_theta, dtype=float), np.ascontiguousarray(delta_theta, dtype=float),
-                            tuning.x0, tuning.P0, np.ascontiguousarray(tuning.Q), tuning.log_switch, float(tuning.sigma),
+                            tuning.x0, tuning.P0, np.ascontiguousarray(tuning.Q), tuning.log_switch, tuning.sigma,
                             np.asarray(w.wm, dtype=float), np.asarray(w.wc, dtype=float), float(w.scale), consts,
                             out_s, out_rate, out_cov, out_modes, out_x)
     return SeverityRun(out_s, out_rate, out_cov, out_modes, out_x, int(jitter))

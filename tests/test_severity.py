@@ -68,7 +68,8 @@ def test_batched_filter_equals_the_reference_ukf_step():
 def test_compiled_imm_equals_the_numpy_batch():
     """The numba loop is the numpy batch path, missing data, per-row starts and a pump with
     losses included."""
-    config = load_config(None, ["pump.volumetric_efficiency=0.95", "pump.hydromechanical_efficiency=0.9"])
+    config = load_config(None, ["pump.volumetric_efficiency=0.95", "pump.hydromechanical_efficiency=0.9",
+                                "noise.relative_sigma=[0.01, 0.02, 0.01, 0.015, 0.01]"])
     y = simulate(config, single_fault(config, "S3"), range(5))
     y[1, 150:160, 3] = np.nan
     y[2, 200, :] = np.nan
