@@ -2,23 +2,33 @@
 
 For a fault F with catalogued change Δθ_F, the severity s scales it: θ = θ_base + s·Δθ_F
 (s = 1 is the catalogued change; θ_base = 0 for a single fault, Δθ_F₁ for the second fault of
-a pair on the updated model set, SPEC §8). The estimator is an unscented Kalman filter on the
-state augmented with s and its rate ṡ,
+a pair on the updated model set, SPEC §8). The estimator is an interacting multiple model
+(IMM; Blom & Bar-Shalom 1988) of unscented Kalman filters on the state augmented with s and
+its rate ṡ, each
 
     x = (N, M, p_i, s, ṡ),   x_k = F x_{k−1} + w_k,   F: s ← s + ṡ (constant velocity),
     y_k = g(x_k[:3], θ_base + s_k Δθ_F) (1 + σ ε_k),
 
 whose measurement is nonlinear in s (tan(γ + sΔγ) and z + sΔz in Eq. 21), so the
-unscented transform is doing real work here. It runs on :func:`pumpdiag_cli.ukf.ukf_step`
-batched over every row (seeds × faults, or seeds × methods × faults) at once: the linear
-prediction is applied before the step, whose own prediction is then P + Q.
+unscented transform is doing real work here. The models differ only in Q on (s, ṡ): the
+discretised white-noise acceleration model with intensity q = (c/T)² / T, so that the rate
+ṡ, left to itself, wanders by c/T over one ramp of T steps, one c per model
+(``prognosis.rate_change``; the first is the quiet model). Markov switching: the quiet model
+is left with probability ``switch_probability`` per step (to each other model alike), another
+model returns to it after ``manoeuvre_steps`` on average. Each step: mix the models'
+posteriors with weights P(model i before | model j now) (moment-matched), run every model's
+UKF step, update the model probabilities from their likelihoods in log space; the output is
+the moment-matched Gaussian of the mixture. One c is the single filter.
 
-Noise: R is the *data's* noise, σ = ``noise.relative_sigma`` of the predicted measurement,
-not the diagnosis filters' inflated 5 % (which would make every interval about five times
-too wide). Q on (N, M, p_i) is the diagnosis filters'; on (s, ṡ) it is the discretised white
-noise acceleration model with intensity q = (c/T)² / T, so that the rate ṡ, left to itself,
-wanders by c/T over one ramp of T steps — c = ``prognosis.rate_change`` (1: the rate may
-change by about the linear ramp's own rate 1/T over a ramp length).
+Each model's step is :func:`pumpdiag_cli.ukf.ukf_step` after the linear prediction; it runs
+batched over every row × model at once (numpy, the loop over steps only), or as one compiled
+loop over rows and steps (numba, when :func:`pumpdiag_cli.kernels.enabled`); tests hold the
+three equal.
+
+Noise: R is the *data's* noise, σ = ``noise.relative_sigma`` (one or one per channel) of the
+predicted measurement, not the diagnosis filters' inflated 5 % (which would make every
+interval about five times too wide). Q on (N, M, p_i) is the diagnosis filters' ×
+``prognosis.state_noise``.
 """
 
 from __future__ import annotations

@@ -228,8 +228,10 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
     profile = config.schedule.profile
     params = ", ".join(f"{k}={v:g}" for k, v in profile.model_dump().items() if k != "kind")
     return (f"Severity profile: {profile.kind}{f' ({params})' if params else ''}; limit: "
-            f"{_limit_text(config)}. Medians over seeds with the central 90 % interval; \"n/a\" counts seeds on which "
-            "the method had not isolated the fault (or did not hold it) at that step. RMSE and coverage over the "
+            f"{_limit_text(config)}; estimator: {_estimator_text(config)}. Medians over seeds with the central 90 % "
+            "interval; \"n/a\" counts seeds on which the method had not isolated the fault (or did not hold it) at that "
+            "step: forecasts start at each method's own isolation step, so a method that isolates after 50 % of the ramp "
+            "has no forecast there (the diagnosis's delay, not the estimator's). RMSE and coverage over the "
             "steps from the method's isolation step on while it reports the true fault. RUL relative error "
             "|RUL̂ − RUL|/RUL at 25/50/75 % of the ramp. Prognostic horizon: steps before end of life from which "
             f"the median RUL stays within ±{p.alpha:g}·(EoL − onset) of the truth. α–λ: share of seeds whose "
@@ -237,6 +239,16 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
             "inside that cone. "
             f"\"{KNOWN}\" is told the true fault at onset (the estimator's own accuracy, not an online method).\n\n"
             + tables.markdown_table(header, rows))
+
+
+def _estimator_text(config: Config) -> str:
+    p = config.prognosis
+    rates = p.rate_change if isinstance(p.rate_change, tuple) else (p.rate_change,)
+    if len(rates) == 1:
+        return f"one constant-velocity UKF, rate change c = {rates[0]:g}"
+    return (f"IMM of {len(rates)} constant-velocity UKFs, c = {', '.join(f'{c:g}' for c in rates)} (quiet first; "
+            f"switch probability {p.switch_probability:g}, manoeuvres of {p.manoeuvre_steps:g} steps), "
+            "moment-matched (s, ṡ)")
 
 
 def _limit_text(config: Config) -> str:
@@ -547,8 +559,8 @@ def report_section(config: Config, models: dict[str, Any], out: Path, log: Log =
     cov = known["coverage_median"]
     rul = known["rul_error_50_median"]
     lines.append(
-        f"Beyond the paper. Once a method isolates a fault, an unscented Kalman filter on (N, M, p_i, s, ṡ) "
-        f"estimates its severity s (θ = s·Δθ, s = 1 the catalogued change) with R equal to the data's noise. "
+        f"Beyond the paper. Once a method isolates a fault, an interacting multiple model of unscented Kalman "
+        f"filters on (N, M, p_i, s, ṡ) ({_estimator_text(config)}) estimates its severity s (θ = s·Δθ, s = 1 the catalogued change) with R equal to the data's noise. "
         f"Given the true fault at onset the median severity RMSE is at most {worst:.3f}, the 90 % interval covers "
         f"the truth on {cov.min():.2f}–{cov.max():.2f} of the steps, and the RUL forecast at half the ramp is off by "
         f"a median {rul.min():.2f}–{rul.max():.2f} of the true remaining time. The diagnosing methods report the "
