@@ -252,3 +252,20 @@ def test_diagnose_writes_severity_for_a_measurement_file_in_its_time_unit(tmp_pa
 
     off = load_config(None, ["prognosis.write=false"])
     assert run_severity(off, {}, tmp_path / "b", runs=[]) is None and not (tmp_path / "b").exists()
+
+
+def test_true_remaining_life_of_every_run_at_once_equals_the_per_run_one():
+    """severity.csv's true RUL, computed for all runs together, is each run's own (paths
+    that reach the limit, reach it before onset, or never reach it)."""
+    from pumpdiag_cli.commands.severity import _true_rul, _true_rul_rows
+
+    rng = np.random.default_rng(3)
+    sev = np.cumsum(rng.gamma(1.0, 0.004, size=(6, 300)), axis=1)
+    sev[4] = 0.2                                         # never reaches the limit
+    sev[5, :40] = 1.5                                    # past it before onset, then below
+    sev[5, 40:] = 0.3
+    onset = np.array([0, 50, 100, 120, 10, 30])
+    rows = _true_rul_rows(sev, 1.0, onset)
+    for i in range(6):
+        np.testing.assert_array_equal(rows[i], _true_rul(sev[i], 1.0, int(onset[i])))
+    assert np.isfinite(rows[0]).any() and np.isnan(rows[4]).all()

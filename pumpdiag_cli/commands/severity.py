@@ -82,6 +82,15 @@ def _true_rul(true_severity: np.ndarray, limit: float, onset: int) -> np.ndarray
     return np.where((eol >= 0) & (k <= eol) & (k >= onset), eol - k, np.nan).astype(float)
 
 
+def _true_rul_rows(true_severity: np.ndarray, limit: float, onset: np.ndarray) -> np.ndarray:
+    """:func:`_true_rul` of every run at once: ``true_severity`` (runs, steps), ``onset`` (runs,)."""
+    k = np.arange(true_severity.shape[1])
+    after = k[None, :] >= onset[:, None]
+    hit = (true_severity >= limit - 1e-12) & after
+    eol = np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)[:, None]
+    return np.where((eol >= 0) & (k[None, :] <= eol) & after, eol - k[None, :], np.nan).astype(float)
+
+
 def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: np.ndarray | None = None,
                 dt: float | np.ndarray | None = None, true_severity: np.ndarray | None = None,
                 true_fault: str | Sequence | None = None, onset: int | np.ndarray = 0) -> pd.DataFrame:
@@ -126,11 +135,9 @@ def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
             part["true_severity"] = np.where(right, sev[r, k], np.nan)
             limit = rep.limit[r, mi, k]
             true_rul = np.full(len(r), np.nan)
-            # one true end of life per (run, limit): runs sharing a severity path share it
-            for lim in np.unique(limit[np.isfinite(limit)]):
-                for row in np.unique(r[limit == lim]):
-                    pick = (limit == lim) & (r == row)
-                    true_rul[pick] = _true_rul(sev[row], lim, int(onset_row[row]))[k[pick]]
+            for lim in np.unique(limit[np.isfinite(limit)]):     # one per fault's limit: a few
+                pick = limit == lim
+                true_rul[pick] = _true_rul_rows(sev, lim, onset_row)[r[pick], k[pick]]
             part["true_rul"] = np.where(right, true_rul, np.nan)
         frames.append(part)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
