@@ -2,27 +2,38 @@
 
 For a fault F with catalogued change Δθ_F, the severity s scales it: θ = θ_base + s·Δθ_F
 (s = 1 is the catalogued change; θ_base = 0 for a single fault, Δθ_F₁ for the second fault of
-a pair on the updated model set, SPEC §8). The estimator is an unscented Kalman filter on the
-state augmented with s and its rate ṡ,
+a pair on the updated model set, SPEC §8). The estimator is an interacting multiple model
+(IMM; Blom & Bar-Shalom 1988) of unscented Kalman filters on the state augmented with s and
+its rate ṡ, each
 
     x = (N, M, p_i, s, ṡ),   x_k = F x_{k−1} + w_k,   F: s ← s + ṡ (constant velocity),
     y_k = g(x_k[:3], θ_base + s_k Δθ_F) (1 + σ ε_k),
 
 whose measurement is nonlinear in s (tan(γ + sΔγ) and z + sΔz in Eq. 21), so the
-unscented transform is doing real work here. It runs on :func:`pumpdiag_cli.ukf.ukf_step`
-batched over every row (seeds × faults, or seeds × methods × faults) at once: the linear
-prediction is applied before the step, whose own prediction is then P + Q.
+unscented transform is doing real work here. The models differ only in Q on (s, ṡ): the
+discretised white-noise acceleration model with intensity q = (c/T)² / T, so that the rate
+ṡ, left to itself, wanders by c/T over one ramp of T steps, one c per model
+(``prognosis.rate_change``; the first is the quiet model). Markov switching: the quiet model
+is left with probability ``switch_probability`` per step (to each other model alike), another
+model returns to it after ``manoeuvre_steps`` on average. Each step: mix the models'
+posteriors with weights P(model i before | model j now) (moment-matched), run every model's
+UKF step, update the model probabilities from their likelihoods in log space; the output is
+the moment-matched Gaussian of the mixture. One c is the single filter.
 
-Noise: R is the *data's* noise, σ = ``noise.relative_sigma`` of the predicted measurement,
-not the diagnosis filters' inflated 5 % (which would make every interval about five times
-too wide). Q on (N, M, p_i) is the diagnosis filters'; on (s, ṡ) it is the discretised white
-noise acceleration model with intensity q = (c/T)² / T, so that the rate ṡ, left to itself,
-wanders by c/T over one ramp of T steps — c = ``prognosis.rate_change`` (1: the rate may
-change by about the linear ramp's own rate 1/T over a ramp length).
+Each model's step is :func:`pumpdiag_cli.ukf.ukf_step` after the linear prediction; it runs
+batched over every row × model at once (numpy, the loop over steps only), or as one compiled
+loop over rows and steps (numba, when :func:`pumpdiag_cli.kernels.enabled`); tests hold the
+three equal.
+
+Noise: R is the *data's* noise, σ = ``noise.relative_sigma`` (one or one per channel) of the
+predicted measurement, not the diagnosis filters' inflated 5 % (which would make every
+interval about five times too wide). Q on (N, M, p_i) is the diagnosis filters' ×
+``prognosis.state_noise``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -30,7 +41,8 @@ import numpy as np
 from .bank import filter_tuning
 from .config import Config
 from .pump import measure, measurement_model
-from .ukf import JITTER, UnscentedWeights, ukf_step, unscented_weights
+from .units import M3S_TO_LMIN, MM_TO_M, MPA_TO_PA, RPM_TO_REV_PER_S
+from .ukf import JITTER, LOG_2PI, UnscentedWeights, ukf_step, unscented_weights
 
 N_AUG = 5     # (N, M, p_i, s, ṡ)
 S, RATE = 3, 4
@@ -42,35 +54,41 @@ PRIOR_RATE_SD = 3.0
 
 
 class SeverityTuning(NamedTuple):
-    """The constants of every severity filter."""
+    """The constants of every severity filter: one constant-velocity model per rate change c."""
 
     x0: np.ndarray        # (5,) prior mean: the operating point, s = 0, ṡ = 0
     P0: np.ndarray        # (5, 5)
-    Q: np.ndarray         # (5, 5)
+    Q: np.ndarray         # (models, 5, 5) process noise of each model (they differ on (s, ṡ) only)
     F: np.ndarray         # (5, 5) the constant-velocity transition
-    sigma: float          # relative measurement noise assumed (the data's)
+    log_switch: np.ndarray   # (models, models) log Π, Π[i, j] = P(model j now | model i before)
+    sigma: np.ndarray     # (5,) relative measurement noise assumed per channel (the data's)
     weights: UnscentedWeights
 
 
 class SeverityRun(NamedTuple):
-    """Severity filter outputs; NaN before each row's start. Rows as the inputs'."""
+    """Severity filter outputs; NaN before each row's start. Rows as the inputs'.
+
+    With several models (the IMM), ``s``, ``rate`` and ``cov`` are the moments of the
+    mixture over the models (the moment-matched Gaussian of (s, ṡ))."""
 
     s: np.ndarray         # (rows, steps) posterior mean of s
     rate: np.ndarray      # (rows, steps) posterior mean of ṡ (per step)
     cov: np.ndarray       # (rows, steps, 2, 2) posterior covariance of (s, ṡ)
-    x: np.ndarray         # (rows, 5) the last posterior mean
+    modes: np.ndarray     # (rows, steps, models) posterior model probabilities
+    x: np.ndarray         # (rows, 5) the last posterior mean (of the mixture)
     jitter: int
 
 
 def severity_tuning(config: Config) -> SeverityTuning:
-    """Q, P₀ and F of the augmented filter (see the module docstring)."""
+    """Q, P₀, F and Π of the severity filter(s) (see the module docstring)."""
     base = filter_tuning(config)
-    f = config.filter
+    f, p = config.filter, config.prognosis
     t = config.schedule.ramp_steps
-    q = (config.prognosis.rate_change / t) ** 2 / t      # white-noise acceleration intensity
-    Q = np.zeros((N_AUG, N_AUG))
-    Q[:3, :3] = base.Q
-    Q[3:, 3:] = q * np.array([[1.0 / 3.0, 0.5], [0.5, 1.0]])
+    rates = np.atleast_1d(np.asarray(p.rate_change, dtype=float))
+    q = (rates / t) ** 2 / t      # white-noise acceleration intensity of each model
+    Q = np.zeros((len(rates), N_AUG, N_AUG))
+    Q[:, :3, :3] = p.state_noise * base.Q
+    Q[:, 3:, 3:] = q[:, None, None] * np.array([[1.0 / 3.0, 0.5], [0.5, 1.0]])
     P0 = np.zeros((N_AUG, N_AUG))
     P0[:3, :3] = base.P0
     P0[S, S] = PRIOR_SEVERITY_SD ** 2
@@ -78,7 +96,21 @@ def severity_tuning(config: Config) -> SeverityTuning:
     F = np.eye(N_AUG)
     F[S, RATE] = 1.0
     x0 = np.concatenate([base.x0, [0.0, 0.0]])
-    return SeverityTuning(x0, P0, Q, F, config.noise.relative_sigma,
+    n = len(rates)
+    with np.errstate(divide="ignore"):
+        if n == 1:
+            log_switch = np.zeros((1, 1))
+        else:
+            # model 0 is the quiet one: it is left with probability p per step (to each
+            # manoeuvre model alike); a manoeuvre model returns to it after τ steps on average
+            pi = np.zeros((n, n))
+            pi[0, 1:] = p.switch_probability / (n - 1)
+            pi[0, 0] = 1.0 - p.switch_probability
+            pi[1:, 0] = 1.0 / p.manoeuvre_steps
+            pi[np.arange(1, n), np.arange(1, n)] = 1.0 - 1.0 / p.manoeuvre_steps
+            log_switch = np.log(pi)
+    sigma = np.broadcast_to(np.asarray(config.noise.relative_sigma, dtype=float), (5,)).copy()
+    return SeverityTuning(x0, P0, Q, F, log_switch, sigma,
                           unscented_weights(N_AUG, f.ukf_alpha, f.ukf_beta, f.ukf_kappa))
 
 
@@ -121,8 +153,9 @@ def _forward(C: np.ndarray, b: np.ndarray) -> np.ndarray:
     return z
 
 
-def _step(x, P, y, present, tuning: SeverityTuning, base, delta, pump):
-    """One predict/update of every row; batch on the last axis (x (5, rows), P (5, 5, rows)).
+def _step(x, P, y, present, Q, tuning: SeverityTuning, base, delta, pump):
+    """One predict/update of every row; batch on the last axis (x (5, rows), P (5, 5, rows),
+    Q (5, 5, rows or 1)). Returns the posterior, the log-likelihood of y (rows,) and the jitter.
 
     The same filter as :func:`pumpdiag_cli.ukf.ukf_step` after the linear prediction
     (a test holds them equal), written for the batch on the last axis so that each numpy
@@ -135,10 +168,10 @@ def _step(x, P, y, present, tuning: SeverityTuning, base, delta, pump):
     P = P.copy()
     P[S] = P[S] + P[RATE]
     P[:, S] = P[:, S] + P[:, RATE]
-    P = P + tuning.Q[..., None]
+    P = P + Q
     # R from the predicted measurement: the data's noise is relative to what is measured
     y_pred = _h(x[None], base, delta, pump)[0]
-    r_diag = (tuning.sigma * y_pred) ** 2
+    r_diag = (tuning.sigma[:, None] * y_pred) ** 2
     L, jitter = _cholesky(P)
     off = w.scale * np.moveaxis(L, 1, 0)                    # off[i] = column i of √(n+λ) L
     chi = np.concatenate([x[None], x[None] + off, x[None] - off])    # (2n+1, 5, rows)
@@ -157,33 +190,71 @@ def _step(x, P, y, present, tuning: SeverityTuning, base, delta, pump):
     idx = np.arange(m)
     Syy[idx, idx] += r_diag
     e = y - y_hat
+    n_present = m
     if present is not None and not present.all():
         both = present[:, None] & present[None, :]
         Syy = np.where(both, Syy, 0.0)
         Syy[idx, idx] = np.where(present, Syy[idx, idx], 1.0)
         Pxy = np.where(present[None], Pxy, 0.0)
         e = np.where(present, e, 0.0)
+        n_present = present.sum(axis=0)
     C, jit = _cholesky(Syy)
     U = _forward(C, np.swapaxes(Pxy, 0, 1))                 # C⁻¹ P_xyᵀ, (5 y, 5 x, rows)
     wv = _forward(C, e)
     x = x + (U * wv[:, None]).sum(axis=0)
     P = P - (U[:, :, None] * U[:, None, :]).sum(axis=0)
     P = 0.5 * (P + np.swapaxes(P, 0, 1))
-    return x, P, jitter + jit
+    loglik = -0.5 * ((wv * wv).sum(axis=0) + 2.0 * np.log(C[idx, idx]).sum(axis=0) + n_present * LOG_2PI)
+    return x, P, loglik, jitter + jit
+
+
+def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    top = np.max(a, axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    return np.squeeze(top, axis=axis) + np.log(np.exp(a - top).sum(axis=axis))
+
+
+def _mix(x, P, log_mu, log_switch):
+    """IMM interaction: each model j starts the step from the mixture of every model i's
+    posterior weighted by P(i before | j now) ∝ Π[i, j] μ_i (moment-matched).
+
+    x (5, models, rows), P (5, 5, models, rows), log μ (models, rows). Returns the mixed
+    x, P and log c_j = log Σ_i Π[i, j] μ_i, the predicted model probabilities."""
+    joint = log_switch[:, :, None] + log_mu[:, None, :]                 # (i, j, rows)
+    log_c = _logsumexp(joint, axis=0)                                   # (j, rows)
+    w = np.exp(joint - log_c[None])                                     # μ_{i|j}, Σ_i = 1
+    x0 = (w[None] * x[:, :, None]).sum(axis=1)                          # (5, j, rows)
+    d = x[:, :, None] - x0[:, None]                                     # (5, i, j, rows)
+    P0 = (w * (P[:, :, :, None] + d[:, None] * d[None])).sum(axis=2)   # (5, 5, j, rows)
+    return x0, P0, log_c
+
+
+def _moments(x, P, mu):
+    """Mean and covariance of the mixture Σ_j μ_j N(x_j, P_j); x (n, models, rows),
+    P (n, n, models, rows), μ (models, rows)."""
+    mean = (mu[None] * x).sum(axis=1)
+    d = x - mean[:, None]
+    cov = (mu * (P + d[:, None] * d[None])).sum(axis=2)
+    return mean, cov
 
 
 def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, delta_theta: np.ndarray,
-                      start: np.ndarray | None = None, reference: bool = False) -> SeverityRun:
+                      start: np.ndarray | None = None, reference: bool = False,
+                      compiled: bool | None = None) -> SeverityRun:
     """Filter s and ṡ of fault change ``delta_theta`` (rows, 4) on top of ``base_theta``
     (rows, 4) from measurements ``y`` (rows, steps, 5); NaN channels are missing.
 
     Row r's filter starts from the prior at step ``start[r]`` (default 0) and outputs NaN
-    before it. All rows run as one batch; the loop is over steps only. ``reference`` runs
-    the same filter through :func:`pumpdiag_cli.ukf.ukf_step` (slower; for tests).
+    before it. All rows and models run as one batch; the loop is over steps only.
+    ``reference`` runs the same filter through :func:`pumpdiag_cli.ukf.ukf_step` with the
+    IMM's interaction written per model (slower; for tests). ``compiled`` (default: when
+    numba is there, :func:`pumpdiag_cli.kernels.enabled`) runs the same filter as one
+    compiled loop over rows and steps instead of the numpy batch (equal to rounding).
     """
     y = np.asarray(y, dtype=float)
     rows, steps, _ = y.shape
     tuning = severity_tuning(config)
+    n_models = len(tuning.Q)
     start = np.zeros(rows, dtype=int) if start is None else np.asarray(start, dtype=int)
     pump = config.pump
     present_all = ~np.isnan(y)
@@ -191,62 +262,112 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     out_s = np.full((rows, steps), np.nan)
     out_rate = np.full((rows, steps), np.nan)
     out_cov = np.full((rows, steps, 2, 2), np.nan)
+    out_modes = np.full((rows, steps, n_models), np.nan)
     if reference:
         return _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
-                                   out_s, out_rate, out_cov)
-    base = np.ascontiguousarray(np.asarray(base_theta, dtype=float).T)      # (4, rows)
-    delta = np.ascontiguousarray(np.asarray(delta_theta, dtype=float).T)
-    x = np.repeat(tuning.x0[:, None], rows, axis=1)
-    P = np.repeat(tuning.P0[..., None], rows, axis=2)
+                                   out_s, out_rate, out_cov, out_modes)
+    if compiled is None:
+        from . import kernels
+
+        compiled = kernels.enabled()
+    if compiled:
+        return _estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
+                                  out_s, out_rate, out_cov, out_modes)
+    batch = n_models * rows                 # model-major: column j·rows + r is model j of row r
+    base = np.tile(np.asarray(base_theta, dtype=float).T, (1, n_models))      # (4, batch)
+    delta = np.tile(np.asarray(delta_theta, dtype=float).T, (1, n_models))
+    Q = np.ascontiguousarray(np.repeat(np.moveaxis(tuning.Q, 0, -1), rows, axis=-1))  # (5, 5, batch)
+    x = np.repeat(tuning.x0[:, None], batch, axis=1)
+    P = np.repeat(tuning.P0[..., None], batch, axis=2)
+    log_mu = np.full((n_models, rows), -np.log(n_models))
     obs = np.ascontiguousarray(np.moveaxis(y_obs, 0, -1))                    # (steps, 5, rows)
     present = np.moveaxis(present_all, 0, -1)
     jitter = 0
     for k in range(max(int(start.min()) if rows else steps, 0), steps):
         active = start <= k
-        x_new, P_new, jit = _step(x, P, obs[k], present[k], tuning, base, delta, pump)
-        jitter += jit
-        if active.all():
-            x, P = x_new, P_new
+        if n_models > 1:
+            x_mix, P_mix, log_c = _mix(x.reshape(N_AUG, n_models, rows), P.reshape(N_AUG, N_AUG, n_models, rows),
+                                       log_mu, tuning.log_switch)
+            x_mix, P_mix = x_mix.reshape(N_AUG, batch), P_mix.reshape(N_AUG, N_AUG, batch)
+            y_k, pres_k = np.tile(obs[k], (1, n_models)), np.tile(present[k], (1, n_models))
         else:
-            x = np.where(active, x_new, x)
-            P = np.where(active, P_new, P)
-        out_s[:, k] = np.where(active, x[S], np.nan)
-        out_rate[:, k] = np.where(active, x[RATE], np.nan)
-        for a, b in ((0, 0), (0, 1), (1, 1)):
-            out_cov[:, k, a, b] = np.where(active, P[S + a, S + b], np.nan)
-        out_cov[:, k, 1, 0] = out_cov[:, k, 0, 1]
-    return SeverityRun(out_s, out_rate, out_cov, x.T.copy(), jitter)
+            x_mix, P_mix, log_c, y_k, pres_k = x, P, log_mu, obs[k], present[k]
+        x_new, P_new, loglik, jit = _step(x_mix, P_mix, y_k, pres_k, Q, tuning, base, delta, pump)
+        jitter += jit
+        post = log_c + loglik.reshape(n_models, rows)
+        log_mu_new = post - _logsumexp(post, axis=0)[None]
+        if active.all():
+            x, P, log_mu = x_new, P_new, log_mu_new
+        else:
+            act = np.tile(active, n_models)
+            x = np.where(act, x_new, x)
+            P = np.where(act, P_new, P)
+            log_mu = np.where(active, log_mu_new, log_mu)
+        mu = np.exp(log_mu)
+        if n_models > 1:
+            mean, cov = _moments(x[S:].reshape(2, n_models, rows), P[S:, S:].reshape(2, 2, n_models, rows), mu)
+        else:
+            mean, cov = x[S:], P[S:, S:]
+        out_s[:, k] = np.where(active, mean[0], np.nan)
+        out_rate[:, k] = np.where(active, mean[1], np.nan)
+        out_cov[:, k] = np.where(active[:, None, None], np.moveaxis(cov, -1, 0), np.nan)
+        out_modes[:, k] = np.where(active[:, None], mu.T, np.nan)
+    last, _ = _moments(x.reshape(N_AUG, n_models, rows), P.reshape(N_AUG, N_AUG, n_models, rows), np.exp(log_mu))
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, last.T.copy(), jitter)
 
 
-def _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate, out_cov):
+def _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate,
+                        out_cov, out_modes):
+    """The IMM of :func:`estimate_severity` the textbook way (Bar-Shalom, Li & Kirubarajan,
+    2001, §11.6.6), rows on the leading axis, one :func:`ukf_step` per model."""
+    from scipy.special import logsumexp
+
     rows, steps, m = y_obs.shape
     base = np.asarray(base_theta, dtype=float)[:, None, :]     # against (rows, 2n+1, 4)
     delta = np.asarray(delta_theta, dtype=float)[:, None, :]
     pump = config.pump
+    n_models = len(tuning.Q)
+    pi = np.exp(tuning.log_switch)
 
     def h(chi: np.ndarray) -> np.ndarray:
         return measure(chi[..., :3], base + chi[..., S:S + 1] * delta, pump)
 
-    x = np.broadcast_to(tuning.x0, (rows, N_AUG)).copy()
-    P = np.broadcast_to(tuning.P0, (rows, N_AUG, N_AUG)).copy()
+    x = np.broadcast_to(tuning.x0, (n_models, rows, N_AUG)).copy()
+    P = np.broadcast_to(tuning.P0, (n_models, rows, N_AUG, N_AUG)).copy()
+    mu = np.full((rows, n_models), 1.0 / n_models)
     F, Ft = tuning.F, tuning.F.T
     jitter = 0
     for k in range(max(int(start.min()) if rows else steps, 0), steps):
         active = start <= k
-        x_pred = x @ Ft
-        P_pred = F @ P @ Ft
-        y_pred = measure(x_pred[:, :3], base[:, 0] + x_pred[:, S:S + 1] * delta[:, 0], pump)
-        R = ((tuning.sigma * y_pred) ** 2)[..., :, None] * np.eye(m)
-        present = present_all[:, k]
-        step = ukf_step(x_pred, P_pred, y_obs[:, k], tuning.Q, R, tuning.weights, h,
-                        None if present.all() else present)
-        jitter += step.jitter
-        x = np.where(active[:, None], step.x, x)
-        P = np.where(active[:, None, None], step.P, P)
-        out_s[active, k] = x[active, S]
-        out_rate[active, k] = x[active, RATE]
-        out_cov[active, k] = P[active][:, 3:, 3:]
-    return SeverityRun(out_s, out_rate, out_cov, x, jitter)
+        c = mu @ pi                                                  # (rows, j)
+        x_new, P_new, loglik = np.empty_like(x), np.empty_like(P), np.empty((rows, n_models))
+        for j in range(n_models):
+            w = mu * pi[:, j] / c[:, j:j + 1]                         # (rows, i)
+            x0 = np.einsum("ri,ira->ra", w, x)
+            d = x - x0[None]
+            P0 = np.einsum("ri,irab->rab", w, P + d[..., :, None] * d[..., None, :])
+            x_pred = x0 @ Ft
+            P_pred = F @ P0 @ Ft
+            y_pred = measure(x_pred[:, :3], base[:, 0] + x_pred[:, S:S + 1] * delta[:, 0], pump)
+            R = ((tuning.sigma * y_pred) ** 2)[..., :, None] * np.eye(m)
+            present = present_all[:, k]
+            step = ukf_step(x_pred, P_pred, y_obs[:, k], tuning.Q[j], R, tuning.weights, h,
+                            None if present.all() else present)
+            jitter += step.jitter
+            x_new[j], P_new[j], loglik[:, j] = step.x, step.P, step.loglik
+        log_post = np.log(c) + loglik
+        mu_new = np.exp(log_post - logsumexp(log_post, axis=1, keepdims=True))
+        x = np.where(active[None, :, None], x_new, x)
+        P = np.where(active[None, :, None, None], P_new, P)
+        mu = np.where(active[:, None], mu_new, mu)
+        mean = np.einsum("rj,jra->ra", mu, x)
+        d = x - mean[None]
+        cov = np.einsum("rj,jrab->rab", mu, P + d[..., :, None] * d[..., None, :])
+        out_s[active, k] = mean[active, S]
+        out_rate[active, k] = mean[active, RATE]
+        out_cov[active, k] = cov[active][:, 3:, 3:]
+        out_modes[active, k] = mu[active]
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, np.einsum("rj,jra->ra", mu, x), jitter)
 
 
 def z_of(probability: float) -> float:
@@ -318,3 +439,268 @@ def reported(run: SeverityRun, shape: tuple[int, int, int], current: np.ndarray,
     cov = pick(run.cov)
     limit = np.where(none, np.nan, np.asarray(limits, dtype=float)[np.maximum(current, 0)])
     return Reported(current, est, cov, limit)
+
+
+# ------------------------------------------------------------------ compiled IMM (numba)
+
+_KERNEL: dict = {}
+
+
+def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm, wc, scale, consts,
+              out_s, out_rate, out_cov, out_modes, out_x):     # pragma: no cover (compiled)
+    """The IMM of :func:`estimate_severity`, one row at a time with the row's numbers in
+    small local arrays (the numpy batch path is the reference; a test holds them equal)."""
+    rows, steps, m = obs.shape
+    n_models = Q.shape[0]
+    n = 5
+    n_pts = 2 * n + 1
+    gamma0, plungers, k_flow, k_press, eta_v, eta_hm = consts
+    jitter = 0
+    x = np.empty((n_models, n))
+    P = np.empty((n_models, n, n))
+    xm = np.empty((n_models, n))
+    Pm = np.empty((n_models, n, n))
+    log_mu = np.empty(n_models)
+    log_c = np.empty(n_models)
+    loglik = np.empty(n_models)
+    w = np.empty((n_models, n_models))
+    L = np.empty((n, n))
+    chi = np.empty((n_pts, n))
+    Y = np.empty((n_pts, m))
+    yh = np.empty(m)
+    Syy = np.empty((m, m))
+    Pxy = np.empty((n, m))
+    C = np.empty((m, m))
+    U = np.empty((m, n))
+    e = np.empty(m)
+    wv = np.empty(m)
+    th = np.empty(4)
+    for r in range(rows):
+        for j in range(n_models):
+            log_mu[j] = -math.log(n_models)
+            for a in range(n):
+                x[j, a] = x0[a]
+                for b in range(n):
+                    P[j, a, b] = P0[a, b]
+        for k in range(max(start[r], 0), steps):
+            # interaction: μ_{i|j} ∝ Π[i, j] μ_i, mixed means and covariances
+            for j in range(n_models):
+                top = -np.inf
+                for i in range(n_models):
+                    v = log_switch[i, j] + log_mu[i]
+                    if v > top:
+                        top = v
+                acc = 0.0
+                for i in range(n_models):
+                    acc += math.exp(log_switch[i, j] + log_mu[i] - top)
+                log_c[j] = top + math.log(acc)
+                for i in range(n_models):
+                    w[i, j] = math.exp(log_switch[i, j] + log_mu[i] - log_c[j])
+                for a in range(n):
+                    v = 0.0
+                    for i in range(n_models):
+                        v += w[i, j] * x[i, a]
+                    xm[j, a] = v
+                for a in range(n):
+                    for b in range(n):
+                        v = 0.0
+                        for i in range(n_models):
+                            v += w[i, j] * (P[i, a, b] + (x[i, a] - xm[j, a]) * (x[i, b] - xm[j, b]))
+                        Pm[j, a, b] = v
+            n_present = 0
+            for c in range(m):
+                if present[r, k, c]:
+                    n_present += 1
+            for j in range(n_models):
+                xj = xm[j]
+                Pj = Pm[j]
+                # predict: s ← s + ṡ, P ← F P Fᵀ + Q
+                xj[3] += xj[4]
+                for b in range(n):
+                    Pj[3, b] += Pj[4, b]
+                for a in range(n):
+                    Pj[a, 3] += Pj[a, 4]
+                for a in range(n):
+                    for b in range(n):
+                        Pj[a, b] += Q[j, a, b]
+                # sigma points from the lower Cholesky factor (counted jitter on a bad pivot)
+                for a in range(n):
+                    for b in range(n):
+                        L[a, b] = 0.0
+                for cj in range(n):
+                    d = Pj[cj, cj]
+                    for t in range(cj):
+                        d -= L[cj, t] * L[cj, t]
+                    floor = 1e-12 * abs(Pj[cj, cj])
+                    if not d > floor:
+                        jitter += 1
+                        d = max(floor, 2.2250738585072014e-308)
+                    L[cj, cj] = math.sqrt(d)
+                    for i in range(cj + 1, n):
+                        v = Pj[i, cj]
+                        for t in range(cj):
+                            v -= L[i, t] * L[cj, t]
+                        L[i, cj] = v / L[cj, cj]
+                for a in range(n):
+                    chi[0, a] = xj[a]
+                for i in range(n):
+                    for a in range(n):
+                        chi[1 + i, a] = xj[a] + scale * L[a, i]
+                        chi[1 + n + i, a] = xj[a] - scale * L[a, i]
+                # g of the predicted mean (for R) and of every point
+                for p in range(-1, n_pts):
+                    s_ = xj[3] if p < 0 else chi[p, 3]
+                    for t in range(4):
+                        th[t] = base[r, t] + s_ * delta[r, t]
+                    tan_g = math.tan(gamma0 + th[0])
+                    z = plungers + th[2]
+                    flow = k_flow * z * (tan_g + th[3]) * eta_v
+                    press = 2.0 * (2.0 * math.pi / z) * k_press / tan_g * eta_hm
+                    if p < 0:
+                        src = xj
+                    else:
+                        src = chi[p]
+                    g3 = press * src[1] + src[2] + th[1]
+                    g4 = flow * src[0]
+                    if p < 0:
+                        e[0], e[1], e[2], e[3], e[4] = src[0], src[1], src[2], g3, g4   # y_pred, for R
+                    else:
+                        Y[p, 0], Y[p, 1], Y[p, 2], Y[p, 3], Y[p, 4] = src[0], src[1], src[2], g3, g4
+                for c in range(m):
+                    v = 0.0
+                    for p in range(n_pts):
+                        v += wm[p] * Y[p, c]
+                    yh[c] = v
+                for a in range(m):
+                    for b in range(a + 1):
+                        v = 0.0
+                        for p in range(n_pts):
+                            v += wc[p] * (Y[p, a] - yh[a]) * (Y[p, b] - yh[b])
+                        Syy[a, b] = v
+                        Syy[b, a] = v
+                    Syy[a, a] += (sigma[a] * e[a]) ** 2
+                for a in range(n):
+                    for b in range(m):
+                        v = 0.0
+                        for i in range(n):
+                            v += scale * L[a, i] * ((Y[1 + i, b] - yh[b]) - (Y[1 + n + i, b] - yh[b]))
+                        Pxy[a, b] = wc[1] * v
+                for c in range(m):
+                    if present[r, k, c]:
+                        e[c] = obs[r, k, c] - yh[c]
+                    else:
+                        e[c] = 0.0
+                        for b in range(m):
+                            Syy[c, b] = 0.0
+                            Syy[b, c] = 0.0
+                        Syy[c, c] = 1.0
+                        for a in range(n):
+                            Pxy[a, c] = 0.0
+                # C = chol(Syy); U = C⁻¹ P_xyᵀ; wv = C⁻¹ e
+                for a in range(m):
+                    for b in range(m):
+                        C[a, b] = 0.0
+                for cj in range(m):
+                    d = Syy[cj, cj]
+                    for t in range(cj):
+                        d -= C[cj, t] * C[cj, t]
+                    floor = 1e-12 * abs(Syy[cj, cj])
+                    if not d > floor:
+                        jitter += 1
+                        d = max(floor, 2.2250738585072014e-308)
+                    C[cj, cj] = math.sqrt(d)
+                    for i in range(cj + 1, m):
+                        v = Syy[i, cj]
+                        for t in range(cj):
+                            v -= C[i, t] * C[cj, t]
+                        C[i, cj] = v / C[cj, cj]
+                logdet = 0.0
+                quad = 0.0
+                for i in range(m):
+                    v = e[i]
+                    for t in range(i):
+                        v -= C[i, t] * wv[t]
+                    wv[i] = v / C[i, i]
+                    quad += wv[i] * wv[i]
+                    logdet += 2.0 * math.log(C[i, i])
+                    for a in range(n):
+                        v = Pxy[a, i]
+                        for t in range(i):
+                            v -= C[i, t] * U[t, a]
+                        U[i, a] = v / C[i, i]
+                for a in range(n):
+                    v = 0.0
+                    for i in range(m):
+                        v += U[i, a] * wv[i]
+                    x[j, a] = xj[a] + v
+                for a in range(n):
+                    for b in range(a + 1):
+                        v = 0.0
+                        for i in range(m):
+                            v += U[i, a] * U[i, b]
+                        pa = Pj[a, b] - v
+                        pb = Pj[b, a] - v
+                        P[j, a, b] = 0.5 * (pa + pb)
+                        P[j, b, a] = P[j, a, b]
+                loglik[j] = -0.5 * (quad + logdet + n_present * 1.8378770664093453)
+            top = -np.inf
+            for j in range(n_models):
+                log_mu[j] = log_c[j] + loglik[j]
+                if log_mu[j] > top:
+                    top = log_mu[j]
+            acc = 0.0
+            for j in range(n_models):
+                acc += math.exp(log_mu[j] - top)
+            norm = top + math.log(acc)
+            ms = 0.0
+            mr = 0.0
+            for j in range(n_models):
+                log_mu[j] -= norm
+                mu = math.exp(log_mu[j])
+                out_modes[r, k, j] = mu
+                ms += mu * x[j, 3]
+                mr += mu * x[j, 4]
+            out_s[r, k] = ms
+            out_rate[r, k] = mr
+            c00 = 0.0
+            c01 = 0.0
+            c11 = 0.0
+            for j in range(n_models):
+                mu = out_modes[r, k, j]
+                ds = x[j, 3] - ms
+                dr = x[j, 4] - mr
+                c00 += mu * (P[j, 3, 3] + ds * ds)
+                c01 += mu * (P[j, 3, 4] + ds * dr)
+                c11 += mu * (P[j, 4, 4] + dr * dr)
+            out_cov[r, k, 0, 0] = c00
+            out_cov[r, k, 0, 1] = c01
+            out_cov[r, k, 1, 0] = c01
+            out_cov[r, k, 1, 1] = c11
+        for a in range(n):
+            v = 0.0
+            for j in range(n_models):
+                v += math.exp(log_mu[j]) * x[j, a]
+            out_x[r, a] = v
+    return jitter
+
+
+def _estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate,
+                       out_cov, out_modes) -> SeverityRun:
+    if not _KERNEL:
+        import numba
+
+        _KERNEL["imm"] = numba.njit(cache=True, nogil=True, error_model="numpy")(_imm_rows)
+    pump = config.pump
+    d, r = pump.plunger_diameter_mm * MM_TO_M, pump.distribution_radius_mm * MM_TO_M
+    consts = np.array([math.radians(pump.swash_angle_deg), float(pump.plungers),
+                       math.pi * d ** 2 * RPM_TO_REV_PER_S * 2.0 * r / 4.0 * M3S_TO_LMIN,
+                       1.0 / (math.pi * d ** 2 * r) / MPA_TO_PA,
+                       pump.volumetric_efficiency, pump.hydromechanical_efficiency])
+    w = tuning.weights
+    out_x = np.empty((len(y_obs), N_AUG))
+    jitter = _KERNEL["imm"](np.ascontiguousarray(y_obs), np.ascontiguousarray(present_all), start.astype(np.int64),
+                            np.ascontiguousarray(base_theta, dtype=float), np.ascontiguousarray(delta_theta, dtype=float),
+                            tuning.x0, tuning.P0, np.ascontiguousarray(tuning.Q), tuning.log_switch, tuning.sigma,
+                            np.asarray(w.wm, dtype=float), np.asarray(w.wc, dtype=float), float(w.scale), consts,
+                            out_s, out_rate, out_cov, out_modes, out_x)
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, out_x, int(jitter))

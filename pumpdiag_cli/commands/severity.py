@@ -82,6 +82,15 @@ def _true_rul(true_severity: np.ndarray, limit: float, onset: int) -> np.ndarray
     return np.where((eol >= 0) & (k <= eol) & (k >= onset), eol - k, np.nan).astype(float)
 
 
+def _true_rul_rows(true_severity: np.ndarray, limit: float, onset: np.ndarray) -> np.ndarray:
+    """:func:`_true_rul` of every run at once: ``true_severity`` (runs, steps), ``onset`` (runs,)."""
+    k = np.arange(true_severity.shape[1])
+    after = k[None, :] >= onset[:, None]
+    hit = (true_severity >= limit - 1e-12) & after
+    eol = np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)[:, None]
+    return np.where((eol >= 0) & (k[None, :] <= eol) & after, eol - k[None, :], np.nan).astype(float)
+
+
 def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: np.ndarray | None = None,
                 dt: float | np.ndarray | None = None, true_severity: np.ndarray | None = None,
                 true_fault: str | Sequence | None = None, onset: int | np.ndarray = 0) -> pd.DataFrame:
@@ -126,11 +135,9 @@ def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
             part["true_severity"] = np.where(right, sev[r, k], np.nan)
             limit = rep.limit[r, mi, k]
             true_rul = np.full(len(r), np.nan)
-            # one true end of life per (run, limit): runs sharing a severity path share it
-            for lim in np.unique(limit[np.isfinite(limit)]):
-                for row in np.unique(r[limit == lim]):
-                    pick = (limit == lim) & (r == row)
-                    true_rul[pick] = _true_rul(sev[row], lim, int(onset_row[row]))[k[pick]]
+            for lim in np.unique(limit[np.isfinite(limit)]):     # one per fault's limit: a few
+                pick = limit == lim
+                true_rul[pick] = _true_rul_rows(sev, lim, onset_row)[r[pick], k[pick]]
             part["true_rul"] = np.where(right, true_rul, np.nan)
         frames.append(part)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
@@ -228,8 +235,10 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
     profile = config.schedule.profile
     params = ", ".join(f"{k}={v:g}" for k, v in profile.model_dump().items() if k != "kind")
     return (f"Severity profile: {profile.kind}{f' ({params})' if params else ''}; limit: "
-            f"{_limit_text(config)}. Medians over seeds with the central 90 % interval; \"n/a\" counts seeds on which "
-            "the method had not isolated the fault (or did not hold it) at that step. RMSE and coverage over the "
+            f"{_limit_text(config)}; estimator: {_estimator_text(config)}. Medians over seeds with the central 90 % "
+            "interval; \"n/a\" counts seeds on which the method had not isolated the fault (or did not hold it) at that "
+            "step: forecasts start at each method's own isolation step, so a method that isolates after 50 % of the ramp "
+            "has no forecast there (the diagnosis's delay, not the estimator's). RMSE and coverage over the "
             "steps from the method's isolation step on while it reports the true fault. RUL relative error "
             "|RUL̂ − RUL|/RUL at 25/50/75 % of the ramp. Prognostic horizon: steps before end of life from which "
             f"the median RUL stays within ±{p.alpha:g}·(EoL − onset) of the truth. α–λ: share of seeds whose "
@@ -237,6 +246,16 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
             "inside that cone. "
             f"\"{KNOWN}\" is told the true fault at onset (the estimator's own accuracy, not an online method).\n\n"
             + tables.markdown_table(header, rows))
+
+
+def _estimator_text(config: Config) -> str:
+    p = config.prognosis
+    rates = p.rate_change if isinstance(p.rate_change, tuple) else (p.rate_change,)
+    if len(rates) == 1:
+        return f"one constant-velocity UKF, rate change c = {rates[0]:g}"
+    return (f"IMM of {len(rates)} constant-velocity UKFs, c = {', '.join(f'{c:g}' for c in rates)} (quiet first; "
+            f"switch probability {p.switch_probability:g}, manoeuvres of {p.manoeuvre_steps:g} steps), "
+            "moment-matched (s, ṡ)")
 
 
 def _limit_text(config: Config) -> str:
@@ -547,8 +566,8 @@ def report_section(config: Config, models: dict[str, Any], out: Path, log: Log =
     cov = known["coverage_median"]
     rul = known["rul_error_50_median"]
     lines.append(
-        f"Beyond the paper. Once a method isolates a fault, an unscented Kalman filter on (N, M, p_i, s, ṡ) "
-        f"estimates its severity s (θ = s·Δθ, s = 1 the catalogued change) with R equal to the data's noise. "
+        f"Beyond the paper. Once a method isolates a fault, an interacting multiple model of unscented Kalman "
+        f"filters on (N, M, p_i, s, ṡ) ({_estimator_text(config)}) estimates its severity s (θ = s·Δθ, s = 1 the catalogued change) with R equal to the data's noise. "
         f"Given the true fault at onset the median severity RMSE is at most {worst:.3f}, the 90 % interval covers "
         f"the truth on {cov.min():.2f}–{cov.max():.2f} of the steps, and the RUL forecast at half the ramp is off by "
         f"a median {rul.min():.2f}–{rul.max():.2f} of the true remaining time. The diagnosing methods report the "
