@@ -206,6 +206,11 @@ def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, comp
 _TINY = 1e-280
 
 
+#: The compiled recursion pads a seed's α_p rows to a multiple of this many (SIMD lanes;
+#: the padding rows repeat the last α_p and are dropped).
+ROW_LANES = 8
+
+
 def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fused, last,
                metrics, true_index, onset, threshold, det, iso, false_alarm, wrong, unknown):
     """Eq. 5 + floor + Eq. 12 for every seed × α_p row over all steps, in one loop.
@@ -216,21 +221,45 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
     (detection/isolation steps, −1 never, and counts, each (seeds, A); ``true_index`` −1:
     the true fault is not in the set) and nothing per step is stored.
 
-    Eq. 5 is p_i = c_i f_i / Σ c_j f_j with f_i = exp(ℓ_i − max_j ℓ_j) taken once per
-    seed and step (the same for every α_p: the log-sum-exp of
-    :func:`probability.bayes_update` with the largest log-likelihood taken out); where
-    that sum is so small it may have underflowed, the step is redone in log space as the
-    reference does. Everything is written in place, with no helper calls: a call with
-    array arguments costs reference counting on every step.
+    The α_p rows of one seed run side by side: every per-row quantity is a small (m, lanes)
+    or (lanes,) array of floats (masks as 0/1, counts as whole numbers), and the innermost
+    loops run over the lanes with selects instead of jumps, so that they compile to vector
+    instructions (only reductions over the lanes are boolean: ordered float reductions do
+    not vectorise). Eq. 5 is p_i = c_i f_i / Σ c_j f_j with f_i = exp(ℓ_i − max_j ℓ_j)
+    taken once per seed and step (the same for every α_p: the log-sum-exp of
+    :func:`probability.bayes_update` with the largest log-likelihood taken out),
+    normalised with one reciprocal per row; where Σ c_j f_j is so small it may have
+    underflowed, that row's step is redone in log space as the reference does. The
+    floor's fixed point (:func:`probability._floor_first`) runs its passes on all lanes
+    until no lane's clamped set grows (a further pass gives the same numbers again); a
+    row with nothing below the floor keeps its p as it is, as in the reference.
+    Everything is written in place, with no helper calls: a call with array arguments
+    costs reference counting on every step.
     """
     n_seeds, steps, m = loglik.shape
     n_alpha = alphas.shape[1]
-    current = np.empty(m)
-    work = np.empty(m)
-    post = np.empty(m)
-    fused = np.empty(m)
-    clamped = np.empty(m, dtype=np.bool_)
+    L = -(-n_alpha // ROW_LANES) * ROW_LANES
+    cur = np.empty((m, L))
+    work = np.empty((m, L))
+    post = np.empty((m, L))
+    out = np.empty((m, L))      # p_fused
+    clamped = np.empty((m, L))
+    total = np.empty(L)
+    low = np.empty(L)
+    n_clamped = np.empty(L)
+    free = np.empty(L)
+    alpha = np.empty(L)
+    beta = np.empty(L)
+    plain = np.empty(L)
+    d = np.empty(L)
+    t = np.empty(L)
+    fa = np.empty(L)
+    wr = np.empty(L)
+    un = np.empty(L)
+    above_any = np.empty(L)
+    above_wrong = np.empty(L)
     f = np.empty((steps, m))
+    use_floor = floor > 0.0
     for s in range(n_seeds):
         for k in range(steps):
             top = loglik[s, k, 0]
@@ -239,103 +268,145 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
                     top = loglik[s, k, i]
             for i in range(m):
                 f[k, i] = math.exp(loglik[s, k, i] - top)
-        for j in range(n_alpha):
+        for l in range(L):
+            j = min(l, n_alpha - 1)       # padding lanes repeat the last row
+            alpha[l] = alphas[s, j]
+            beta[l] = 1.0 - alphas[s, j]
+            plain[l] = 1.0 if alphas[s, j] == 1.0 else 0.0
+            d[l] = -1.0
+            t[l] = -1.0
+            fa[l] = 0.0
+            wr[l] = 0.0
+            un[l] = 0.0
             for i in range(m):
-                current[i] = prior[s, j, i]
-            alpha = alphas[s, j]
-            d, t, fa, wr, un = -1, -1, 0, 0, 0
-            for k in range(steps):
-                # Eq. 5
-                total = 0.0
-                for i in range(m):
-                    work[i] = current[i] * f[k, i]
-                    total += work[i]
-                if not total > _TINY:
-                    top = -np.inf
-                    for i in range(m):
-                        work[i] = math.log(current[i]) + loglik[s, k, i]
-                        if work[i] > top:
-                            top = work[i]
-                    total = 0.0
-                    for i in range(m):
-                        work[i] = math.exp(work[i] - top)
-                        total += work[i]
-                any_low = False
-                for i in range(m):
-                    work[i] /= total
-                    clamped[i] = work[i] < floor
-                    any_low |= clamped[i]
-                # the floor's fixed point (probability._floor_first)
-                if floor <= 0.0 or not any_low:
-                    for i in range(m):
-                        post[i] = work[i]
-                else:
-                    for _ in range(m):
-                        n_clamped = 0
-                        free_sum = 0.0
+                cur[i, l] = prior[s, j, i]
+        for k in range(steps):
+            # Eq. 5
+            for l in range(L):
+                total[l] = 0.0
+            for i in range(m):
+                fi = f[k, i]
+                for l in range(L):
+                    w = cur[i, l] * fi
+                    work[i, l] = w
+                    total[l] += w
+            tiny = False
+            for l in range(L):
+                tiny |= not total[l] > _TINY
+            if tiny:   # rare (or NaN): redo those rows in log space
+                for l in range(L):
+                    if not total[l] > _TINY:
+                        top = -np.inf
                         for i in range(m):
-                            if clamped[i]:
-                                n_clamped += 1
-                                post[i] = 0.0
-                            else:
-                                post[i] = work[i]
-                            free_sum += post[i]
-                        scale = (1.0 - floor * n_clamped) / (free_sum if free_sum > 0 else 1.0)
-                        grown = False
+                            work[i, l] = math.log(cur[i, l]) + loglik[s, k, i]
+                            top = max(top, work[i, l])
+                        total[l] = 0.0
                         for i in range(m):
-                            post[i] *= scale
-                            if not clamped[i] and post[i] < floor:
-                                clamped[i] = True
-                                grown = True
-                        if not grown:
-                            break
+                            work[i, l] = math.exp(work[i, l] - top)
+                            total[l] += work[i, l]
+            for l in range(L):
+                total[l] = 1.0 / total[l]
+                low[l] = 0.0
+                n_clamped[l] = 0.0
+                free[l] = 0.0
+            # normalise; the floor's first clamped set and its free mass
+            for i in range(m):
+                for l in range(L):
+                    w = work[i, l] * total[l]
+                    work[i, l] = w
+                    c = 1.0 if w < floor else 0.0
+                    clamped[i, l] = c
+                    low[l] = max(low[l], c)
+                    n_clamped[l] += c
+                    free[l] += 0.0 if c > 0.0 else w
+            any_low = False
+            for l in range(L):
+                any_low |= low[l] > 0.0
+            any_low &= use_floor
+            # the floor's fixed point (probability._floor_first), all lanes at once; a lane
+            # with nothing below the floor keeps its p as it is
+            src = work
+            if any_low:
+                src = post
+                for _ in range(m):
+                    for l in range(L):
+                        free[l] = (1.0 - floor * n_clamped[l]) / (free[l] if free[l] > 0 else 1.0)
+                    grown = False
                     for i in range(m):
-                        if clamped[i]:
-                            post[i] = floor
-                # Eq. 12, and the next prior
-                for i in range(m):   # α_p = 1 is the plain MM whatever the SVM says (1·p + 0·NaN is NaN)
-                    fused[i] = post[i] if alpha == 1.0 else alpha * post[i] + (1.0 - alpha) * p_svm[s, k, i]
-                if feedback:
+                        for l in range(L):
+                            c = clamped[i, l]
+                            w = work[i, l]
+                            p = w * free[l]
+                            held = max(c, 1.0 if p < floor else 0.0)
+                            grown |= held > c
+                            clamped[i, l] = held
+                            post[i, l] = (floor if c > 0.0 else p) if low[l] > 0.0 else w
+                    if not grown:
+                        break
+                    for l in range(L):
+                        n_clamped[l] = 0.0
+                        free[l] = 0.0
                     for i in range(m):
-                        current[i] = fused[i]
-                else:
+                        for l in range(L):
+                            c = clamped[i, l]
+                            n_clamped[l] += c
+                            free[l] += 0.0 if c > 0.0 else work[i, l]
+                else:   # the set still grew on the m-th pass: the reference holds it at the floor
                     for i in range(m):
-                        current[i] = post[i]
-                if keep:
-                    for i in range(m):
-                        p_mm[s, j, k, i] = post[i]
-                        p_fused[s, j, k, i] = fused[i]
+                        for l in range(L):
+                            post[i, l] = floor if clamped[i, l] > 0.0 and low[l] > 0.0 else post[i, l]
+            if metrics and k >= onset:
+                for l in range(L):
+                    above_any[l] = 0.0
+                    above_wrong[l] = 0.0
+            # Eq. 12 (α_p = 1 is the plain MM whatever the SVM says: 1·p + 0·NaN is NaN),
+            # the next prior, what is kept, the metrics
+            for i in range(m):
+                q = p_svm[s, k, i]
+                for l in range(L):
+                    p = src[i, l]
+                    mix = alpha[l] * p + beta[l] * q
+                    fused = p if plain[l] > 0.0 else mix
+                    out[i, l] = fused
+                    cur[i, l] = fused if feedback else p
                 if metrics:
-                    normal_low = fused[0] < threshold
                     if k < onset:
-                        if normal_low:
-                            fa += 1
-                        continue
-                    if d < 0 and normal_low:
-                        d = k
-                    any_above = False
-                    wrong_above = False
+                        if i == 0:
+                            for l in range(L):
+                                fa[l] += 1.0 if out[0, l] < threshold else 0.0
+                    else:
+                        if i == 0:
+                            for l in range(L):
+                                d[l] = k if (d[l] < 0.0 and out[0, l] < threshold) else d[l]
+                        for l in range(L):
+                            above = 1.0 if out[i, l] > threshold else 0.0
+                            above_any[l] = max(above_any[l], above)
+                        if i == true_index:
+                            for l in range(L):
+                                t[l] = k if (t[l] < 0.0 and out[i, l] > threshold) else t[l]
+                        elif i > 0:
+                            for l in range(L):
+                                above = 1.0 if out[i, l] > threshold else 0.0
+                                above_wrong[l] = max(above_wrong[l], above)
+            if metrics and k >= onset:
+                for l in range(L):
+                    wr[l] += above_wrong[l]
+                    un[l] += 1.0 - above_any[l]
+            if keep:
+                for j in range(n_alpha):
                     for i in range(m):
-                        if fused[i] > threshold:
-                            any_above = True
-                            if i == true_index:
-                                if t < 0:
-                                    t = k
-                            elif i > 0:
-                                wrong_above = True
-                    if wrong_above:
-                        wr += 1
-                    if not any_above:
-                        un += 1
+                        p_mm[s, j, k, i] = src[i, j]
+                        p_fused[s, j, k, i] = out[i, j]
+        for j in range(n_alpha):
             if keep:
                 for i in range(m):
-                    last[s, j, i] = current[i]
+                    last[s, j, i] = cur[i, j]
             if metrics:
-                det[s, j] = d
-                iso[s, j] = t
-                false_alarm[s, j] = fa
-                wrong[s, j] = wr
-                unknown[s, j] = un
+                det[s, j] = int(d[j])
+                iso[s, j] = int(t[j])
+                false_alarm[s, j] = int(fa[j])
+                wrong[s, j] = int(wr[j])
+                unknown[s, j] = int(un[j])
 
 
 def _run_recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, true_index=-1, onset=0, threshold=0.5):
