@@ -87,29 +87,47 @@ def posterior_model(model: Pipeline | PosteriorModel) -> PosteriorModel | Pipeli
         offset=np.array([c.b_ for c in inner.calibrators], dtype=float))
 
 
-def posterior(model: Pipeline | PosteriorModel, residuals: np.ndarray, n_states: int, block: int = 4096) -> np.ndarray:
+def posterior(model: Pipeline | PosteriorModel, residuals: np.ndarray, n_states: int,
+              block: int | None = None) -> np.ndarray:
     """p^SVM for residuals of any leading shape (..., 5) → (..., n_states), in one call.
 
     Columns follow the model-set order; a state the model never saw gets probability 0.
-    ``model`` is a fitted pipeline or its :class:`PosteriorModel`. It is evaluated with
-    matrix products (RBF kernel against the support vectors, one-vs-one sums,
-    scikit-learn's one-vs-rest transform, the per-class sigmoids, normalisation) in blocks
-    of ``block`` samples, which is the arithmetic of ``predict_proba`` at a fraction of its
-    cost; the tests hold the two equal.
+    ``model`` is a fitted pipeline or its :class:`PosteriorModel`. It is evaluated in
+    blocks of ``block`` samples (default: :data:`COMPILED_BLOCK` on the compiled path,
+    :data:`NUMPY_BLOCK` on numpy's) with the arithmetic of ``predict_proba`` (RBF kernel
+    against the support vectors, one-vs-one sums, scikit-learn's one-vs-rest transform,
+    the per-class sigmoids, normalisation) at a fraction of its cost; the tests hold the
+    two equal. With numba (:func:`kernels.enabled`) the kernel's distances and the
+    one-vs-one sums run in compiled loops (:func:`_predict_proba_compiled`), else in
+    matrix products (:func:`_predict_proba`, the reference).
     """
+    from . import kernels
+
     arrays = posterior_model(model)
     residuals = np.asarray(residuals, dtype=float)
     flat = residuals.reshape(-1, residuals.shape[-1])
     if isinstance(arrays, PosteriorModel):
         classes = arrays.classes
-        parts = [_predict_proba(arrays, flat[i:i + block]) for i in range(0, len(flat), block)]
+        if kernels.enabled():
+            parts = [_predict_proba_compiled(arrays, flat, block or COMPILED_BLOCK)]
+        else:
+            block = block or NUMPY_BLOCK
+            parts = [_predict_proba(arrays, flat[i:i + block]) for i in range(0, len(flat), block)]
     else:
         classes = np.asarray(arrays.classes_, dtype=int)
+        block = block or NUMPY_BLOCK
         parts = [arrays.predict_proba(flat[i:i + block]) for i in range(0, len(flat), block)]
     proba = np.concatenate(parts) if parts else np.zeros((0, len(classes)))
     out = np.zeros((len(flat), n_states))
     out[:, classes] = proba
     return out.reshape(*residuals.shape[:-1], n_states)
+
+
+#: Samples per block of the compiled posterior: its (support vectors × samples) kernel
+#: block then stays in the L2 cache through its three passes.
+COMPILED_BLOCK = 256
+#: Samples per block of the numpy posterior.
+NUMPY_BLOCK = 4096
 
 
 def _ovo_coefficients(svc: SVC) -> np.ndarray:
@@ -156,6 +174,48 @@ def _predict_proba(model: PosteriorModel, X: np.ndarray) -> np.ndarray:
     proba = np.divide(proba, total, out=np.full_like(proba, 1.0 / n_classes), where=total != 0)
     proba[(1.0 < proba) & (proba <= 1.0 + 1e-5)] = 1.0
     return proba
+
+
+class _PairLayout(NamedTuple):
+    """The one-vs-one coefficients as lists, for the compiled sums: pair p's support
+    vectors are ``sv[ptr[p]:ptr[p + 1]]`` (in libsvm's order) with coefficients ``coef``."""
+
+    support_t: np.ndarray  # (5, n_sv)
+    ptr: np.ndarray        # (n_pairs + 1,)
+    sv: np.ndarray
+    coef: np.ndarray
+    first: np.ndarray      # (n_pairs,) classes i < j of each pair
+    second: np.ndarray
+
+
+def _pair_layout(model: PosteriorModel) -> _PairLayout:
+    n_classes = len(model.classes)
+    first, second = np.triu_indices(n_classes, k=1)     # libsvm's pair order (0,1), (0,2), …
+    nonzero = model.ovo.T != 0.0
+    sv = np.nonzero(nonzero)[1]
+    return _PairLayout(np.ascontiguousarray(model.support.T), np.concatenate([[0], np.cumsum(nonzero.sum(axis=1))]),
+                       sv, np.ascontiguousarray(model.ovo.T[nonzero]), first, second)
+
+
+def _predict_proba_compiled(model: PosteriorModel, X: np.ndarray, block: int) -> np.ndarray:
+    """:func:`_predict_proba` of all of ``X`` with the kernel's distances and everything
+    after its exp in compiled loops (:func:`kernels._svm_distances`,
+    :func:`kernels._svm_proba`), ``block`` samples at a time through one reused buffer."""
+    from . import kernels
+
+    layout = _pair_layout(model)
+    distances, proba = kernels._compiled("_svm_distances"), kernels._compiled("_svm_proba")
+    X = np.ascontiguousarray(X)
+    out = np.empty((len(X), len(model.classes)))
+    buffer = np.empty(len(model.support) * min(block, len(X)))
+    for start in range(0, len(X), block):
+        part = X[start:start + block]
+        K = buffer[:len(model.support) * len(part)].reshape(len(model.support), len(part))
+        distances(part, model.mean, model.scale, layout.support_t, model.gamma, K)
+        np.exp(K, out=K)
+        proba(K, layout.ptr, layout.sv, layout.coef, layout.first, layout.second, model.intercept, model.slope,
+              model.offset, out[start:start + block])
+    return out
 
 
 class Evaluation(NamedTuple):
