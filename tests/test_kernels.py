@@ -55,18 +55,41 @@ def test_bank_is_the_same_with_and_without_numba(monkeypatch):
 
 
 @pytest.mark.parametrize("feedback", [True, False])
-def test_compiled_recursion_equals_the_numpy_recursion(feedback):
+@pytest.mark.parametrize("floor", [0.01, 0.0])
+@pytest.mark.parametrize("alphas", [np.array([1.0, 0.98, 0.9, 0.0]), np.linspace(0.9, 1.0, 21)],
+                         ids=["4 alphas", "21 alphas"])   # fewer than the lanes, and lanes + padding
+def test_compiled_recursion_equals_the_numpy_recursion(feedback, floor, alphas):
     rng = np.random.default_rng(11)
-    # large log-likelihood gaps drive probabilities onto the floor and off it again
+    # large log-likelihood gaps drive probabilities onto the floor and off it again; the
+    # huge ones of steps 30–39 make Σ c f underflow without the floor (the log-space redo)
     loglik = rng.normal(scale=30.0, size=(9, 80, 5))
+    loglik[:, 30:40] *= 40.0
     p_svm = rng.dirichlet(np.full(5, 0.3), size=(9, 80))
-    alphas = np.array([1.0, 0.98, 0.9, 0.0])
-    got = mm_recursion(loglik, 0.01, p_svm, alphas, feedback)                  # compiled
-    ref = fused_recursion(loglik[:, None], 0.01, p_svm[:, None], alphas, feedback)  # numpy reference
+    got = mm_recursion(loglik, floor, p_svm, alphas, feedback)                  # compiled
+    ref = fused_recursion(loglik[:, None], floor, p_svm[:, None], alphas, feedback)  # numpy reference
     _assert_close(got.p_fused, ref.p_fused)
     _assert_close(got.p_mm, ref.p_mm)
     _assert_close(got.prior, ref.prior)
-    assert np.all(got.p_mm >= 0.01 - 1e-15)
+    assert np.all(got.p_mm >= floor - 1e-15)
+    np.testing.assert_allclose(got.p_mm.sum(axis=-1), 1.0, rtol=1e-12)
+
+
+def test_compiled_recursion_holds_a_growing_clamped_set_at_the_floor():
+    """Steps where renormalising pushes a second, then a third model below the floor:
+    the fixed point needs several passes, on some rows of a step and not on others."""
+    floor = 0.1
+    p = np.array([0.8, 0.105, 0.045, 0.03, 0.02])       # three below; renormalised, 0.105 falls below too
+    loglik = np.log(np.broadcast_to(p, (2, 3, 5)))
+    p_svm = np.full((2, 3, 5), 0.2)
+    alphas = np.array([1.0, 0.5, 0.0])
+    flat = np.full(5, 0.2)                                # a uniform prior: p itself comes out
+    got = kernels.recursion(loglik, p_svm, np.broadcast_to(alphas, (2, 3)), floor, True,
+                            np.broadcast_to(flat, (2, 3, 5)))
+    ref = fused_recursion(loglik[:, None], floor, p_svm[:, None], alphas, True, prior=flat)
+    _assert_close(got[0], ref.p_mm)
+    _assert_close(got[1], ref.p_fused)
+    first = got[0][0, 0, 0]
+    assert np.all(first[1:] == floor) and first[0] == pytest.approx(1 - 4 * floor, rel=1e-14)
 
 
 def test_compiled_sweep_metrics_equal_the_metrics_of_the_stored_probabilities(monkeypatch):
@@ -77,9 +100,8 @@ def test_compiled_sweep_metrics_equal_the_metrics_of_the_stored_probabilities(mo
     loglik[:, onset:, 2] += np.linspace(0, 6, steps - onset)
     loglik[:, onset:, 3] += np.linspace(0, 5, steps - onset)
     p_svm = rng.dirichlet(np.ones(5), size=(12, steps))
-    alphas = np.array([1.0, 0.95, 0.9])
     d = CONFIG.diagnosis
-    for true_index in (2, None):
+    for true_index, alphas in ((2, np.array([1.0, 0.95, 0.9])), (None, np.linspace(0.9, 1.0, 21)), (2, np.ones(9))):
         got = sweep_metrics(CONFIG, loglik, p_svm, alphas, true_index, onset, 50)
         p = fused_recursion(loglik[:, None], d.floor, p_svm[:, None], alphas, d.feedback).p_fused
         ref = single_fault_metrics(p, true_index, onset, 50, d.threshold)
