@@ -25,11 +25,14 @@ What is measured, and why:
    innovation covariances and log-likelihoods agree; they are compared on the filterpy
    subset (the fast bank with ``keep_all=True``) to a relative 1e-8.
 4. **Speed-up**: filterpy time / fast-bank time per filter step, at each B.
-5. **The α_p recursion** (Eq. 5 + floor + Eq. 12) of a sweep chunk, 1,000 seeds × 22 α_p
+5. **The α_p recursion** (Eq. 5 + floor + Eq. 12), 1,000 seeds × the sweep's 21 α_p
    × 400 steps: storing the probabilities (:func:`probability.mm_recursion`) and with
-   the metrics folded in (:func:`experiment.sweep_metrics`), compiled against numpy.
+   the metrics folded in (:func:`experiment.sweep_metrics`), compiled against numpy and,
+   with ``--before TREE``, against that checkout's compiled loop.
 6. **SVM posterior, per sample.** ``posterior`` on 100,000 real residuals of the normal
-   model, the other per-step cost of a diagnosis.
+   model, the other per-step cost of a diagnosis: compiled, numpy and ``--before``.
+   Then (6b) the stages of one sweep-alpha chunk of 250 seeds (simulate, bank,
+   posterior, recursion + metrics), the last two also with ``--before``.
 7. **Peak memory** of a 1,000-seed fast-bank run, in a fresh process (tracemalloc peak and
    the process's max RSS), against what a full covariance history would need.
 8. **One run of 1,000,000 steps**, diagnosed in time blocks
@@ -79,7 +82,8 @@ SCENARIO = "S1"                  # the simulated batch: 100 normal, 200 ramp, 10
 TOLERANCE = 1e-8                 # agreement of filterpy and the fast bank (relative)
 TARGET_SPEEDUP = 20_000.0        # filterpy / shared bank, per filter step, at B >= 5,000
 TARGET_NS = {100: 200.0, 5_000: 10.0, 100_000: 10.0}   # shared bank, ns per filter step
-TARGET_SVM_US = 10.0             # posterior cost per sample
+TARGET_SVM_US = 0.4              # posterior cost per sample (compiled path)
+TARGET_RECURSION_NS = 15.0       # α_p recursion with the metrics, per seed × α_p × step
 TARGET_SWEEP_S = 3.0             # sweep-alpha wall time at the full size, 2 quiet cores
 TARGET_LONG_S, TARGET_LONG_MB = 20.0, 500.0   # one run of 1,000,000 steps
 LONG_STEPS, LONG_BLOCK, BEFORE_LONG_STEPS = 1_000_000, 20_000, 100_000
@@ -431,23 +435,63 @@ def check_agreement(setup: Setup, y: np.ndarray, filterpy_runs: dict[str, tuple[
 
 # ------------------------------------------------------------------ 5. the α_p recursion
 
-def bench_recursion(setup: Setup, loglik: np.ndarray, p_svm: np.ndarray, repeats: int) -> dict[str, float]:
-    """ns per (seed × α_p × step) of the recursion, compiled and numpy, stored and folded."""
-    from pumpdiag_cli.config import alpha_grid
-    from pumpdiag_cli.experiment import sweep_metrics
-    from pumpdiag_cli.probability import mm_recursion
+def load_before_module(tree: Path | None, name: str):
+    """An older checkout's ``pumpdiag_cli/<name>.py``, loaded beside this checkout's (its
+    relative imports resolve to this checkout's modules); None without ``--before``."""
+    if tree is None:
+        return None
+    import importlib.util
 
-    alphas = np.array([1.0, *alpha_grid(0.90, 1.00, 0.005)])
-    n_seeds, steps, _ = loglik.shape
+    spec = importlib.util.spec_from_file_location(f"pumpdiag_cli._before_{name}", Path(tree) / "pumpdiag_cli" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module       # numba's on-disk cache finds the module by name
+    spec.loader.exec_module(module)
+    return module
+
+
+def sweep_alphas() -> np.ndarray:
+    """The α_p of ``sweep-alpha --alphas 0.90:1.00:0.005`` (21 values, 1 among them)."""
+    from pumpdiag_cli.config import alpha_grid
+
+    return np.array(alpha_grid(0.90, 1.00, 0.005))
+
+
+class RecursionFigures(NamedTuple):
+    compiled: float          # s per seed × α_p × step
+    numpy_path: float
+    before: float | None     # --before TREE's compiled loop
+
+
+def bench_recursion(setup: Setup, loglik: np.ndarray, p_svm: np.ndarray, repeats: int,
+                    before_tree: Path | None) -> dict[str, RecursionFigures]:
+    """ns per (seed × α_p × step) of the recursion: compiled, numpy and (with --before)
+    the older checkout's compiled loop, storing the probabilities and with the metrics
+    folded in, at the sweep's 21 α_p."""
+    from pumpdiag_cli import kernels
+    from pumpdiag_cli.experiment import sweep_metrics
+    from pumpdiag_cli.probability import initial_prior, mm_recursion
+
+    alphas = sweep_alphas()
+    n_seeds, steps, m = loglik.shape
     rows = n_seeds * len(alphas) * steps
     d = setup.cfg.diagnosis
+    before = load_before_module(before_tree, "kernels")
+    lead = (n_seeds, len(alphas))
+    prior = np.broadcast_to(initial_prior(m, d.floor), (*lead, m))
     jobs = {
-        "mm_recursion (probabilities stored)": lambda: mm_recursion(loglik, d.floor, p_svm, alphas, d.feedback),
-        "sweep_metrics (metrics folded in)": lambda: sweep_metrics(setup.cfg, loglik, p_svm, alphas, 1, 100, 200),
+        "mm_recursion (probabilities stored)": (
+            lambda: mm_recursion(loglik, d.floor, p_svm, alphas, d.feedback),
+            before and (lambda: before.recursion(loglik, p_svm, np.broadcast_to(alphas, lead), d.floor, d.feedback,
+                                                 prior))),
+        "sweep_metrics (metrics folded in)": (
+            lambda: sweep_metrics(setup.cfg, loglik, p_svm, alphas, 1, 100, 200),
+            before and (lambda: before.recursion_metrics(loglik, p_svm, alphas, d.floor, d.feedback, 1, 100,
+                                                         d.threshold))),
     }
     heading(f"5. the alpha_p recursion ({n_seeds} seeds x {len(alphas)} alpha_p x {steps} steps, best of {repeats})")
+    line("compiled loops available (numba)", "yes" if kernels.enabled() else "NO: numpy path only")
     out = {}
-    for name, job in jobs.items():
+    for name, (job, old_job) in jobs.items():
         job()   # compile or load first
         compiled = best_time(job, repeats)[0] / rows
         os.environ["PUMPDIAG_NUMBA"] = "0"
@@ -455,32 +499,119 @@ def bench_recursion(setup: Setup, loglik: np.ndarray, p_svm: np.ndarray, repeats
             numpy_path = best_time(job, repeats)[0] / rows
         finally:
             os.environ.pop("PUMPDIAG_NUMBA")
-        line(f"{name}, compiled", f"{compiled * 1e9:.1f} ns per seed x alpha x step")
+        old = None
+        if old_job is not None:
+            old_job()
+            old = best_time(old_job, repeats)[0] / rows
+        met = f"  (target <= {TARGET_RECURSION_NS:g} ns: {verdict(compiled * 1e9 <= TARGET_RECURSION_NS)})" \
+            if name.startswith("sweep") else ""
+        line(f"{name}, compiled", f"{compiled * 1e9:.1f} ns per seed x alpha x step{met}")
         line(f"{name}, numpy", f"{numpy_path * 1e9:.1f} ns  ({numpy_path / compiled:.1f}x the compiled)")
-        out[name] = (compiled, numpy_path)
+        if old is not None:
+            line(f"{name}, before ({before_tree})", f"{old * 1e9:.1f} ns  ({old / compiled:.1f}x the compiled)")
+        out[name] = RecursionFigures(compiled, numpy_path, old)
     return out
 
 
 # ------------------------------------------------------------------ 6. SVM posterior
 
-def bench_svm(setup: Setup, residuals: np.ndarray, n_samples: int, repeats: int) -> float:
-    """Seconds per sample of the SVM posterior on ``n_samples`` residuals (..., 5)."""
+class SvmFigures(NamedTuple):
+    compiled: float          # s per sample (the numpy path where numba is missing)
+    numpy_path: float
+    before: float | None     # --before TREE's posterior
+
+
+def bench_svm(setup: Setup, model, residuals: np.ndarray, n_samples: int, repeats: int,
+              before_tree: Path | None) -> SvmFigures:
+    """Seconds per sample of the SVM posterior on ``n_samples`` residuals (..., 5):
+    compiled, numpy and (with --before) the older checkout's ``posterior``."""
+    from pumpdiag_cli import kernels
+    from pumpdiag_cli.svm import posterior_model
+
     flat = residuals.reshape(-1, residuals.shape[-1])
     if len(flat) < n_samples:
         raise SystemExit(f"only {len(flat)} residuals for {n_samples} SVM samples: simulate more seeds")
     flat = np.ascontiguousarray(flat[:n_samples])
-    start = time.perf_counter()
-    model, evaluation = train_svm(setup.cfg, setup.model_set)
-    train_s = time.perf_counter() - start
-    seconds, _ = best_time(lambda: posterior(model, flat, setup.model_set.size), repeats)
-    per_sample = seconds / n_samples
+    arrays = posterior_model(model)
+    n_states = setup.model_set.size
+    posterior(arrays, flat[:10], n_states)   # compile or load first
+    seconds = best_time(lambda: posterior(arrays, flat, n_states), repeats)[0]
+    os.environ["PUMPDIAG_NUMBA"] = "0"
+    try:
+        numpy_s = best_time(lambda: posterior(arrays, flat, n_states), repeats)[0]
+    finally:
+        os.environ.pop("PUMPDIAG_NUMBA")
+    before = load_before_module(before_tree, "svm")
+    old = None
+    if before is not None:
+        old_model = before.posterior_model(model) if hasattr(before, "posterior_model") else model
+        old = best_time(lambda: before.posterior(old_model, flat, n_states), repeats)[0]
     heading(f"6. SVM posterior ({n_samples:,} residuals of the normal model, best of {repeats})")
-    line("training (train_svm, once; not part of the figure)", f"{train_s:.1f} s, held-out accuracy {evaluation.accuracy:.3f}")
-    svc = model.named_steps["svm"].calibrated_classifiers_[0].estimator
-    line("support vectors", f"{int(svc.n_support_.sum()):,}")
-    line("posterior() call", f"{seconds:.3f} s")
-    line("per sample", f"{per_sample * 1e6:.2f} us")
-    return per_sample
+    line("compiled loops available (numba)", "yes" if kernels.enabled() else "NO: numpy path only")
+    line("support vectors", f"{len(arrays.support):,}")
+    per = seconds / n_samples
+    line("posterior() call, compiled", f"{seconds:.3f} s")
+    line("per sample, compiled", f"{per * 1e6:.3f} us  (target <= {TARGET_SVM_US:g} us: "
+                                 f"{verdict(per * 1e6 <= TARGET_SVM_US)})")
+    line("per sample, numpy path", f"{numpy_s / n_samples * 1e6:.3f} us  ({numpy_s / seconds:.1f}x the compiled)")
+    if old is not None:
+        line(f"per sample, before ({before_tree})", f"{old / n_samples * 1e6:.3f} us  ({old / seconds:.1f}x the compiled)")
+    return SvmFigures(per, numpy_s / n_samples, None if old is None else old / n_samples)
+
+
+# ------------------------------------------------------------------ 6b. one sweep chunk
+
+CHUNK_SEEDS = 250   # what sweep-alpha gives one task
+
+
+def bench_chunk(setup: Setup, model, repeats: int, before_tree: Path | None) -> dict[str, tuple[float, float | None]]:
+    """The stages of one sweep-alpha chunk (250 seeds × 400 steps, the sweep's 21 α_p) in
+    this process: simulation, filter bank, SVM posterior, recursion with the metrics; the
+    last two also with --before TREE's modules. Returns {stage: (seconds, before)}."""
+    from pumpdiag_cli.experiment import filter_model_set, svm_features, sweep_metrics
+    from pumpdiag_cli.svm import posterior_model
+
+    cfg = setup.cfg
+    alphas = sweep_alphas()
+    seeds = range(CHUNK_SEEDS)
+    scenario = single_fault(cfg, SCENARIO)
+    y = simulate(cfg, scenario, seeds)
+    bank = filter_model_set(cfg, y, setup.model_set)
+    features = svm_features(cfg, bank.residual_normal)
+    arrays = posterior_model(model)
+    n_states = setup.model_set.size
+    p_svm = posterior(arrays, features, n_states)
+    d = cfg.diagnosis
+    old_svm, old_kernels = load_before_module(before_tree, "svm"), load_before_module(before_tree, "kernels")
+    old_arrays = None if old_svm is None else (
+        old_svm.posterior_model(model) if hasattr(old_svm, "posterior_model") else model)
+    stages = {
+        "simulate": (lambda: simulate(cfg, scenario, seeds), None),
+        "filter bank": (lambda: filter_model_set(cfg, y, setup.model_set), None),
+        "SVM posterior": (lambda: posterior(arrays, features, n_states),
+                          old_svm and (lambda: old_svm.posterior(old_arrays, features, n_states))),
+        "alpha_p recursion + metrics": (
+            lambda: sweep_metrics(cfg, bank.loglik, p_svm, alphas, 1, 100, 200),
+            old_kernels and (lambda: old_kernels.recursion_metrics(bank.loglik, p_svm, alphas, d.floor, d.feedback,
+                                                                   1, 100, d.threshold))),
+    }
+    heading(f"6b. one sweep-alpha chunk ({CHUNK_SEEDS} seeds x {y.shape[1]} steps x {len(alphas)} alpha_p, "
+            f"best of {repeats})")
+    out = {}
+    for name, (job, old_job) in stages.items():
+        job()
+        seconds = best_time(job, repeats)[0]
+        old = None
+        if old_job is not None:
+            old_job()
+            old = best_time(old_job, repeats)[0]
+        out[name] = (seconds, old)
+        line(name, f"{seconds:.3f} s" + ("" if old is None else f"  (before {old:.3f} s, {old / seconds:.1f}x)"))
+    total, old_total = sum(v for v, _ in out.values()), None
+    if before_tree is not None:
+        old_total = sum(o if o is not None else v for v, o in out.values())
+    line("sum of the stages", f"{total:.3f} s" + ("" if old_total is None else f"  (before {old_total:.3f} s)"))
+    return out
 
 
 # ------------------------------------------------------------------ 7. memory
@@ -669,7 +800,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--long-only", action="store_true", help="run only the long run(s)")
     parser.add_argument("--wall", action="store_true", help="time with the wall clock instead of the CPU time")
     parser.add_argument("--before", type=Path, default=None, metavar="TREE",
-                        help="an older checkout (e.g. from `git archive`) whose fastbank.py is timed beside this one")
+                        help="an older checkout (e.g. from `git archive`) whose fastbank.py, kernels.py (the alpha_p "
+                             "recursion) and svm.py (the posterior) are timed beside this one")
     return parser.parse_args(argv)
 
 
@@ -711,10 +843,14 @@ def main(argv: list[str] | None = None) -> int:
     for name, (per_step, _) in filterpy_runs.items():
         line(f"speed-up, general bank [hx {name}]", f"{per_step / general_step:,.0f}x")
 
-    model, _ = train_svm(setup.cfg, setup.model_set)
+    start = time.perf_counter()
+    model, evaluation = train_svm(setup.cfg, setup.model_set)
+    line("SVM training (train_svm, once; not part of any figure)",
+         f"{time.perf_counter() - start:.1f} s, held-out accuracy {evaluation.accuracy:.3f}")
     p_svm = posterior(model, bank_run.residual_normal, setup.model_set.size)
-    recursion = bench_recursion(setup, bank_run.loglik, p_svm, sizes.repeats)
-    svm_sample = bench_svm(setup, bank_run.residual_normal, sizes.svm_samples, sizes.repeats)
+    recursion = bench_recursion(setup, bank_run.loglik, p_svm, sizes.repeats, args.before)
+    svm = bench_svm(setup, model, bank_run.residual_normal, sizes.svm_samples, sizes.repeats, args.before)
+    chunk = bench_chunk(setup, model, sizes.repeats, args.before)
     traced_peak, history_bytes = bench_memory(sizes.memory_seeds, setup.model_set.size, steps)
     long_steps = args.long_steps or [sizes.long_steps]
     long_run = None if args.skip_long else bench_long_run(long_steps, args.before)
@@ -734,11 +870,20 @@ def main(argv: list[str] | None = None) -> int:
     for (B, name), ratio in speedups.items():
         line(f"speed-up over filterpy, B = {B:,} [hx {name}]", f"{ratio:,.0f}x")
     line(f"agreement with filterpy (relative {TOLERANCE:g})", "PASS" if agree else "FAIL")
-    for name, (compiled, numpy_path) in recursion.items():
-        line(f"{name}", f"{compiled * 1e9:.1f} ns compiled, {numpy_path * 1e9:.1f} ns numpy "
-                        f"({numpy_path / compiled:.1f}x)")
+    for name, fig in recursion.items():
+        before = "" if fig.before is None else f"; before {fig.before * 1e9:.1f} ns ({fig.before / fig.compiled:.1f}x)"
+        met = f" {verdict(fig.compiled * 1e9 <= TARGET_RECURSION_NS)}" if name.startswith("sweep") else ""
+        line(f"{name}" + (f" (target <= {TARGET_RECURSION_NS:g} ns)" if met else ""),
+             f"{fig.compiled * 1e9:.1f} ns compiled{met}, {fig.numpy_path * 1e9:.1f} ns numpy "
+             f"({fig.numpy_path / fig.compiled:.1f}x){before}")
+    before = "" if svm.before is None else f"; before {svm.before * 1e6:.2f} us ({svm.before / svm.compiled:.1f}x)"
     line(f"SVM posterior per sample (target <= {TARGET_SVM_US:g} us)",
-         f"{svm_sample * 1e6:.2f} us {verdict(svm_sample * 1e6 <= TARGET_SVM_US)}")
+         f"{svm.compiled * 1e6:.3f} us {verdict(svm.compiled * 1e6 <= TARGET_SVM_US)}, numpy path "
+         f"{svm.numpy_path * 1e6:.2f} us{before}")
+    line(f"sweep chunk ({CHUNK_SEEDS} seeds), posterior + recursion",
+         f"{chunk['SVM posterior'][0] + chunk['alpha_p recursion + metrics'][0]:.3f} s" + (
+             "" if chunk["SVM posterior"][1] is None else
+             f"; before {chunk['SVM posterior'][1] + chunk['alpha_p recursion + metrics'][1]:.3f} s"))
     line(f"fast-bank tracemalloc peak ({sizes.memory_seeds} seeds)",
          f"{traced_peak / 1e6:,.1f} MB (full P, S history: {history_bytes / 1e6:,.0f} MB)")
     if long_run is not None:

@@ -44,8 +44,10 @@ def _compiled(name: str):
         def jit(fn, **kw):
             return numba.njit(cache=True, nogil=True, error_model="numpy", **kw)(fn)
 
-        for loop in (_shared_means, _recursion, _svm_distances, _svm_proba):
+        for loop in (_shared_means, _recursion, _svm_proba):
             _COMPILED[loop.__name__] = jit(loop)
+        # d·d + sq as one fused multiply-add (rounded once: closer to the exact distance)
+        _COMPILED["_svm_distances"] = jit(_svm_distances, fastmath={"contract"})
     return _COMPILED[name]
 
 
@@ -282,9 +284,12 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
                 cur[i, l] = prior[s, j, i]
         for k in range(steps):
             # Eq. 5
+            f0 = f[k, 0]
             for l in range(L):
-                total[l] = 0.0
-            for i in range(m):
+                w = cur[0, l] * f0
+                work[0, l] = w
+                total[l] = w
+            for i in range(1, m):
                 fi = f[k, i]
                 for l in range(L):
                     w = cur[i, l] * fi
@@ -293,23 +298,24 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
             tiny = False
             for l in range(L):
                 tiny |= not total[l] > _TINY
-            if tiny:   # rare (or NaN): redo those rows in log space
-                for l in range(L):
-                    if not total[l] > _TINY:
-                        top = -np.inf
-                        for i in range(m):
-                            work[i, l] = math.log(cur[i, l]) + loglik[s, k, i]
-                            top = max(top, work[i, l])
-                        total[l] = 0.0
-                        for i in range(m):
-                            work[i, l] = math.exp(work[i, l] - top)
-                            total[l] += work[i, l]
-            for l in range(L):
                 total[l] = 1.0 / total[l]
                 low[l] = 0.0
                 n_clamped[l] = 0.0
                 free[l] = 0.0
+            if tiny:   # rare (or NaN): redo those rows in log space
+                for l in range(L):
+                    if not total[l] < 1.0 / _TINY:
+                        top = -np.inf
+                        for i in range(m):
+                            work[i, l] = math.log(cur[i, l]) + loglik[s, k, i]
+                            top = max(top, work[i, l])
+                        sum_l = 0.0
+                        for i in range(m):
+                            work[i, l] = math.exp(work[i, l] - top)
+                            sum_l += work[i, l]
+                        total[l] = 1.0 / sum_l
             # normalise; the floor's first clamped set and its free mass
+            any_low = False
             for i in range(m):
                 for l in range(L):
                     w = work[i, l] * total[l]
@@ -319,9 +325,7 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
                     low[l] = max(low[l], c)
                     n_clamped[l] += c
                     free[l] += 0.0 if c > 0.0 else w
-            any_low = False
-            for l in range(L):
-                any_low |= low[l] > 0.0
+                    any_low |= c > 0.0
             any_low &= use_floor
             # the floor's fixed point (probability._floor_first), all lanes at once; a lane
             # with nothing below the floor keeps its p as it is
@@ -355,40 +359,46 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
                     for i in range(m):
                         for l in range(L):
                             post[i, l] = floor if clamped[i, l] > 0.0 and low[l] > 0.0 else post[i, l]
-            if metrics and k >= onset:
-                for l in range(L):
-                    above_any[l] = 0.0
-                    above_wrong[l] = 0.0
             # Eq. 12 (α_p = 1 is the plain MM whatever the SVM says: 1·p + 0·NaN is NaN),
-            # the next prior, what is kept, the metrics
+            # the next prior and the metrics, in one lane loop per model
+            counting = metrics and k >= onset
             for i in range(m):
                 q = p_svm[s, k, i]
+                first = i == 0
+                true = i == true_index
+                other = i > 0 and not true
                 for l in range(L):
                     p = src[i, l]
                     mix = alpha[l] * p + beta[l] * q
                     fused = p if plain[l] > 0.0 else mix
                     out[i, l] = fused
                     cur[i, l] = fused if feedback else p
-                if metrics:
-                    if k < onset:
-                        if i == 0:
+                if metrics and not counting:
+                    if first:
+                        for l in range(L):
+                            fa[l] += 1.0 if out[0, l] < threshold else 0.0
+                elif counting:
+                    if first:
+                        for l in range(L):
+                            fused = out[0, l]
+                            d[l] = k if (d[l] < 0.0 and fused < threshold) else d[l]
+                            above_any[l] = 1.0 if fused > threshold else 0.0
+                            above_wrong[l] = 0.0
+                        if true:
                             for l in range(L):
-                                fa[l] += 1.0 if out[0, l] < threshold else 0.0
-                    else:
-                        if i == 0:
-                            for l in range(L):
-                                d[l] = k if (d[l] < 0.0 and out[0, l] < threshold) else d[l]
+                                t[l] = k if (t[l] < 0.0 and out[0, l] > threshold) else t[l]
+                    elif true:
+                        for l in range(L):
+                            fused = out[i, l]
+                            above = 1.0 if fused > threshold else 0.0
+                            above_any[l] = max(above_any[l], above)
+                            t[l] = k if (t[l] < 0.0 and above > 0.0) else t[l]
+                    elif other:
                         for l in range(L):
                             above = 1.0 if out[i, l] > threshold else 0.0
                             above_any[l] = max(above_any[l], above)
-                        if i == true_index:
-                            for l in range(L):
-                                t[l] = k if (t[l] < 0.0 and out[i, l] > threshold) else t[l]
-                        elif i > 0:
-                            for l in range(L):
-                                above = 1.0 if out[i, l] > threshold else 0.0
-                                above_wrong[l] = max(above_wrong[l], above)
-            if metrics and k >= onset:
+                            above_wrong[l] = max(above_wrong[l], above)
+            if counting:
                 for l in range(L):
                     wr[l] += above_wrong[l]
                     un[l] += 1.0 - above_any[l]
@@ -460,7 +470,8 @@ def _svm_distances(X, mean, scale, support_t, gamma, out):
     ``support_t`` (5, n_sv); ``out`` (n_sv, n): support vectors on rows and samples
     contiguous, the layout :func:`_svm_proba` reads. The squared distance is summed from
     the differences, channel by channel, as libsvm's RBF kernel does (so it is never
-    below 0, unlike the expanded ‖z‖² + ‖s‖² − 2 z·s). Written for the 5 channels.
+    below 0, unlike the expanded ‖z‖² + ‖s‖² − 2 z·s), compiled with fused multiply-adds.
+    Written for the 5 channels.
     """
     n = X.shape[0]
     n_sv = support_t.shape[1]
