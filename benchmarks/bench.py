@@ -437,12 +437,20 @@ def check_agreement(setup: Setup, y: np.ndarray, filterpy_runs: dict[str, tuple[
 
 def load_before_module(tree: Path | None, name: str):
     """An older checkout's ``pumpdiag_cli/<name>.py``, loaded beside this checkout's (its
-    relative imports resolve to this checkout's modules); None without ``--before``."""
+    relative imports resolve to this checkout's modules); None without ``--before``.
+
+    It is loaded from a temporary copy: numba caches compiled code beside the source file
+    under the module's name, and a cache written under this benchmark's name would break
+    the older checkout's own runs."""
     if tree is None:
         return None
+    import atexit
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(f"pumpdiag_cli._before_{name}", Path(tree) / "pumpdiag_cli" / f"{name}.py")
+    copy = Path(tempfile.mkdtemp(prefix="pumpdiag-before-")) / f"{name}.py"
+    atexit.register(shutil.rmtree, copy.parent, True)
+    shutil.copyfile(Path(tree) / "pumpdiag_cli" / f"{name}.py", copy)
+    spec = importlib.util.spec_from_file_location(f"pumpdiag_cli._before_{name}", copy)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module       # numba's on-disk cache finds the module by name
     spec.loader.exec_module(module)
