@@ -5,7 +5,10 @@ Two loops dominate a diagnosis once the covariances are steady (:mod:`.fastbank`
 * the shared bank's mean update and log-likelihood, e = y − (H x + b), x ← x + K e,
   w = C⁻¹ e, log f = −½(wᵀw + log|P_yy| + n log 2π), per seed × step × model;
 * the α_p recursion with the floor (:mod:`.probability`): Bayes' rule in log space, the
-  floor's fixed point, fusion (Eq. 12), per seed × α_p × step.
+  floor's fixed point, fusion (Eq. 12), per seed × α_p × step;
+
+and, in a sweep, the SVM posterior (:mod:`.svm`): the RBF kernel against every support
+vector and the one-vs-one sums, per sample × support vector.
 
 numpy runs each as a sequence of whole-array operations, each of which writes a
 temporary of the batch's size; here each is one loop that keeps a filter's numbers in

@@ -108,7 +108,7 @@ def posterior(model: Pipeline | PosteriorModel, residuals: np.ndarray, n_states:
     flat = residuals.reshape(-1, residuals.shape[-1])
     if isinstance(arrays, PosteriorModel):
         classes = arrays.classes
-        if kernels.enabled():
+        if kernels.enabled() and arrays.support.shape[1] == 5:   # the compiled distances are written for 5 channels
             parts = [_predict_proba_compiled(arrays, flat, block or COMPILED_BLOCK)]
         else:
             block = block or NUMPY_BLOCK
