@@ -197,29 +197,58 @@ def _watch_parent(parent: int | None) -> None:
     _WATCHDOG.start()
 
 
-def _limited(worker: Callable, shared: Any, task: Task, index: int, parent: int | None = None):
-    """Run one task with BLAS held to a single thread (each worker is one core)."""
-    from threadpoolctl import threadpool_limits
+def _init_worker(parent: int | None, warm: tuple[str, ...]) -> None:
+    """A fresh worker process: watch its parent, and import what its chunks will need
+    (``warm``), so that the imports run while the parent is still training the SVM."""
+    import importlib
 
     _watch_parent(parent)
+    for module in warm:
+        importlib.import_module(module)
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
+def _run_task(worker: Callable, shared: Any, task: Task, index: int, chunk_dir: str | None = None):
+    """Run one task with BLAS held to a single thread (each worker is one core).
+
+    With ``chunk_dir`` (workers that see the run folder: this process, or joblib's on this
+    machine) the chunk file is formatted, written and verified here, in parallel, and only
+    its record goes back; else (Dask) the table goes back for the parent to write.
+    """
+    from threadpoolctl import threadpool_limits
+
     with threadpool_limits(limits=1):
-        return index, worker(shared, task)
+        table = worker(shared, task)
+    if chunk_dir is None:
+        return index, table
+    return index, _write_chunk_csv(Path(chunk_dir), task, table)
 
 
 class Backend:
-    """Where chunks run: this process (``jobs`` 1), joblib processes, or a Dask cluster.
+    """Where chunks run: this process (``jobs`` 1), joblib (loky) processes, or a Dask cluster.
 
     A Dask scheduler is contacted when the block is entered, so an unreachable address is
-    refused before anything is trained or written.
+    refused before anything is trained or written. joblib's worker processes are started
+    when the block is entered, too, and import the modules named in ``warm`` (those the
+    worker function needs), so that their start-up overlaps the parent's own work (the
+    SVM's training). Inside the block the parent's BLAS also runs one thread: its workers,
+    or its own chunks, keep every core busy.
     """
 
-    def __init__(self, kind: str = "joblib", jobs: int = 1, scheduler: str | None = None):
+    def __init__(self, kind: str = "joblib", jobs: int = 1, scheduler: str | None = None,
+                 warm: Sequence[str] = ()):
         if kind not in ("joblib", "dask"):
             raise InputError(f"--backend {kind!r}: choose joblib or dask")
         if scheduler and kind != "dask":
             raise InputError("--scheduler goes with --backend dask")
         self.kind, self.jobs, self.scheduler = kind, resolve_jobs(jobs), scheduler
+        self.warm = tuple(warm)
         self.client = None
+        self.executor = None
+        self._limits = None
 
     def __enter__(self) -> Backend:
         if self.kind == "dask":
@@ -237,37 +266,70 @@ class Backend:
                 where = self.scheduler or "a local cluster"
                 raise InputError(f"cannot reach the Dask scheduler at {where} "
                                  f"({exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+            return self
+        if self.jobs > 1:
+            from joblib.externals.loky import get_reusable_executor
+
+            self.executor = get_reusable_executor(max_workers=self.jobs, timeout=300, initializer=_init_worker,
+                                                  initargs=(os.getpid(), self.warm))
+            for _ in range(self.jobs):   # spawn the workers now; they import while we train
+                self.executor.submit(_ready)
+        from threadpoolctl import threadpool_limits
+
+        self._limits = threadpool_limits(limits=1)
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
+        if self._limits is not None:
+            self._limits.restore_original_limits()
+            self._limits = None
         if self.client is not None:
             self.client.close()
             self.client = None
+        if self.executor is not None:
+            if exc_type is not None:   # a failed or interrupted run: stop the workers' chunks now
+                self.executor.shutdown(wait=False, kill_workers=True)
+            self.executor = None
 
-    def map(self, worker: Callable, shared: Any, tasks: Sequence[Task]) -> Iterator[tuple[int, Any]]:
-        """Yield (index into ``tasks``, worker result) as tasks finish, in any order."""
+    @property
+    def local(self) -> bool:
+        """Whether the workers see this machine's files (so they write the chunk files)."""
+        return self.kind == "joblib"
+
+    def map(self, worker: Callable, shared: Any, tasks: Sequence[Task],
+            chunk_dir: Path | None = None) -> Iterator[tuple[int, Any]]:
+        """Yield (index into ``tasks``, result) as tasks finish, in any order.
+
+        The result is the worker's table, or with ``chunk_dir`` (a :attr:`local` backend
+        only) the record of the chunk file the worker wrote there.
+        """
         if not tasks:
             return
+        where = str(chunk_dir) if chunk_dir is not None else None
         if self.kind == "dask":
             from distributed import as_completed
 
             if self.client is None:
                 raise RuntimeError("Backend.map outside its with-block")
             shared_f = self.client.scatter(shared, broadcast=True) if shared is not None else None
-            futures = [self.client.submit(_limited, worker, shared_f, t, i, pure=False) for i, t in enumerate(tasks)]
+            futures = [self.client.submit(_run_task, worker, shared_f, t, i, where, pure=False)
+                       for i, t in enumerate(tasks)]
             for future in as_completed(futures):
                 yield future.result()
             return
-        jobs = min(self.jobs, len(tasks))
-        if jobs == 1:
+        if self.executor is None or len(tasks) == 1:
             for i, t in enumerate(tasks):
-                yield _limited(worker, shared, t, i)
+                yield _run_task(worker, shared, t, i, where)
             return
-        from joblib import Parallel, delayed
+        from concurrent.futures import as_completed as completed
 
-        parallel = Parallel(n_jobs=jobs, return_as="generator_unordered")
-        parent = os.getpid()
-        yield from parallel(delayed(_limited)(worker, shared, t, i, parent) for i, t in enumerate(tasks))
+        futures = [self.executor.submit(_run_task, worker, shared, t, i, where) for i, t in enumerate(tasks)]
+        try:
+            for future in completed(futures):
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()
 
 
 # ---------------------------------------------------------------- progress
@@ -330,11 +392,90 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _write_chunk(chunk_dir: Path, task: Task, frame, key: str) -> None:
-    """The chunk's CSV, then its record (written last: a chunk without one is unfinished)."""
-    csv = io.write_csv(_csv_path(chunk_dir, task), frame)
-    meta = {"plan": key, "name": task.name, "seeds": list(task.seeds), "rows": int(len(frame)),
-            "columns": [str(c) for c in frame.columns], "sha256": _sha256(csv)}
+#: Characters that make csv quote a field (then the table goes through pandas' writer).
+_QUOTED = (",", '"', "\n", "\r")
+
+
+def _column_text(values: Any, rows: int) -> list[str] | None:
+    """One column as the strings ``DataFrame.to_csv(float_format="%.10g")`` writes, or
+    None where this formatter does not know them (the caller then uses pandas).
+
+    Each distinct value is formatted once: a sweep column holds few (α_p, seeds, steps),
+    so this costs a lookup per row, not a ``%`` format per row.
+    """
+    import numpy as np
+
+    if isinstance(values, str):
+        values = [values] * rows
+    arr = np.asarray(values)
+    if arr.ndim == 0:
+        arr = np.full(rows, arr[()])
+    if arr.ndim != 1 or len(arr) != rows:
+        return None
+    kind = arr.dtype.kind
+    if kind == "f" and arr.dtype.itemsize == 8:
+        bits, inverse = np.unique(arr.view(np.int64), return_inverse=True)   # −0 and 0 stay apart
+        text = ["" if v != v else "%.10g" % v for v in bits.view(np.float64).tolist()]
+    elif kind in "iu":
+        bits, inverse = np.unique(arr, return_inverse=True)
+        text = [str(v) for v in bits.tolist()]
+    elif kind == "b":
+        return ["True" if v else "False" for v in arr.tolist()]
+    elif kind in "OU":
+        items = arr.tolist()
+        if not all(type(v) is str and v and not any(c in v for c in _QUOTED) for v in set(items)):
+            return None
+        return items
+    else:
+        return None
+    lookup = np.array(text, dtype=object)
+    return lookup[inverse.reshape(-1)].tolist()
+
+
+def csv_text(table: Any) -> tuple[str, list[str], int]:
+    """(CSV text, columns, rows) of a worker's table: a DataFrame, or a dict of columns
+    (1-D arrays, or a scalar for a constant column). The bytes are those of
+    :func:`io.write_csv` (pandas' ``to_csv`` with ``%.10g``), written by a faster route
+    where every column is a plain number, boolean or safe-string column."""
+    columns = [str(c) for c in table.keys()]
+    if isinstance(table, dict):
+        import numpy as np
+
+        rows = max((len(v) for v in table.values() if not isinstance(v, str) and np.ndim(v) > 0), default=1)
+    else:
+        rows = len(table)
+    if len(set(columns)) == len(columns) and columns and not any(c in name for name in columns for c in _QUOTED):
+        texts = [_column_text(table[c], rows) for c in table.keys()]
+        if all(t is not None for t in texts):
+            lines = [",".join(columns), *map(",".join, zip(*texts))]
+            return "\n".join(lines) + "\n", columns, rows
+    import pandas as pd
+
+    frame = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
+    text = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
+    return text, [str(c) for c in frame.columns], len(frame)
+
+
+def _write_chunk_csv(chunk_dir: Path, task: Task, table: Any) -> dict[str, Any]:
+    """Write the chunk's CSV (atomically) and verify it: its record's shape and checksum,
+    read back from the file."""
+    text, columns, rows = csv_text(table)
+    path = _csv_path(chunk_dir, task)
+    with io.atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+    data = path.read_bytes()
+    if data != text.encode("utf-8"):
+        raise PumpdiagError(f"chunk {_stem(task)} reads back other bytes than were written")
+    return {"rows": rows, "columns": columns, "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def _write_record(chunk_dir: Path, task: Task, record: dict[str, Any], key: str) -> None:
+    """The chunk's record, written last (a chunk without one is unfinished); the CSV, which
+    a worker process may have written, is recorded as this run's file."""
+    io.adopt(_csv_path(chunk_dir, task))
+    meta = {"plan": key, "name": task.name, "seeds": list(task.seeds), "rows": int(record["rows"]),
+            "columns": list(record["columns"]), "sha256": record["sha256"]}
     io.write_text(_meta_path(chunk_dir, task), json.dumps(meta) + "\n")
 
 
@@ -357,40 +498,26 @@ def _chunk_problem(chunk_dir: Path, task: Task, key: str) -> str | None:
 
 
 def _read_chunk(chunk_dir: Path, task: Task) -> tuple[list[str], str, str]:
-    """(columns, header line, data lines) of a verified chunk, parsed to check its shape."""
-    import pandas as pd
-
+    """(columns, header line, data lines) of a verified chunk, its shape checked against
+    its record: the header names the recorded columns, the body has the recorded rows."""
     meta = json.loads(_meta_path(chunk_dir, task).read_text(encoding="utf-8"))
     text = _csv_path(chunk_dir, task).read_text(encoding="utf-8")
     header, _, body = text.partition("\n")
-    try:
-        frame = pd.read_csv(_stdio.StringIO(text), index_col=False, dtype=str, keep_default_na=False)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise PumpdiagError(f"chunk {_stem(task)} cannot be parsed ({exc.__class__.__name__})") from None
-    if list(frame.columns) != meta["columns"] or len(frame) != meta["rows"]:
+    columns = header.split(",")
+    rows = body.count("\n")
+    if columns != meta["columns"] or rows != meta["rows"] or (body and not body.endswith("\n")):
         raise PumpdiagError(f"chunk {_stem(task)} does not match its record "
-                            f"({len(frame)} rows of {list(frame.columns)}, recorded {meta['rows']} of {meta['columns']})")
-    return list(frame.columns), header, body
+                            f"({rows} rows of {columns}, recorded {meta['rows']} of {meta['columns']})")
+    return columns, header, body
 
 
 # ---------------------------------------------------------------- the run
 
-def run_chunked(worker: Callable[[Any, Task], Any], tasks: Sequence[Task], *, out: Path, plan: dict[str, Any],
-                backend: Backend, shared: Any = None, resume: bool = False, keep_chunks: bool = False,
-                result: str = "sweep.csv", log: Log = _quiet, label: str = "sweep") -> Path:
-    """Run every task (those a resumed run finished are verified and kept), then join.
-
-    ``worker(shared, task)`` returns a pandas DataFrame with the same columns for every
-    task. ``plan`` identifies the run (its hash is stored with each chunk); it is written
-    to ``sweep_plan.json`` on a fresh start, and must equal the saved one on ``resume``.
-    Returns the path of ``out/result``, the chunks' rows in task order.
-    """
-    out = Path(out)
-    tasks = list(tasks)
-    if not tasks:
-        raise InputError("nothing to run: no scenarios or no seeds")
+def start_plan(out: Path, plan: dict[str, Any], resume: bool = False) -> str:
+    """Write the plan of a fresh run (its first file), or check a resumed run's saved plan
+    against it; the plan's hash. :func:`run_chunked` does this first; a command may call it
+    earlier (again is harmless: the same bytes) to begin the run folder before it writes from a thread."""
     key = plan_hash(plan)
-    chunk_dir = out / CHUNK_DIR
     if resume:
         saved = read_plan(out)
         if plan_hash(saved) != key:
@@ -398,7 +525,26 @@ def run_chunked(worker: Callable[[Any, Task], Any], tasks: Sequence[Task], *, ou
             raise InputError(f"--resume: the sweep in {out} was started with other settings "
                              f"(they differ at {', '.join(diff[:5])})")
     else:
-        io.write_text(out / PLAN_FILE, json.dumps(plan, indent=2, sort_keys=True, default=str) + "\n")
+        io.write_text(Path(out) / PLAN_FILE, json.dumps(plan, indent=2, sort_keys=True, default=str) + "\n")
+    return key
+
+
+def run_chunked(worker: Callable[[Any, Task], Any], tasks: Sequence[Task], *, out: Path, plan: dict[str, Any],
+                backend: Backend, shared: Any = None, resume: bool = False, keep_chunks: bool = False,
+                result: str = "sweep.csv", log: Log = _quiet, label: str = "sweep") -> Path:
+    """Run every task (those a resumed run finished are verified and kept), then join.
+
+    ``worker(shared, task)`` returns a table with the same columns for every task: a pandas
+    DataFrame, or a dict of columns (a worker that needs no pandas). ``plan`` identifies the run (its hash is stored with each chunk); it is written
+    to ``sweep_plan.json`` on a fresh start, and must equal the saved one on ``resume``.
+    Returns the path of ``out/result``, the chunks' rows in task order.
+    """
+    out = Path(out)
+    tasks = list(tasks)
+    if not tasks:
+        raise InputError("nothing to run: no scenarios or no seeds")
+    key = start_plan(out, plan, resume)
+    chunk_dir = out / CHUNK_DIR
 
     todo = []
     for i, task in enumerate(tasks):
@@ -412,10 +558,16 @@ def run_chunked(worker: Callable[[Any, Task], Any], tasks: Sequence[Task], *, ou
     log(f"{label}: {len(tasks)} chunks" + (f" ({done} already done)" if done else "")
         + (f" on {backend.jobs} worker(s)" if backend.kind == "joblib" else " on Dask"))
 
+    for i in todo:   # the folder's rules hold for the files the workers write, too
+        io.claim(_csv_path(chunk_dir, tasks[i]))
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    where = chunk_dir if backend.local else None
     progress = Progress(len(todo), label, log)
     try:
-        for j, frame in backend.map(worker, shared, [tasks[i] for i in todo]):
-            _write_chunk(chunk_dir, tasks[todo[j]], frame, key)
+        for j, done_ in backend.map(worker, shared, [tasks[i] for i in todo], chunk_dir=where):
+            task = tasks[todo[j]]
+            record = done_ if where is not None else _write_chunk_csv(chunk_dir, task, done_)
+            _write_record(chunk_dir, task, record, key)
             progress.advance()
     finally:
         progress.close()

@@ -237,13 +237,19 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     """
     import pandas as pd
 
+    return pd.DataFrame(sweep_chunk_columns(config, svm_model, scenario_name, seed_indices, alphas))
+
+
+def sweep_chunk_columns(config: Config, svm_model: Pipeline, scenario_name: str, seed_indices: Sequence[int],
+                        alphas: Sequence[float]) -> dict[str, np.ndarray | str]:
+    """:func:`sweep_chunk` as plain columns (a sweep's workers need no pandas): the
+    scenario's name, then one array per column of :data:`SWEEP_COLUMNS`."""
     from .simulate import scenario_by_name, simulate
+    from .svm import posterior
 
     scenario = scenario_by_name(config, scenario_name)
     model_set = single_model_set(config)
     y = simulate(config, scenario, seed_indices)
-    from .svm import posterior
-
     bank = filter_model_set(config, y, model_set)
     p_svm = posterior(svm_model, svm_features(config, bank.residual_normal), model_set.size)
     alphas = np.asarray(alphas, dtype=float)
@@ -251,14 +257,14 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     true_index = model_set.states.index(fault) if fault in model_set.states else None
     n_seeds = len(seed_indices)
     m = sweep_metrics(config, bank.loglik, p_svm, alphas, true_index, scenario.onsets[0], scenario.ramp_steps)
-    frame = pd.DataFrame({
+    columns: dict[str, np.ndarray | str] = {
         "scenario": scenario_name,
         "alpha_p": np.repeat(alphas, n_seeds),
         "seed": np.tile(np.asarray(seed_indices), len(alphas)),
-    })
+    }
     for key in SWEEP_COLUMNS[3:]:
-        frame[key] = np.swapaxes(m[key], 0, 1).reshape(-1)  # (seeds, A) → α-major rows
-    return frame
+        columns[key] = np.swapaxes(m[key], 0, 1).reshape(-1)  # (seeds, A) → α-major rows
+    return columns
 
 
 class TwoFaultDiagnosis(NamedTuple):

@@ -18,14 +18,16 @@ import threading
 from collections.abc import Callable, Iterator
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from . import __version__
 from .config import Config, check_safe_name, dump_config
 from .errors import InputError, ModelFileError
+
+if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's workers write without it)
+    import pandas as pd
 
 #: Types a pumpdiag model file may hold beyond skops' own defaults (numpy arrays, builtins,
 #: and scikit-learn estimators skops trusts). Anything else is refused, by name.
@@ -119,6 +121,22 @@ def save_figure(fig: Any, folder: Path, stem: str) -> list[Path]:
             fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None, bbox_inches="tight")
         out.append(path)
     return out
+
+
+def claim(path: Path) -> None:
+    """Before another process (a sweep's worker) writes ``path``: the checks of this
+    process's own writes (the folder locked and marked incomplete, no foreign file replaced)."""
+    run = _run_of(Path(path))
+    if run is not None:
+        run.before_write(Path(path))
+
+
+def adopt(path: Path) -> None:
+    """Record ``path``, written atomically by another process (a sweep's worker) after
+    :func:`claim`, as a file of this run (listed by ``INCOMPLETE`` and the manifest)."""
+    run = _run_of(Path(path))
+    if run is not None:
+        run.wrote(Path(path))
 
 
 # ---------------------------------------------------------------- run folders
@@ -216,6 +234,7 @@ class _Run:
         self.earlier: set[str] = set()       # written by earlier pumpdiag runs here
         self.legacy = False                  # an earlier manifest that lists no files
         self.snapshot: frozenset[str] = frozenset()
+        self.mutex = threading.RLock()
 
     # -- before any work
     def check(self) -> None:
@@ -287,8 +306,9 @@ class _Run:
 
     # -- the first write
     def before_write(self, path: Path) -> None:
-        if not self.begun:
-            self.begin()
+        with self.mutex:   # a run may write from two threads (a sweep saves its model beside the chunks)
+            if not self.begun:
+                self.begin()
         rel = self.rel(path)
         if path.exists() and not self._ours(rel):
             raise InputError(f"{path} exists and was not written by a pumpdiag run; pumpdiag will not overwrite "
@@ -377,11 +397,12 @@ class _Run:
 
     def wrote(self, path: Path) -> None:
         rel = self.rel(path)
-        if rel in self.written or rel == MANIFEST_FILE:
-            return
-        self.written[rel] = None
-        with open(self.folder / INCOMPLETE_FILE, "a", encoding="utf-8") as fh:
-            fh.write(rel + "\n")
+        with self.mutex:
+            if rel in self.written or rel == MANIFEST_FILE:
+                return
+            self.written[rel] = None
+            with open(self.folder / INCOMPLETE_FILE, "a", encoding="utf-8") as fh:
+                fh.write(rel + "\n")
 
     def files(self) -> list[str]:
         """What this run wrote and is still there (a sweep deletes its chunks), and the manifest."""
@@ -718,6 +739,8 @@ def read_measurements(path: Path, units: dict[str, str] | None = None, *, config
     With ``config``, each channel is also checked against the config's operating point
     (a factor 2 off is refused; more than 10 % off is a warning passed to ``warn``).
     """
+    import pandas as pd
+
     from .ingest import validate_measurements
 
     path = Path(path)
@@ -756,6 +779,8 @@ def _read_csv(path: Path) -> pd.DataFrame:
     onto its neighbour's numbers) or fill short rows with NaN, so the fields are counted
     first and a ragged row is refused, naming it.
     """
+    import pandas as pd
+
     raw = path.read_bytes()
     _check_field_counts(raw, path)
     frame = pd.read_csv(path, skipinitialspace=True, index_col=False,
@@ -821,6 +846,8 @@ def _check_field_counts(raw: bytes, path: Path) -> None:
 def _parquet_frame(frame: pd.DataFrame, path: Path) -> pd.DataFrame:
     """A Parquet table with its index (a time index included) moved into columns, so that
     it is validated like any column instead of dropped unchecked."""
+    import pandas as pd
+
     index = frame.index
     if isinstance(index, pd.RangeIndex) and index.name is None:
         return frame

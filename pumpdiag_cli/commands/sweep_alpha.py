@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
-
-from .. import chunks, io, plots, tables
+from .. import chunks, io
 from ..config import Config
 from ..errors import InputError
-
-from ..experiment import single_model_set, train_svm
 from .common import Log, load_models, quiet, write_models
+
+if TYPE_CHECKING:   # pandas and matplotlib are imported where used: the workers need neither
+    import pandas as pd
+
+#: What a worker imports as it starts (while the parent trains the SVM).
+WORKER_MODULES = ("numba", "pumpdiag_cli.experiment", "pumpdiag_cli.svm")
 
 
 def parse_alphas(text: str | None, config: Config) -> list[float]:
@@ -43,6 +46,8 @@ def parse_alphas(text: str | None, config: Config) -> list[float]:
 
 
 def sweep_summary_md(summary: pd.DataFrame) -> str:
+    from .. import tables
+
     rows = []
     for r in summary.itertuples():
         rows.append([r.scenario, f"{r.alpha_p:g}",
@@ -68,12 +73,13 @@ def resumed_options(out: Path, config_path: Path | None, overrides: Sequence[str
     return config, list(s["alphas"]), int(s["seeds"]), list(s["scenarios"])
 
 
-def alpha_worker(shared: tuple[Config, Any, tuple[float, ...]], task: chunks.Task) -> pd.DataFrame:
-    """One chunk of an α_p sweep (the engine's worker): ``shared`` is (config, SVM, α_p grid)."""
-    from ..experiment import sweep_chunk
+def alpha_worker(shared: tuple[Config, Any, tuple[float, ...]], task: chunks.Task) -> dict[str, Any]:
+    """One chunk of an α_p sweep (the engine's worker): ``shared`` is (config, SVM, α_p grid);
+    the chunk's columns, as :func:`experiment.sweep_chunk`'s."""
+    from ..experiment import sweep_chunk_columns
 
     config, svm_model, alphas = shared
-    return sweep_chunk(config, svm_model, task.name, list(task.seeds), list(alphas))
+    return sweep_chunk_columns(config, svm_model, task.name, list(task.seeds), list(alphas))
 
 
 def sweep_plan(config: Config, faults: Sequence[str], seeds: int, alphas: Sequence[float]) -> dict[str, Any]:
@@ -90,6 +96,10 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 1_000_0
     the engine joins chunks fault by fault), so memory is bounded by one fault's rows, not
     by the whole sweep.
     """
+    import pandas as pd
+
+    from .. import tables
+
     parts: list[pd.DataFrame] = []
     pending: list[pd.DataFrame] = []
 
@@ -111,6 +121,32 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 1_000_0
                                kind="stable", ignore_index=True)
 
 
+class Background:
+    """Serial work run in a thread while the workers compute the chunks (saving the model,
+    importing what the figures need); :meth:`wait` joins it and raises what it raised."""
+
+    def __init__(self, *jobs: Callable[[], Any]):
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, args=(jobs,), daemon=True, name="pumpdiag-background")
+        self.thread.start()
+
+    def _run(self, jobs: tuple[Callable[[], Any], ...]) -> None:
+        try:
+            for job in jobs:
+                job()
+        except BaseException as exc:   # handed to the main thread by wait()
+            self.error = exc
+
+    def wait(self) -> None:
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+
+
+def _import_plots() -> None:
+    from .. import plots  # noqa: F401
+
+
 def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int, faults: Sequence[str],
               jobs: int = 1, backend: str = "joblib", scheduler: str | None = None, resume: bool = False,
               model: Path | None = None, keep_chunks: bool = False, log: Log = quiet,
@@ -121,27 +157,45 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     finished chunk is kept, verified, under ``chunks/`` until the sweep ends, so ``resume``
     picks up a killed sweep where it stopped; ``sweep.csv`` is the chunks joined in a fixed
     order — the same bytes at any worker count, on either backend, interrupted or not.
+
+    The workers start (and import) while the SVM is trained, get its plain-array form
+    (:func:`svm.posterior_model`), and write their own chunk files; the model file is
+    saved, and matplotlib imported, in a thread while they compute.
     """
+    from .. import svm
+    from ..experiment import single_model_set, train_svm
+
     started = io.now()
     plan = sweep_plan(config, faults, seeds, alphas)
     model_path = out / "svm.skops"
     ms = single_model_set(config)
-    with chunks.Backend(backend, jobs, scheduler) as pool:   # a Dask scheduler is reached first
+    with chunks.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:   # a Dask scheduler is reached first
         models = None
         if model is not None or (resume and model_path.exists()):   # checked before anything is written
             models = load_models(model or model_path, config)
         if resume:
             chunks.resume_settings(out, {})   # the folder must hold a readable plan
+        save: Callable[[], Any] = lambda: None   # noqa: E731
         if models is None:
             log("training the SVM")
             fitted, evaluation = train_svm(config, ms)
             models = {ms.key: fitted}
-            write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})
+            save = lambda: write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})   # noqa: E731
         tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
         log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
-        path = chunks.run_chunked(alpha_worker, tasks, out=out, plan=plan, backend=pool,
-                                  shared=(config, models[ms.key], tuple(alphas)), resume=resume,
-                                  keep_chunks=keep_chunks, result="sweep.csv", log=log, label="sweep-alpha")
+        shared = (config, svm.posterior_model(models[ms.key]), tuple(alphas))
+        chunks.start_plan(out, plan, resume)   # the folder is begun before the thread writes into it
+        background = Background(save, _import_plots)
+        try:
+            path = chunks.run_chunked(alpha_worker, tasks, out=out, plan=plan, backend=pool, shared=shared,
+                                      resume=resume, keep_chunks=keep_chunks, result="sweep.csv", log=log,
+                                      label="sweep-alpha")
+        except BaseException:
+            background.thread.join()   # the run's own error is the one to report
+            raise
+        background.wait()
+    from .. import plots
+
     summary = summarise_sweep(path, faults)
     io.write_csv(out / "sweep_summary.csv", summary)
     io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
