@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import resource
 import shutil
 import subprocess
@@ -72,9 +73,23 @@ class Sampled(NamedTuple):
     stderr: str
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a live process so far, from /proc."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="utf-8") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def run_sampled(cmd: list[str]) -> Sampled:
-    """Run ``cmd``, sampling the resident memory of it and of every descendant every 0.2 s."""
+    """Run ``cmd``, sampling the resident memory of it and of every descendant every 0.2 s.
+
+    CPU time is the command's and its reaped workers' (rusage), or, where workers outlive
+    the command unreaped, at least the sum of the last CPU time sampled of each process."""
     peaks: dict[int, float] = {}
+    cpus: dict[int, float] = {}
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu0 = usage.ru_utime + usage.ru_stime
     start = time.perf_counter()
@@ -85,6 +100,7 @@ def run_sampled(cmd: list[str]) -> Sampled:
         while not stop.is_set():
             for pid in _children(proc.pid):
                 peaks[pid] = max(peaks.get(pid, 0.0), _rss_mb(pid))
+                cpus[pid] = max(cpus.get(pid, 0.0), _cpu_seconds(pid))
             stop.wait(0.2)
 
     sampler = threading.Thread(target=sample, daemon=True)
@@ -95,7 +111,8 @@ def run_sampled(cmd: list[str]) -> Sampled:
     sampler.join()
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     main_peak = peaks.pop(proc.pid, 0.0)
-    return Sampled(wall, usage.ru_utime + usage.ru_stime - cpu0, main_peak, peaks, proc.returncode, err)
+    cpu = max(usage.ru_utime + usage.ru_stime - cpu0, sum(cpus.values()))
+    return Sampled(wall, cpu, main_peak, peaks, proc.returncode, err)
 
 
 def main() -> int:
@@ -104,20 +121,27 @@ def main() -> int:
     parser.add_argument("--jobs", default="2", help="worker count, or a comma list run one after the other")
     parser.add_argument("--alphas", default="0.90:1.00:0.005")
     args = parser.parse_args()
-    walls = {}
+    walls, phases = {}, {}
     for jobs in [int(j) for j in args.jobs.split(",")]:
-        wall = run(args.seeds, jobs, args.alphas)
-        if wall is None:
+        measured = run(args.seeds, jobs, args.alphas)
+        if measured is None:
             return 1
-        walls[jobs] = wall
+        walls[jobs], phases[jobs] = measured
     if len(walls) > 1:
         base = min(walls)
         for jobs, wall in walls.items():
-            print(f"wall time --jobs {jobs} / --jobs {base}: {wall / walls[base]:.2f}")
+            print(f"wall time --jobs {jobs} / --jobs {base}: {wall / walls[base]:.2f}"
+                  + (f"; chunk phase alone: {phases[jobs] / phases[base]:.2f}" if phases[jobs] and phases[base] else ""))
     return 0
 
 
-def run(seeds: int, jobs: int, alphas: str) -> float | None:
+def chunk_phase(run_log: Path) -> float | None:
+    """Seconds the chunks took, from the run's own log line (None if it is not there)."""
+    match = re.search(r"chunk\(s\) done in ([0-9.]+) s", run_log.read_text(encoding="utf-8")) if run_log.is_file() else None
+    return float(match.group(1)) if match else None
+
+
+def run(seeds: int, jobs: int, alphas: str) -> tuple[float, float | None] | None:
     out = Path(tempfile.mkdtemp(prefix="pumpdiag-bigsweep-")) / "run"
     exe = shutil.which("pumpdiag") or sys.executable
     cmd = ([exe] if exe.endswith("pumpdiag") else [exe, "-m", "pumpdiag_cli"]) + [
@@ -135,14 +159,16 @@ def run(seeds: int, jobs: int, alphas: str) -> float | None:
     print(f"--jobs {jobs}")
     print(f"seeds per fault:          {seeds:,}")
     print(f"fault x alpha rows:       {n_alpha}")
-    print(f"wall time:                {wall:.1f} s")
+    phase = chunk_phase(out / "run.log")
+    print(f"wall time:                {wall:.2f} s" + (f" (chunks {phase:.2f} s)" if phase else ""))
+    print(f"CPU time (all processes): {run_.cpu:.2f} s")
     print(f"seed-alpha-fault rows/s:  {seeds * n_alpha / wall:,.0f}")
     print(f"peak RSS, main process:   {main_peak:.0f} MB")
     print(f"peak RSS, largest worker: {worker_peak:.0f} MB ({len(peaks)} worker process(es) seen)")
     print(f"sweep.csv:                {(out / 'sweep.csv').stat().st_size / 1e6:.1f} MB; chunks/ left: "
           f"{(out / 'chunks').exists()}")
     shutil.rmtree(out.parent, ignore_errors=True)
-    return wall
+    return wall, phase
 
 
 if __name__ == "__main__":

@@ -563,6 +563,7 @@ def run_chunked(worker: Callable[[Any, Task], Any], tasks: Sequence[Task], *, ou
     chunk_dir.mkdir(parents=True, exist_ok=True)
     where = chunk_dir if backend.local else None
     progress = Progress(len(todo), label, log)
+    began = time.monotonic()
     try:
         for j, done_ in backend.map(worker, shared, [tasks[i] for i in todo], chunk_dir=where):
             task = tasks[todo[j]]
@@ -571,6 +572,8 @@ def run_chunked(worker: Callable[[Any, Task], Any], tasks: Sequence[Task], *, ou
             progress.advance()
     finally:
         progress.close()
+    if todo:
+        log(f"{label}: {len(todo)} chunk(s) done in {time.monotonic() - began:.2f} s")
 
     path = out / result
     columns = None

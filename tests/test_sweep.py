@@ -220,3 +220,46 @@ def test_workers_of_a_killed_sweep_exit_instead_of_lingering(tmp_path):
     alive = [w for w in workers if os.path.exists(f"/proc/{w}")
              and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
     assert not alive, f"workers {alive} outlived their killed sweep"
+
+
+def test_chunk_formatter_writes_the_bytes_of_pandas_to_csv():
+    import numpy as np
+
+    from pumpdiag_cli.chunks import csv_text
+
+    rng = np.random.default_rng(5)
+    floats = np.concatenate([[np.nan, -0.0, 0.0, 1e-300, np.inf, -np.inf, 1e16, 2.5, 1 / 3], rng.normal(size=91)])
+    columns = {"scenario": "S1", "alpha_p": np.repeat([0.9, 0.905, 1.0], 34)[:100], "seed": np.arange(100) - 7,
+               "eps_d": floats, "eps_i": np.where(rng.random(100) < 0.3, np.nan, rng.random(100) * 40),
+               "false_alarm_steps": rng.integers(0, 9, 100), "flag": rng.random(100) < 0.5}
+    frame = pd.DataFrame(columns)
+    expected = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
+    assert csv_text(columns) == (expected, list(columns), 100)
+    assert csv_text(frame)[0] == expected
+    quoted = frame.assign(method=["SVM-MM, α_p = 0.98"] * 100)   # a field csv must quote
+    assert csv_text(quoted)[0] == quoted.to_csv(index=False, float_format="%.10g", lineterminator="\n")
+
+
+def test_sweep_workers_import_neither_scikit_learn_nor_pandas_nor_matplotlib(tmp_path):
+    import pickle
+
+    from pumpdiag_cli import svm
+    from pumpdiag_cli.config import load_config
+    from pumpdiag_cli.experiment import single_model_set, train_svm
+
+    config = load_config(None, ["svm.train_steps_per_state=100"])
+    fitted, _ = train_svm(config, single_model_set(config))
+    shared = tmp_path / "shared.pkl"
+    shared.write_bytes(pickle.dumps((config, svm.posterior_model(fitted), (0.95, 1.0))))
+    script = (
+        "import pickle, sys\n"
+        "from pathlib import Path\n"
+        "from pumpdiag_cli import chunks\n"
+        "from pumpdiag_cli.commands.sweep_alpha import alpha_worker\n"
+        f"shared = pickle.loads(Path({str(shared)!r}).read_bytes())\n"
+        f"_, record = chunks._run_task(alpha_worker, shared, chunks.Task('S1', (0, 1)), 0, {str(tmp_path)!r})\n"
+        "print(record['rows'], sorted(m for m in ('sklearn', 'pandas', 'matplotlib', 'skops') if m in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["4", "[]"]                       # 2 seeds × 2 α_p rows, nothing heavy
+    assert (tmp_path / "S1-0000000-0000001.csv").read_text().count("\n") == 5

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-
-from .. import io, tables
+from .. import io
 from ..config import Config
-from ..experiment import ModelSet, model_sets_needed, train_svm
-from ..simulate import Scenario
+
+if TYPE_CHECKING:   # the numerical core and pandas are imported where used, not with the command
+    from ..experiment import ModelSet
+    from ..simulate import Scenario
 
 Log = Callable[[str], None]
 
@@ -30,6 +31,8 @@ def start(folder: Path, config: Config) -> str:
 
 
 def svm_report(config: Config, evaluations: dict[str, Any], sets: dict[str, ModelSet]) -> str:
+    from .. import tables
+
     lines = ["# SVM posterior models", "",
              f"RBF SVC (C = {config.svm.C:g}, γ = {config.svm.gamma}) with per-class Platt sigmoids "
              f"(Eq. 11) fitted on {config.svm.calibration_folds} held-out folds, on residuals of each set's "
@@ -47,6 +50,8 @@ def svm_report(config: Config, evaluations: dict[str, Any], sets: dict[str, Mode
 
 
 def train_models(config: Config, log: Log = quiet) -> tuple[dict[str, Any], dict[str, ModelSet], dict[str, Any]]:
+    from ..experiment import model_sets_needed, train_svm
+
     models, sets, evaluations = {}, {}, {}
     for model_set in model_sets_needed(config):
         log(f"training the SVM of model set {model_set.key} ({', '.join(model_set.states)})")

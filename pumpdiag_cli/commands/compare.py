@@ -16,6 +16,7 @@ from .. import chunks, comparison, io, tables
 from ..config import Config
 from ..errors import ConfigError
 from ..experiment import single_model_set, train_svm
+from ..svm import posterior_model
 from .common import Log, load_models, quiet, write_models
 
 RESULT = "compare_runs.csv"
@@ -137,6 +138,10 @@ def oc_figure(summary: pd.DataFrame, targets: Sequence[float]):
     return fig
 
 
+#: What a worker imports as it starts (while the parent trains the SVM).
+WORKER_MODULES = ("numba", "pumpdiag_cli.comparison")
+
+
 def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str], jobs: int = 1,
                 backend: str = "joblib", scheduler: str | None = None, resume: bool = False,
                 model: Path | None = None, keep_chunks: bool = False, log: Log = quiet,
@@ -152,7 +157,7 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     plan = compare_plan(config, faults, seeds)
     model_path = out / "svm.skops"
     ms = single_model_set(config)
-    with chunks.Backend(backend, jobs, scheduler) as pool:   # a Dask scheduler is reached first
+    with chunks.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:   # a Dask scheduler is reached first
         models = None
         if model is not None or (resume and model_path.exists()):   # checked before anything is written
             models = load_models(model or model_path, config)
@@ -168,7 +173,7 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
         log(f"compare: {n_methods} methods × {len(faults)} fault(s) × {seeds} seeds, and {seeds} healthy runs of "
             f"{config.compare.healthy_steps:,} steps")
         path = chunks.run_chunked(comparison.compare_worker, tasks, out=out, plan=plan, backend=pool,
-                                  shared=(config, models[ms.key]), resume=resume, keep_chunks=keep_chunks,
+                                  shared=(config, posterior_model(models[ms.key])), resume=resume, keep_chunks=keep_chunks,
                                   result=RESULT, log=log, label="compare")
     runs = pd.read_csv(path, dtype={"scenario": str, "method": str})
     summary = comparison.summarise(runs, config)

@@ -135,6 +135,10 @@ def method_alphas(config: Config) -> list[float]:
     return [1.0, *(a for a in config.diagnosis.alpha_p if a not in (0.0, 1.0)), 0.0]
 
 
+#: What a worker imports as it starts (while the parent trains the SVMs).
+WORKER_MODULES = ("numba", "pandas", "pumpdiag_cli.experiment", "pumpdiag_cli.svm")
+
+
 def sweep_worker(shared: dict[str, Any], task: chunks.Task) -> pd.DataFrame:
     """One chunk of a general sweep (the engine's worker). ``task.args`` = (value index,
     variant, config, SVM key, the point's values); ``shared`` maps SVM keys to models."""
@@ -249,6 +253,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
     """ε_d, ε_i, false alarms and wrong isolations for every point × variant × fault × method
     × seed, through the sweep engine (same chunks, --jobs, Dask, --resume, bytes)."""
     from ..experiment import single_model_set, train_svm
+    from ..svm import posterior_model
     from .. import plots
 
     started = io.now()
@@ -256,7 +261,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
     variants = ["uncalibrated"] + (["calibrated"] if calibrate else []) + (["matched"] if matched else [])
     plan = sweep_plan(config, params, faults, seeds, variants)
     keys = [p.key for p in params]
-    with chunks.Backend(backend, jobs, scheduler) as pool:
+    with chunks.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:
         if resume:
             chunks.resume_settings(out, {})
         # the SVM depends on the config the filters assume: train each distinct one once,
@@ -278,7 +283,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
             svm_key = io.config_fingerprint(use)
             if svm_key not in models:
                 log(f"training the SVM for point {vi + 1} ({variant})")
-                models[svm_key] = train_svm(use, single_model_set(use))[0]
+                models[svm_key] = posterior_model(train_svm(use, single_model_set(use))[0])   # plain arrays
             for fault in faults:
                 name = f"v{vi:03d}-{variant[:3]}-{fault}"
                 for start in range(0, seeds, config.sweep.chunk_seeds):
