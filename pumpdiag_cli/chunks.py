@@ -197,14 +197,23 @@ def _watch_parent(parent: int | None) -> None:
     _WATCHDOG.start()
 
 
-def _init_worker(parent: int | None, warm: tuple[str, ...]) -> None:
-    """A fresh worker process: watch its parent, and import what its chunks will need
-    (``warm``), so that the imports run while the parent is still training the SVM."""
+#: What a fresh worker does first: import a module (its name), or call a module-level
+#: function with arguments ((function, args)).
+Warm = str | tuple[Callable[..., Any], tuple]
+
+
+def _init_worker(parent: int | None, warm: tuple[Warm, ...]) -> None:
+    """A fresh worker process: watch its parent, and import (or compute) what its chunks
+    will need (``warm``), while the parent is still training the SVM."""
     import importlib
 
     _watch_parent(parent)
-    for module in warm:
-        importlib.import_module(module)
+    for item in warm:
+        if isinstance(item, str):
+            importlib.import_module(item)
+        else:
+            function, args = item
+            function(*args)
 
 
 def _ready() -> int:
@@ -233,13 +242,13 @@ class Backend:
     A Dask scheduler is contacted when the block is entered, so an unreachable address is
     refused before anything is trained or written. joblib's worker processes are started
     when the block is entered, too, and import the modules named in ``warm`` (those the
-    worker function needs), so that their start-up overlaps the parent's own work (the
-    SVM's training). Inside the block the parent's BLAS also runs one thread: its workers,
+    worker function needs; or call a ``(function, args)`` of it), so that their start-up
+    overlaps the parent's own work (the SVM's training). Inside the block the parent's BLAS also runs one thread: its workers,
     or its own chunks, keep every core busy.
     """
 
     def __init__(self, kind: str = "joblib", jobs: int = 1, scheduler: str | None = None,
-                 warm: Sequence[str] = ()):
+                 warm: Sequence[Warm] = ()):
         if kind not in ("joblib", "dask"):
             raise InputError(f"--backend {kind!r}: choose joblib or dask")
         if scheduler and kind != "dask":
@@ -287,8 +296,9 @@ class Backend:
             self.client.close()
             self.client = None
         if self.executor is not None:
-            if exc_type is not None:   # a failed or interrupted run: stop the workers' chunks now
-                self.executor.shutdown(wait=False, kill_workers=True)
+            # every chunk is in, or the run failed: stop the workers now (an orderly shutdown
+            # at the interpreter's exit waits seconds for processes that have nothing to do)
+            self.executor.shutdown(wait=False, kill_workers=True)
             self.executor = None
 
     @property

@@ -601,8 +601,34 @@ def _config_alphas(cfg) -> list[float]:
     return alpha_grid(cfg.sweep.start, cfg.sweep.stop, cfg.sweep.step)
 
 
-def main() -> None:  # console-script entry point
-    app(prog_name="pumpdiag")
+def main() -> None:
+    """Console-script entry point (``pumpdiag`` and ``python -m pumpdiag_cli``).
+
+    When the command has finished (its files written and closed, run.log included), the
+    process ends at once: the exit handlers run (locks released, worker pools stopped),
+    stdout and stderr are flushed, and then ``os._exit`` skips tearing down the thousands
+    of modules a run imports (numpy, scikit-learn, matplotlib, numba), which would only
+    add a second or more to every command.
+    """
+    try:
+        app(prog_name="pumpdiag")
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    import atexit
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed pipe: nothing more can be said there
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":

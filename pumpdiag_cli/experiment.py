@@ -227,6 +227,19 @@ def sweep_metrics(config: Config, loglik: np.ndarray, p_svm: np.ndarray, alphas:
     return online.result()
 
 
+def warm_up(config: Config) -> None:
+    """Load the compiled loops and compute the filters' covariance recursion (both kept per
+    process) on one seed of the first fault, so that a fresh worker's first chunk runs at
+    full speed. What a sweep's workers do while the parent trains the SVM."""
+    from .simulate import scenario_by_name, simulate
+
+    model_set = single_model_set(config)
+    scenario = scenario_by_name(config, next(iter(config.faults)))
+    bank = filter_model_set(config, simulate(config, scenario, [0]), model_set)
+    uniform = np.full(bank.loglik.shape, 1.0 / model_set.size)
+    sweep_metrics(config, bank.loglik, uniform, np.ones(1), 0, scenario.onsets[0], scenario.ramp_steps)
+
+
 def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_indices: Sequence[int],
                 alphas: Sequence[float]):
     """ε_d, ε_i, false-alarm and wrong-isolation steps of one chunk of seeds at every α_p.

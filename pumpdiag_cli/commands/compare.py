@@ -157,7 +157,9 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     plan = compare_plan(config, faults, seeds)
     model_path = out / "svm.skops"
     ms = single_model_set(config)
-    with chunks.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:   # a Dask scheduler is reached first
+    from ..experiment import warm_up
+
+    with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
         models = None
         if model is not None or (resume and model_path.exists()):   # checked before anything is written
             models = load_models(model or model_path, config)

@@ -169,7 +169,9 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     plan = sweep_plan(config, faults, seeds, alphas)
     model_path = out / "svm.skops"
     ms = single_model_set(config)
-    with chunks.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:   # a Dask scheduler is reached first
+    from ..experiment import warm_up
+
+    with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
         models = None
         if model is not None or (resume and model_path.exists()):   # checked before anything is written
             models = load_models(model or model_path, config)
