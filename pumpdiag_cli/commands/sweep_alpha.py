@@ -89,12 +89,12 @@ def sweep_plan(config: Config, faults: Sequence[str], seeds: int, alphas: Sequen
                          "chunk_seeds": config.sweep.chunk_seeds}}
 
 
-def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 1_000_000) -> pd.DataFrame:
+def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 500_000) -> pd.DataFrame:
     """Per fault × α_p: medians with 90 % intervals, never counts and means, from sweep.csv.
 
     The file is read in blocks and summarised one fault at a time (its rows are contiguous:
     the engine joins chunks fault by fault), so memory is bounded by one fault's rows, not
-    by the whole sweep.
+    by the whole sweep; the fault's name is kept once, not once per row.
     """
     import pandas as pd
 
@@ -102,18 +102,21 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 1_000_0
 
     parts: list[pd.DataFrame] = []
     pending: list[pd.DataFrame] = []
+    current: list[str] = []
 
     def flush() -> None:
         if pending:
             block = pd.concat(pending, ignore_index=True).sort_values(["alpha_p", "seed"], kind="stable")
+            block.insert(0, "scenario", current[0])
             parts.append(tables.summary_frame(block, keys=("scenario", "alpha_p")))
             pending.clear()
 
     for block in pd.read_csv(path, chunksize=block_rows, dtype={"scenario": str}):
         for scenario, rows in block.groupby("scenario", sort=False):
-            if pending and pending[-1]["scenario"].iloc[0] != scenario:
+            if pending and current[0] != scenario:
                 flush()
-            pending.append(rows)
+            current[:] = [scenario]
+            pending.append(rows.drop(columns="scenario"))
     flush()
     summary = pd.concat(parts, ignore_index=True)
     order = {n: i for i, n in enumerate(faults)}
