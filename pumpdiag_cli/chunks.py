@@ -45,6 +45,8 @@ PROGRESS_EVERY = 10.0
 DASK_TIMEOUT = "10s"
 
 Log = Callable[[str], None]
+#: A worker's environment: its BLAS starts with one thread (threadpoolctl holds it there too).
+ONE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def _quiet(_: str) -> None:
@@ -209,11 +211,14 @@ def _init_worker(parent: int | None, warm: tuple[Warm, ...]) -> None:
 
     _watch_parent(parent)
     for item in warm:
-        if isinstance(item, str):
-            importlib.import_module(item)
-        else:
-            function, args = item
-            function(*args)
+        try:
+            if isinstance(item, str):
+                importlib.import_module(item)
+            else:
+                function, args = item
+                function(*args)
+        except Exception:   # only a head start: a real problem shows, with its message, in the chunk
+            pass
 
 
 def _ready() -> int:
@@ -280,7 +285,7 @@ class Backend:
             from joblib.externals.loky import get_reusable_executor
 
             self.executor = get_reusable_executor(max_workers=self.jobs, timeout=300, initializer=_init_worker,
-                                                  initargs=(os.getpid(), self.warm))
+                                                  initargs=(os.getpid(), self.warm), env=ONE_THREAD)
             for _ in range(self.jobs):   # spawn the workers now; they import while we train
                 self.executor.submit(_ready)
         from threadpoolctl import threadpool_limits
@@ -300,6 +305,13 @@ class Backend:
             # at the interpreter's exit waits seconds for processes that have nothing to do)
             self.executor.shutdown(wait=False, kill_workers=True)
             self.executor = None
+
+    def call(self, function: Callable[..., Any], *args: Any) -> Any:
+        """``function(*args)`` in one of joblib's workers if there are any (a process that
+        holds less than this one), else here."""
+        if self.executor is None:
+            return function(*args)
+        return self.executor.submit(function, *args).result()
 
     @property
     def local(self) -> bool:

@@ -13,6 +13,7 @@ from ..errors import InputError
 from .common import Log, load_models, quiet, write_models
 
 if TYPE_CHECKING:   # pandas and matplotlib are imported where used: the workers need neither
+    import numpy as np
     import pandas as pd
 
 #: What a worker imports as it starts (while the parent trains the SVM).
@@ -89,34 +90,46 @@ def sweep_plan(config: Config, faults: Sequence[str], seeds: int, alphas: Sequen
                          "chunk_seeds": config.sweep.chunk_seeds}}
 
 
-def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 500_000) -> pd.DataFrame:
+#: The columns a summary needs besides the fault and α_p (the seed orders them).
+VALUES = ("seed", "eps_d", "eps_i", "false_alarm_steps", "wrong_isolation_steps")
+#: Rows per fault above which the summary runs in a worker process (a fresh, lighter one:
+#: the parent holds scikit-learn, matplotlib and the SVM; memory at 100,000 seeds).
+SUMMARY_IN_WORKER_ROWS = 1_000_000
+
+
+def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000) -> pd.DataFrame:
     """Per fault × α_p: medians with 90 % intervals, never counts and means, from sweep.csv.
 
     The file is read in blocks and summarised one fault at a time (its rows are contiguous:
-    the engine joins chunks fault by fault), so memory is bounded by one fault's rows, not
-    by the whole sweep; the fault's name is kept once, not once per row.
+    the engine joins chunks fault by fault), each α_p's rows gathered apart and sorted by
+    seed, so memory is bounded by one fault's numbers (not by the whole sweep, and with
+    no copy of them sorted).
     """
+    import numpy as np
     import pandas as pd
 
     from .. import tables
 
     parts: list[pd.DataFrame] = []
-    pending: list[pd.DataFrame] = []
+    groups: dict[float, list[np.ndarray]] = {}
     current: list[str] = []
 
     def flush() -> None:
-        if pending:
-            block = pd.concat(pending, ignore_index=True).sort_values(["alpha_p", "seed"], kind="stable")
-            block.insert(0, "scenario", current[0])
-            parts.append(tables.summary_frame(block, keys=("scenario", "alpha_p")))
-            pending.clear()
+        for alpha in sorted(groups):
+            part = pd.DataFrame(np.concatenate(groups[alpha]), columns=list(VALUES)).sort_values("seed", kind="stable")
+            part.insert(0, "scenario", current[0])
+            part.insert(1, "alpha_p", alpha)
+            parts.append(tables.summary_frame(part, keys=("scenario", "alpha_p")))
+        groups.clear()
 
-    for block in pd.read_csv(path, chunksize=block_rows, dtype={"scenario": str}):
-        for scenario, rows in block.groupby("scenario", sort=False):
-            if pending and current[0] != scenario:
+    dtypes = {"scenario": str, "alpha_p": float, **{c: float for c in VALUES}}   # integer counts are exact
+    for block in pd.read_csv(path, chunksize=block_rows, dtype=dtypes):
+        for (scenario, alpha), rows in block.groupby(["scenario", "alpha_p"], sort=False):
+            if current and current[0] != scenario:
                 flush()
             current[:] = [scenario]
-            pending.append(rows.drop(columns="scenario"))
+            groups.setdefault(alpha, []).append(rows[list(VALUES)].to_numpy())
+        del block
     flush()
     summary = pd.concat(parts, ignore_index=True)
     order = {n: i for i, n in enumerate(faults)}
@@ -199,9 +212,12 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
             background.thread.join()   # the run's own error is the one to report
             raise
         background.wait()
+        if seeds * len(alphas) > SUMMARY_IN_WORKER_ROWS:
+            summary = pool.call(summarise_sweep, path, faults)
+        else:
+            summary = summarise_sweep(path, faults)
     from .. import plots
 
-    summary = summarise_sweep(path, faults)
     io.write_csv(out / "sweep_summary.csv", summary)
     io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
                   "interval over the seeds that reached it; α_p = 1 is the plain MM.\n\n" + sweep_summary_md(summary))
