@@ -238,6 +238,13 @@ def warm_up(config: Config) -> None:
     bank = filter_model_set(config, simulate(config, scenario, [0]), model_set)
     uniform = np.full(bank.loglik.shape, 1.0 / model_set.size)
     sweep_metrics(config, bank.loglik, uniform, np.ones(1), 0, scenario.onsets[0], scenario.ramp_steps)
+    from .svm import PosteriorModel, posterior   # its compiled loops, on a stand-in model of the same shapes
+
+    m, pairs = model_set.size, model_set.size * (model_set.size - 1) // 2
+    stand_in = PosteriorModel(classes=np.arange(m), mean=np.zeros(5), scale=np.ones(5),
+                              support=np.eye(2 * m, 5), gamma=0.1, ovo=np.ones((2 * m, pairs)),
+                              intercept=np.zeros(pairs), slope=-np.ones(m), offset=np.zeros(m))
+    posterior(stand_in, bank.residual_normal[:, :8], m)
 
 
 def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_indices: Sequence[int],
