@@ -227,6 +227,26 @@ def sweep_metrics(config: Config, loglik: np.ndarray, p_svm: np.ndarray, alphas:
     return online.result()
 
 
+def warm_up(config: Config) -> None:
+    """Load the compiled loops and compute the filters' covariance recursion (both kept per
+    process) on one seed of the first fault, so that a fresh worker's first chunk runs at
+    full speed. What a sweep's workers do while the parent trains the SVM."""
+    from .simulate import scenario_by_name, simulate
+
+    model_set = single_model_set(config)
+    scenario = scenario_by_name(config, next(iter(config.faults)))
+    bank = filter_model_set(config, simulate(config, scenario, [0]), model_set)
+    uniform = np.full(bank.loglik.shape, 1.0 / model_set.size)
+    sweep_metrics(config, bank.loglik, uniform, np.ones(1), 0, scenario.onsets[0], scenario.ramp_steps)
+    from .svm import PosteriorModel, posterior   # its compiled loops, on a stand-in model of the same shapes
+
+    m, pairs = model_set.size, model_set.size * (model_set.size - 1) // 2
+    stand_in = PosteriorModel(classes=np.arange(m), mean=np.zeros(5), scale=np.ones(5),
+                              support=np.eye(2 * m, 5), gamma=0.1, ovo=np.ones((2 * m, pairs)),
+                              intercept=np.zeros(pairs), slope=-np.ones(m), offset=np.zeros(m))
+    posterior(stand_in, bank.residual_normal[:, :8], m)
+
+
 def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_indices: Sequence[int],
                 alphas: Sequence[float]):
     """ε_d, ε_i, false-alarm and wrong-isolation steps of one chunk of seeds at every α_p.
@@ -237,13 +257,19 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     """
     import pandas as pd
 
+    return pd.DataFrame(sweep_chunk_columns(config, svm_model, scenario_name, seed_indices, alphas))
+
+
+def sweep_chunk_columns(config: Config, svm_model: Pipeline, scenario_name: str, seed_indices: Sequence[int],
+                        alphas: Sequence[float]) -> dict[str, np.ndarray | str]:
+    """:func:`sweep_chunk` as plain columns (a sweep's workers need no pandas): the
+    scenario's name, then one array per column of :data:`SWEEP_COLUMNS`."""
     from .simulate import scenario_by_name, simulate
+    from .svm import posterior
 
     scenario = scenario_by_name(config, scenario_name)
     model_set = single_model_set(config)
     y = simulate(config, scenario, seed_indices)
-    from .svm import posterior
-
     bank = filter_model_set(config, y, model_set)
     p_svm = posterior(svm_model, svm_features(config, bank.residual_normal), model_set.size)
     alphas = np.asarray(alphas, dtype=float)
@@ -251,14 +277,14 @@ def sweep_chunk(config: Config, svm_model: Pipeline, scenario_name: str, seed_in
     true_index = model_set.states.index(fault) if fault in model_set.states else None
     n_seeds = len(seed_indices)
     m = sweep_metrics(config, bank.loglik, p_svm, alphas, true_index, scenario.onsets[0], scenario.ramp_steps)
-    frame = pd.DataFrame({
+    columns: dict[str, np.ndarray | str] = {
         "scenario": scenario_name,
         "alpha_p": np.repeat(alphas, n_seeds),
         "seed": np.tile(np.asarray(seed_indices), len(alphas)),
-    })
+    }
     for key in SWEEP_COLUMNS[3:]:
-        frame[key] = np.swapaxes(m[key], 0, 1).reshape(-1)  # (seeds, A) → α-major rows
-    return frame
+        columns[key] = np.swapaxes(m[key], 0, 1).reshape(-1)  # (seeds, A) → α-major rows
+    return columns
 
 
 class TwoFaultDiagnosis(NamedTuple):
