@@ -263,3 +263,34 @@ def test_sweep_workers_import_neither_scikit_learn_nor_pandas_nor_matplotlib(tmp
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["4", "[]"]                       # 2 seeds × 2 α_p rows, nothing heavy
     assert (tmp_path / "S1-0000000-0000001.csv").read_text().count("\n") == 5
+
+
+def test_a_sweep_of_a_config_trained_before_reuses_its_svm(tmp_path, monkeypatch):
+    """The trained-SVM cache: a hit trains nothing and gives the same files; another
+    config, a damaged entry or PUMPDIAG_CACHE=0 trains again."""
+    from pumpdiag_cli import experiment
+
+    monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
+    trained = []
+    real = experiment.train_svm
+    monkeypatch.setattr(experiment, "train_svm", lambda *a, **k: trained.append(1) or real(*a, **k))
+
+    def run(name, *extra):
+        result = runner.invoke(app, [*SWEEP, "--fault", "S1", "--out", str(tmp_path / name), *extra])
+        assert result.exit_code == 0, result.output
+        return result.output, (tmp_path / name / "sweep.csv").read_bytes(), (tmp_path / name / "svm.skops").read_bytes()
+
+    first = run("a")
+    assert len(trained) == 1
+    output, *files = run("b", "-v")
+    assert len(trained) == 1 and "from the cache" in output
+    assert files == list(first[1:])                                   # same sweep, same model file
+    assert (tmp_path / "b" / "svm_report.md").read_text() == (tmp_path / "a" / "svm_report.md").read_text()
+    run("c", "--set", "svm.C=20")                                     # another config: trained
+    assert len(trained) == 2
+    (entry,) = [p for p in (tmp_path / "cache").iterdir() if (p / "svm.skops").read_bytes() == first[2]]
+    (entry / "posterior.npz").write_bytes(b"not an npz")
+    assert run("d")[1] == first[1] and len(trained) == 3              # damaged: trained again, same sweep
+    monkeypatch.setenv("PUMPDIAG_CACHE", "0")
+    run("e")
+    assert len(trained) == 4

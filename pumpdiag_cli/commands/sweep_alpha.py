@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .. import chunks, io
+from .. import chunks, io, model_cache
 from ..config import Config
 from ..errors import InputError
 from .common import Log, load_models, quiet, write_models
@@ -194,14 +194,28 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
         if resume:
             chunks.resume_settings(out, {})   # the folder must hold a readable plan
         save: Callable[[], Any] = lambda: None   # noqa: E731
-        if models is None:
-            log("training the SVM")
-            fitted, evaluation = train_svm(config, ms)
-            models = {ms.key: fitted}
-            save = lambda: write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})   # noqa: E731
+        states = {ms.key: list(ms.states)}
+        cached = model_cache.find(config, states) if models is None else None
+        svm_source = "file" if models is not None else "cache" if cached is not None else "trained"
+        if cached is not None:
+            log(f"the SVM trained for this config before, from the cache ({cached.folder})")
+            posterior = cached.models[ms.key]
+            save = lambda: cached.copy_into(out)   # noqa: E731
+        else:
+            if models is None:
+                log("training the SVM")
+                fitted, evaluation = train_svm(config, ms)
+                models = {ms.key: fitted}
+                arrays = {ms.key: svm.posterior_model(fitted)}
+
+                def save() -> None:
+                    write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})
+                    if all(isinstance(a, svm.PosteriorModel) for a in arrays.values()):
+                        model_cache.store(config, states, out, arrays)
+            posterior = svm.posterior_model(models[ms.key])
         tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
         log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
-        shared = (config, svm.posterior_model(models[ms.key]), tuple(alphas))
+        shared = (config, posterior, tuple(alphas))
         chunks.start_plan(out, plan, resume)   # the folder is begun before the thread writes into it
         background = Background(save, _import_plots)
         try:
@@ -227,6 +241,6 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     if manifest:
         io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
-                                                 "chunks": len(tasks)})
+                                                 "chunks": len(tasks), "svm": svm_source})
     log(f"wrote {path}")
     return summary

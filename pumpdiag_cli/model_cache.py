@@ -1,0 +1,141 @@
+"""The trained-SVM cache: a sweep of a config whose SVM was trained before reuses it.
+
+Training is a function of the config and the code only (its noise streams are keyed), so
+a model trained once can stand for every later run of the same config. An entry holds the
+run folder's ``svm.skops`` and ``svm_report.md`` as they were written, and the models'
+plain arrays (:class:`svm.PosteriorModel`, an ``.npz`` read without pickle), so a hit
+needs neither scikit-learn nor skops: their files are copied into the new run folder and
+the arrays go to the workers.
+
+The key is the SHA-256 of the whole resolved config, the model sets' states, the versions
+of pumpdiag, numpy, scikit-learn and skops, and the bytes of pumpdiag's own source files,
+so any change to what training depends on, code included, is a miss. Entries live in
+``$PUMPDIAG_CACHE_DIR``, else ``$XDG_CACHE_HOME/pumpdiag`` or ``~/.cache/pumpdiag``;
+``PUMPDIAG_CACHE=0`` turns the cache off. An entry is written to a temporary folder and
+renamed into place, so a reader sees a whole entry or none; one that fails its checks is
+ignored (and retrained over).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from . import __version__, io
+from .config import Config
+
+if TYPE_CHECKING:
+    from .svm import PosteriorModel
+
+#: The files of a run folder an entry keeps.
+FILES = ("svm.skops", "svm_report.md")
+_ARRAYS = "posterior.npz"
+_SOURCE = Path(__file__).resolve().parent
+
+
+def root() -> Path | None:
+    """The cache folder, or None when ``PUMPDIAG_CACHE`` is 0/false/no/off."""
+    if os.environ.get("PUMPDIAG_CACHE", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if os.environ.get("PUMPDIAG_CACHE_DIR"):
+        return Path(os.environ["PUMPDIAG_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "pumpdiag"
+
+
+def _versions() -> dict[str, str]:
+    found = {}
+    for name in ("numpy", "scikit-learn", "skops"):
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "-"
+    return found
+
+
+def _code() -> str:
+    digest = hashlib.sha256()
+    for path in sorted(_SOURCE.rglob("*.py")):
+        digest.update(path.relative_to(_SOURCE).as_posix().encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def key(config: Config, states: dict[str, list[str]]) -> str:
+    """What a set of trained models depends on, as a hex digest."""
+    what = {"pumpdiag": __version__, "versions": _versions(), "code": _code(),
+            "config": config.model_dump(mode="json"), "sets": states}
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
+class Entry(NamedTuple):
+    folder: Path
+    models: dict[str, PosteriorModel]   # {model-set key: arrays}
+
+    def copy_into(self, out: Path) -> None:
+        """The entry's run-folder files into ``out``, each atomically."""
+        for name in FILES:
+            with io.atomic_path(out / name) as tmp:
+                shutil.copyfile(self.folder / name, tmp)
+
+
+def _usable(model: PosteriorModel) -> bool:
+    n_sv, n_pairs, c = len(model.support), len(model.intercept), len(model.classes)
+    shapes = (model.support.ndim == 2 and model.ovo.shape == (n_sv, n_pairs) and n_pairs == c * (c - 1) // 2
+              and model.mean.shape == model.scale.shape == (model.support.shape[1],)
+              and model.slope.shape == model.offset.shape == (c,))
+    return shapes and all(np.all(np.isfinite(a)) for a in model) and bool(np.all(model.scale > 0))
+
+
+def find(config: Config, states: dict[str, list[str]]) -> Entry | None:
+    """The cached models of ``config``'s sets, or None (no cache, no entry, or a damaged one)."""
+    from .svm import PosteriorModel
+
+    where = root()
+    if where is None:
+        return None
+    folder = where / f"svm-{key(config, states)}"
+    if not all((folder / name).is_file() for name in (*FILES, _ARRAYS)):
+        return None
+    try:
+        with np.load(folder / _ARRAYS, allow_pickle=False) as arrays:
+            models = {k: PosteriorModel(**{f: arrays[f"{k}.{f}"] for f in PosteriorModel._fields}) for k in states}
+    except (OSError, ValueError, KeyError):
+        return None
+    models = {k: m._replace(gamma=float(m.gamma), classes=m.classes.astype(int)) for k, m in models.items()}
+    if not all(_usable(m) and len(m.classes) <= len(states[k]) for k, m in models.items()):
+        return None
+    return Entry(folder, models)
+
+
+def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel]) -> None:
+    """Keep ``out``'s model files and the models' arrays for later runs. Best effort: a
+    cache that cannot be written (read-only home, full disk) costs only the next run's
+    training time."""
+    where = root()
+    if where is None:
+        return
+    final = where / f"svm-{key(config, states)}"
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".entry-", dir=where))
+        try:
+            for name in FILES:
+                shutil.copyfile(out / name, tmp / name)
+            np.savez(tmp / _ARRAYS, **{f"{k}.{f}": np.asarray(getattr(m, f)) for k, m in models.items()
+                                       for f in m._fields})
+            if final.exists():
+                shutil.rmtree(final)
+            os.replace(tmp, final)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    except OSError:
+        pass
