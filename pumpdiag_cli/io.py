@@ -8,6 +8,7 @@ import atexit
 import contextlib
 import datetime as _dt
 import hashlib
+import itertools
 import json
 import os
 import platform
@@ -15,7 +16,7 @@ import re
 import sys
 import tempfile
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,10 +93,112 @@ def write_text(path: Path, text: str) -> Path:
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> Path:
-    """CSV with a fixed float format, so equal numbers give equal bytes on any machine."""
+    """CSV with a fixed float format, so equal numbers give equal bytes on any machine.
+
+    The bytes are pandas' ``to_csv(index=False, float_format="%.10g", lineterminator="\\n")``;
+    a frame of plain columns (floats, integers, booleans, text without commas, quotes or line
+    breaks) is written by :func:`_fast_csv`, which formats each distinct value of a column
+    once, about ten times faster on the large tables; any other frame goes to pandas."""
+    columns = _csv_columns(frame)
     with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False, float_format="%.10g", lineterminator="\n")
+        if columns is None:
+            frame.to_csv(tmp, index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
+        else:
+            _fast_csv(tmp, [str(c) for c in frame.columns], columns)
     return path
+
+
+#: Every CSV's number format.
+CSV_FLOAT_FORMAT = "%.10g"
+#: Rows formatted at a time by :func:`_fast_csv` (bounds its memory to tens of MB).
+_CSV_CHUNK_ROWS = 100_000
+#: Characters that make Python's csv writer quote a field (comma, quote, line breaks).
+_CSV_SPECIAL = re.compile(r'[,"\r\n]')
+
+
+def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Each column as (codes, text of each distinct value + "" for a missing one), or None
+    when some column needs pandas' own writer (other dtypes, quoting, a single column)."""
+    if frame.shape[1] < 2 or len(frame) == 0 or not all(isinstance(c, str) for c in frame.columns):
+        return None
+    if any(_CSV_SPECIAL.search(c) for c in frame.columns):
+        return None
+    out = []
+    for _, col in frame.items():
+        dtype = col.dtype
+        if dtype.kind == "f" and isinstance(dtype, np.dtype):
+            values = col.to_numpy()
+            zero = values == 0
+            if zero.any() and np.signbit(values[zero]).any() and not np.signbit(values[zero]).all():
+                # 0 and −0 are one value to factorize but "0" and "-0" in the file
+                text = np.array([CSV_FLOAT_FORMAT % v for v in values.tolist()] + [""], dtype=object)
+                out.append((np.where(np.isnan(values), -1, np.arange(len(values))), text))
+                continue
+            codes, uniques = pd.factorize(values)
+            text = [CSV_FLOAT_FORMAT % v for v in uniques.tolist()]
+        elif dtype.kind in "iub" and isinstance(dtype, np.dtype):
+            codes, uniques = pd.factorize(col.to_numpy())
+            text = [str(v) for v in uniques.tolist()]
+        elif pd.api.types.is_string_dtype(dtype) and not isinstance(dtype, pd.CategoricalDtype):
+            codes, uniques = col.factorize()   # pandas' text arrays factorize without Python strings
+            text = uniques.tolist()
+            if not all(isinstance(t, str) for t in text) or any(_CSV_SPECIAL.search(t) for t in text):
+                return None
+        else:
+            return None
+        out.append((codes, np.array(text + [""], dtype=object)))   # code −1 (missing) → ""
+    return out
+
+
+def _fast_csv(path: Path, names: list[str], columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """Write the header and rows (see :func:`write_csv`)."""
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(",".join(names) + "\n")
+        _csv_rows(fh, columns)
+
+
+def _csv_rows(fh, columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """The rows of :func:`_csv_columns`' columns, :data:`_CSV_CHUNK_ROWS` at a time."""
+    n = len(columns[0][0])
+    for lo in range(0, n, _CSV_CHUNK_ROWS):
+        cells = [text[codes[lo:lo + _CSV_CHUNK_ROWS]] for codes, text in columns]
+        fh.write("\n".join(map(",".join, zip(*cells))) + "\n")
+
+
+def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt: str = "csv") -> Path:
+    """:func:`write_table` of the frames one after another (same columns), streamed: the
+    file holds what ``write_table`` of their concatenation gives (the same bytes for CSV;
+    for Parquet the same table, one row group per frame), without the whole table in memory."""
+    frames = iter(frames)
+    first = next(frames)
+    if fmt == "parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise InputError("--format parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
+        path = out / f"{stem}.parquet"
+        with atomic_path(path) as tmp:
+            table = pa.Table.from_pandas(first, preserve_index=False)
+            with pq.ParquetWriter(tmp, table.schema) as writer:
+                writer.write_table(table)
+                for frame in frames:
+                    writer.write_table(pa.Table.from_pandas(frame, schema=table.schema, preserve_index=False))
+        return path
+    path = out / f"{stem}.csv"
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
+        header = True
+        for frame in itertools.chain([first], frames):
+            columns = _csv_columns(frame)
+            if columns is None:
+                frame.to_csv(fh, index=False, header=header, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
+            else:
+                if header:
+                    fh.write(",".join(str(c) for c in frame.columns) + "\n")
+                _csv_rows(fh, columns)
+            header = False
+    return path
+
 
 
 def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> Path:

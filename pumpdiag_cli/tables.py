@@ -41,6 +41,21 @@ def state_names(states: Sequence[str], index: np.ndarray) -> np.ndarray:
     return names[np.where(index < 0, len(states), index)]
 
 
+def taken(values: Sequence | np.ndarray, index: np.ndarray):
+    """``values[index]`` as a table column. Text is taken from the distinct values as one
+    pandas array (the dtype pandas gives text), instead of pandas converting one Python
+    string per row, which takes seconds for the 16 million rows of 10,000 runs."""
+    values = np.asarray(values)
+    if values.dtype != object or not len(index) or not all(isinstance(v, str) for v in values):
+        return values[index]
+    return pd.Index(values).take(index)
+
+
+def state_column(states: Sequence[str], index: np.ndarray):
+    """:func:`state_names` as a table column (see :func:`taken`)."""
+    return taken(np.array([*states, UNKNOWN], dtype=object), np.where(index < 0, len(states), index))
+
+
 def probabilities_frame(scenario: str, seeds: Sequence[int], diagnosis: Diagnosis, threshold: float,
                         columns: Sequence[str] | None = None) -> pd.DataFrame:
     """One row per seed × step × method: p of each state and the assessed state (Eq. 13)."""
@@ -182,7 +197,7 @@ def method_axis(diagnosis: Diagnosis) -> tuple[list[tuple[str, float]], np.ndarr
 
 
 def _method_columns(labels: Sequence[tuple[str, float]], index: np.ndarray) -> dict[str, np.ndarray]:
-    return {"method": np.array([m for m, _ in labels], dtype=object)[index],
+    return {"method": taken(np.array([m for m, _ in labels], dtype=object), index),
             "alpha_p": np.array([a for _, a in labels], dtype=float)[index]}
 
 
@@ -209,7 +224,7 @@ def run_probabilities_frame(ids: dict[str, np.ndarray], labels: Sequence[tuple[s
     select = None if keep is None else np.flatnonzero(np.swapaxes(keep, 0, 1).reshape(-1))
     pick = (lambda a: a) if select is None else (lambda a: a[select])
     method, run, step = pick(method), pick(run), pick(step)
-    cols: dict[str, np.ndarray] = {name: np.asarray(values)[run] for name, values in ids.items()}
+    cols: dict[str, np.ndarray] = {name: taken(values, run) for name, values in ids.items()}
     cols["step"] = step
     if time is not None:
         cols["time"] = time[run, step]
@@ -219,9 +234,9 @@ def run_probabilities_frame(ids: dict[str, np.ndarray], labels: Sequence[tuple[s
     flat = np.swapaxes(p, 0, 1).reshape(-1, m)
     for i, state in enumerate(states):
         cols[f"p_{state}"] = pick(flat[:, i])
-    cols["state"] = state_names(states, pick(np.swapaxes(assessed, 0, 1).reshape(-1)))
+    cols["state"] = state_column(states, pick(np.swapaxes(assessed, 0, 1).reshape(-1)))
     if held is not None:
-        cols["held"] = state_names(states, pick(np.swapaxes(held, 0, 1).reshape(-1)))
+        cols["held"] = state_column(states, pick(np.swapaxes(held, 0, 1).reshape(-1)))
     return pd.DataFrame(cols)
 
 
@@ -235,7 +250,7 @@ def residuals_frame(ids: dict[str, np.ndarray], states: Sequence[str], residual:
     step (``absent`` (runs, steps, 5)) has empty r and z cells there."""
     runs, steps, _ = residual.shape
     run = np.repeat(np.arange(runs), steps)
-    cols: dict[str, np.ndarray] = {name: np.asarray(values)[run] for name, values in ids.items()}
+    cols: dict[str, np.ndarray] = {name: taken(values, run) for name, values in ids.items()}
     cols["step"] = np.tile(np.arange(steps), runs)
     if time is not None:
         cols["time"] = time.reshape(-1)
@@ -261,12 +276,13 @@ def alarms_frame(ids: dict[str, np.ndarray], labels: Sequence[tuple[str, float]]
     columns, method, α_p, the alarm it belongs to, the state held and its name, first and last
     step (and time), length in steps, the held state's peak probability."""
     run, method = eps.row // n_methods, eps.row % n_methods
-    cols: dict[str, np.ndarray] = {name: np.asarray(values)[run] for name, values in ids.items()}
+    cols: dict[str, np.ndarray] = {name: taken(values, run) for name, values in ids.items()}
     cols.update(_method_columns(labels, method))
     cols["alarm"] = eps.alarm
-    state = state_names(states, eps.state)
-    cols["state"] = state
-    cols["state_name"] = np.array([names.get(s, s) for s in state], dtype=object) if len(state) else state
+    index = np.where(eps.state < 0, len(states), eps.state)
+    keys = [*states, UNKNOWN]
+    cols["state"] = taken(np.array(keys, dtype=object), index)
+    cols["state_name"] = taken(np.array([names.get(k, k) for k in keys], dtype=object), index)
     cols["start_step"], cols["end_step"], cols["steps"] = eps.start, eps.end, eps.end - eps.start + 1
     if time is not None:
         cols["start_time"], cols["end_time"] = time[run, eps.start], time[run, eps.end]

@@ -220,3 +220,89 @@ def test_iso_times_are_reported_as_the_file_wrote_them(files):
     assert fused["detection_delay_time"] == 2 * fused["detection_delay_steps"]
     (line,) = verdict_lines(config, s, "s")
     assert f"({labels[int(fused['isolated_step'])]})" in line and line.startswith("rig:")
+
+
+def _mixed_frame(n: int, seed: int = 0) -> pd.DataFrame:
+    """Every kind of column the tables hold: text (with gaps and non-ASCII), integers,
+    booleans, floats with NaN, ±0, ±inf, tiny and huge values."""
+    rng = np.random.default_rng(seed)
+    floats = rng.standard_normal(n) * 10.0 ** rng.integers(-12, 14, n)
+    floats[rng.random(n) < 0.1] = np.nan
+    floats[rng.random(n) < 0.05] = -0.0
+    floats[rng.random(n) < 0.05] = 0.0
+    floats[rng.random(n) < 0.02] = np.inf
+    floats[rng.random(n) < 0.02] = -np.inf
+    text = np.array(["pumpA", "S1_0", "ε d", "unknown", "a b"], dtype=object)[rng.integers(0, 5, n)]
+    text[rng.random(n) < 0.1] = None
+    return pd.DataFrame({"run": text, "step": rng.integers(-5, 400, n), "missing": rng.random(n) < 0.3,
+                         "p_S0": np.round(rng.random(n), 3), "value": floats,
+                         "f32": rng.random(n).astype(np.float32), "alpha_p": rng.choice([1.0, 0.0, 0.98], n)})
+
+
+@pytest.mark.parametrize("text", ["plain", "comma"])
+def test_csv_files_are_what_pandas_writes(tmp_path, text):
+    from pumpdiag_cli import io
+
+    frame = _mixed_frame(3000)
+    if text == "comma":   # a field that needs quoting: the same bytes through pandas' own writer
+        frame.loc[5, "run"] = 'a, "quoted" name'
+    reference = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
+    io.write_csv(tmp_path / "one.csv", frame)
+    assert (tmp_path / "one.csv").read_text(encoding="utf-8") == reference
+    # streamed in pieces: the bytes of the whole
+    io.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 700] for lo in range(0, len(frame), 700)))
+    assert (tmp_path / "pieces.csv").read_text(encoding="utf-8") == reference
+
+
+def test_parquet_in_pieces_holds_the_whole_table(tmp_path):
+    pytest.importorskip("pyarrow")
+    from pumpdiag_cli import io
+
+    frame = _mixed_frame(2000, seed=1)
+    io.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 300] for lo in range(0, len(frame), 300)),
+                          fmt="parquet")
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "pieces.parquet"), frame)
+
+
+@pytest.mark.parametrize("ids", ["run", "scenario"])
+def test_summary_json_is_the_nested_document(ids):
+    """summary.json equals json.dumps of the document built record by record (the
+    reference: runs in order of first appearance, each with its methods, then its fault)."""
+    from pumpdiag_cli.commands.diagnose import _json_number, _summary_json
+
+    rng = np.random.default_rng(2)
+    runs, methods = 7, 3
+    n = runs * methods
+    order = rng.permutation(runs)   # rows of a run need not be adjacent
+    cols = ({"run": np.array([f"r{i}" for i in order], dtype=object).repeat(methods)} if ids == "run" else
+            {"scenario": np.array(["S1", "S2"], dtype=object)[order % 2].repeat(methods),
+             "seed": order.repeat(methods)})
+    frame = pd.DataFrame({**cols, "method": np.tile(np.array(["MM", "SVM", "SVM-MM"], dtype=object), runs),
+                          "alpha_p": np.tile([1.0, 0.0, 0.98], runs),
+                          "first_alarm_step": np.where(rng.random(n) < 0.3, np.nan, rng.integers(0, 400, n)),
+                          "isolated": np.where(rng.random(n) < 0.3, "", "S1").astype(object),
+                          "isolated_name": np.where(rng.random(n) < 0.5, "ε shaft \"x\"", "").astype(object),
+                          "final_p": rng.random(n), "episodes": rng.integers(0, 9, n),
+                          "fault": np.array(["S1", "", "S2", "S1", "", "S4", "S3"], dtype=object)[order].repeat(methods),
+                          "eps_d": np.where(rng.random(n) < 0.3, np.nan, rng.random(n)), "flicker": rng.integers(0, 5, n),
+                          "ok": rng.random(n) < 0.5})
+    frame = frame.sample(frac=1.0, random_state=3).reset_index(drop=True)
+    config = Config()
+    text = _summary_json(config, frame, "s")
+
+    id_cols = ["run"] if ids == "run" else ["scenario", "seed"]
+    whole = [c for c in frame.columns if c.endswith(("_step", "_steps")) or c == "flicker"]
+    entries: dict = {}
+    for record in frame.astype(object).where(frame.notna(), None).to_dict("records"):
+        record.update({c: None if record[c] is None else int(record[c]) for c in whole})   # never → null
+        key = tuple(record.pop(c) for c in id_cols)
+        entry = entries.setdefault(key, {**dict(zip(id_cols, key)), "methods": []})
+        entry["fault"] = record.pop("fault") or None
+        entry["methods"].append(record)
+    doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))
+    assert list(doc)[-1] == "runs"
+    steps = [m["first_alarm_step"] for r in doc["runs"] for m in r["methods"]]
+    assert None in steps and all(s is None or type(s) is int for s in steps)
+    expected = json.dumps({k: v for k, v in doc.items() if k != "runs"} | {"runs": list(entries.values())},
+                          indent=1, ensure_ascii=False, default=_json_number) + "\n"
+    assert text == expected

@@ -4,7 +4,8 @@ are in their own modules."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -286,16 +287,54 @@ def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residua
         metrics = pd.DataFrame(cols)
     probs = None
     if probabilities != "none":
-        keep = None
-        if probabilities == "decisions":   # the steps where a method's state changes, and step 0
-            keep = np.ones(assessed.shape, dtype=bool)
-            keep[..., 1:] = (assessed[..., 1:] != assessed[..., :-1]) | (held[..., 1:] != held[..., :-1])
-        probs = tables.run_probabilities_frame(b.ids, labels, p, states, assessed, held if alarm.enabled else None,
-                                               b.time, b.missing, keep)
+        probs = pd.concat(list(probability_frames(config, b, probabilities)), ignore_index=True)
     res = None
     if residuals:
-        res = tables.residuals_frame(b.ids, states, b.d.residual, b.d.white, b.d.sd, b.d.loglik, b.time, b.absent)
+        res = pd.concat(list(residual_frames(b)), ignore_index=True)
     return Verdicts(summary, alarms, metrics, probs, res)
+
+
+#: Rows of probabilities.csv / residuals.csv built and written at a time: the large tables
+#: are streamed to their file, so memory does not grow with the number of runs.
+CHUNK_ROWS = 200_000
+
+
+def _run_blocks(b: Batch, per_run: int, rows: int | None) -> list[np.ndarray]:
+    """The batch's runs in blocks of about ``rows`` table rows (all runs in one: None)."""
+    n = len(b.run)
+    size = n if rows is None else max(1, rows // max(per_run, 1))
+    return [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
+
+
+def probability_frames(config: Config, b: Batch, probabilities: str = "all",
+                       rows: int | None = None) -> Iterator[pd.DataFrame]:
+    """probabilities.csv's rows of a batch (method-major: every run of MM, then of SVM, …),
+    in frames of about ``rows`` rows (one frame: None); ``probabilities`` all or decisions
+    (the steps where a method's assessed or held state changes, and step 0)."""
+    alarm, threshold = config.diagnosis.alarm, config.diagnosis.threshold
+    labels, p = tables.method_axis(b.d)
+    assessed = assess(p, threshold)
+    held = verdict.held_states(assessed, alarm.confirm_steps, alarm.window, alarm.clear_steps)
+    keep = None
+    if probabilities == "decisions":
+        keep = np.ones(assessed.shape, dtype=bool)
+        keep[..., 1:] = (assessed[..., 1:] != assessed[..., :-1]) | (held[..., 1:] != held[..., :-1])
+    methods_of = [slice(None)] if rows is None else [slice(j, j + 1) for j in range(len(labels))]
+    for j in methods_of:
+        for r in _run_blocks(b, p.shape[2], rows):
+            yield tables.run_probabilities_frame(
+                {k: np.asarray(v)[r] for k, v in b.ids.items()}, labels[j], p[r, j], b.d.states, assessed[r, j],
+                held[r, j] if alarm.enabled else None, None if b.time is None else b.time[r],
+                None if b.missing is None else b.missing[r], None if keep is None else keep[r, j])
+
+
+def residual_frames(b: Batch, rows: int | None = None) -> Iterator[pd.DataFrame]:
+    """residuals.csv's rows of a batch (run-major), in frames of about ``rows`` rows."""
+    d = b.d
+    for r in _run_blocks(b, d.residual.shape[1], rows):
+        yield tables.residuals_frame({k: np.asarray(v)[r] for k, v in b.ids.items()}, d.states, d.residual[r],
+                                     d.white[r], d.sd[r], d.loglik[r], None if b.time is None else b.time[r],
+                                     None if b.absent is None else b.absent[r])
 
 
 def verdict_method(config: Config) -> tuple[str, float]:
@@ -336,30 +375,68 @@ def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None) 
 
 
 def _summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None) -> str:
-    """summary.json: settings, then per run its fault (if known) and each method's verdict."""
+    """summary.json: settings, then per run its fault (if known) and each method's verdict.
+
+    The text is what ``json.dumps(doc, indent=1, ensure_ascii=False)`` gives for the nested
+    document (runs in order of first appearance, each with its ``methods`` and then its
+    ``fault``); it is assembled column by column instead, since Python's indenting encoder
+    takes seconds for 10,000 runs."""
     import json
 
-    id_cols = ["run"] if "run" in summary else ["scenario", "seed"]
-    clean = summary.astype(object).where(summary.notna(), None)
-    for col in clean.columns:   # steps are whole numbers (NaN = never, null in JSON)
-        if col.endswith(("_step", "_steps")) or col == "flicker":
-            clean[col] = [None if v is None else int(v) for v in clean[col]]
-    runs: dict[tuple, dict] = {}
-    for record in clean.to_dict("records"):
-        key = tuple(record.pop(c) for c in id_cols)
-        entry = runs.setdefault(key, {**dict(zip(id_cols, key)), "methods": []})
-        if "fault" in record:
-            entry["fault"] = record.pop("fault") or None
-        entry["methods"].append(record)
     method, alpha = verdict_method(config)
     alarm = config.diagnosis.alarm
     doc = {"threshold": config.diagnosis.threshold,
            "alarm_logic": {"enabled": alarm.enabled, "confirm_steps": alarm.confirm_steps,
                            "window_steps": alarm.window, "clear_steps": alarm.clear_steps},
            "verdict_method": tables.method_label(method, alpha),
-           "time_unit": {None: "step (no time column)", "": "the file's time column", "s": "s"}[time_unit],
-           "runs": list(runs.values())}
-    return json.dumps(doc, indent=1, ensure_ascii=False, default=_json_number) + "\n"
+           "time_unit": {None: "step (no time column)", "": "the file's time column", "s": "s"}[time_unit]}
+    head = json.dumps(doc, indent=1, ensure_ascii=False, default=_json_number)
+    if summary.empty:
+        return head[:-2] + ',\n "runs": []\n}\n'
+    id_cols = ["run"] if "run" in summary else ["scenario", "seed"]
+    cells = {c: _json_cells(summary[c], c.endswith(("_step", "_steps")) or c == "flicker") for c in summary.columns}
+    keys = [c for c in summary.columns if c not in id_cols and c != "fault"]
+    lines = [[f'     {_json_scalar(k)}: {v}' for v in cells[k]] for k in keys]
+    records = ["    {\n" + ",\n".join(rec) + "\n    }" for rec in zip(*lines)]
+    group = summary.groupby(id_cols, sort=False, dropna=False).ngroup().to_numpy()
+    order = np.argsort(group, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(group))])
+    fault = cells.get("fault")
+    runs = []
+    for g in range(len(bounds) - 1):
+        rows = order[bounds[g]:bounds[g + 1]]
+        first, last = rows[0], rows[-1]
+        text = "  {\n" + "".join(f'   {_json_scalar(c)}: {cells[c][first]},\n' for c in id_cols)
+        text += '   "methods": [\n' + ",\n".join(records[i] for i in rows) + "\n   ]"
+        if fault is not None:   # the run's true fault ("" → null), after its methods
+            text += ',\n   "fault": ' + ("null" if fault[last] == '""' else fault[last])
+        runs.append(text + "\n  }")
+    return head[:-2] + ',\n "runs": [\n' + ",\n".join(runs) + "\n ]\n}\n"
+
+
+def _json_cells(column: pd.Series, whole: bool) -> list[str]:
+    """Each value of a summary column as JSON text: NaN → null; ``whole`` numbers as integers."""
+    values = column.astype(object).where(column.notna(), None).tolist()
+    if whole:
+        return ["null" if v is None else str(int(v)) for v in values]
+    return [_json_scalar(v) for v in values]
+
+
+def _json_scalar(value) -> str:
+    """One scalar as ``json.dumps(value, ensure_ascii=False)`` writes it."""
+    import json
+
+    if value is None:
+        return "null"
+    if value is True or value is False:
+        return "true" if value else "false"
+    if type(value) is str:
+        return json.encoder.encode_basestring(value)
+    if type(value) is int:
+        return int.__repr__(value)
+    if isinstance(value, float) and math.isfinite(value):
+        return float.__repr__(value)
+    return json.dumps(value, ensure_ascii=False, default=_json_number)
 
 
 def _json_number(value):
@@ -443,16 +520,17 @@ def _run_figures(config: Config, batches: Sequence[Batch], summaries: Sequence[p
 def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: str = "csv",
                    probabilities: str = "all", residuals: bool = False, figures: bool = True,
                    time_unit: str | None = None, log: Log = quiet, echo: Log = quiet) -> list[Verdicts]:
-    """summary.json, alarms.csv, probabilities, residuals, and (for measured runs) metrics,
-    Table 3 and figures; one stdout line per run through ``echo``."""
-    results = [batch_verdicts(config, b, probabilities, residuals) for b in batches]
+    """summary.json, alarms.csv, probabilities and residuals (streamed to their files; the
+    :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``."""
+    results = [batch_verdicts(config, b, "none") for b in batches]
     summary = pd.concat([r.summary for r in results], ignore_index=True)
     io.write_text(out / "summary.json", _summary_json(config, summary, time_unit))
     io.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
-    if probabilities != "none":
-        io.write_table(out, "probabilities", pd.concat([r.probabilities for r in results], ignore_index=True), fmt)
+    if probabilities != "none":   # streamed, CHUNK_ROWS at a time
+        io.write_table_chunks(out, "probabilities", (f for b in batches for f in
+                                                     probability_frames(config, b, probabilities, CHUNK_ROWS)), fmt)
     if residuals:
-        io.write_table(out, "residuals", pd.concat([r.residuals for r in results], ignore_index=True), fmt)
+        io.write_table_chunks(out, "residuals", (f for b in batches for f in residual_frames(b, CHUNK_ROWS)), fmt)
     for line in verdict_lines(config, summary, time_unit):
         echo(line)
     return results
