@@ -886,6 +886,7 @@ def _read_csv(path: Path) -> pd.DataFrame:
 
     raw = path.read_bytes()
     _check_field_counts(raw, path)
+    del raw   # the file's bytes are not needed while pandas parses it (hundreds of MB for 10,000 runs)
     frame = pd.read_csv(path, skipinitialspace=True, index_col=False,
                         dtype={c: str for c in _TEXT_COLUMNS})
     header = pd.read_csv(path, skipinitialspace=True, header=None, nrows=1, dtype=str, index_col=False).iloc[0]
@@ -905,11 +906,15 @@ def _field_counts(raw: bytes) -> tuple[np.ndarray, np.ndarray]:
         rows = [(reader.line_num, len(r)) for r in reader if r]
         return (np.array([r[0] for r in rows], dtype=np.int64), np.array([r[1] for r in rows], dtype=np.int64))
     buf = np.frombuffer(raw, dtype=np.uint8)
-    newlines = np.flatnonzero(buf == ord("\n"))
+    block = 1 << 24   # bytes scanned at a time: the masks stay small for a file of any size
+    newlines = np.concatenate([np.flatnonzero(buf[lo:lo + block] == ord("\n")) + lo
+                               for lo in range(0, len(buf), block)] or [np.zeros(0, dtype=np.intp)])
     starts = np.concatenate([[0], newlines + 1])
     ends = np.concatenate([newlines, [len(buf)]])
-    commas = np.bincount(np.searchsorted(newlines, np.flatnonzero(buf == ord(",")), side="left"),
-                         minlength=len(starts))
+    commas = np.zeros(len(starts), dtype=np.int64)
+    for lo in range(0, len(buf), block):   # commas per line: the line of each comma, counted
+        at = np.flatnonzero(buf[lo:lo + block] == ord(",")) + lo
+        commas += np.bincount(np.searchsorted(newlines, at, side="left"), minlength=len(starts))
     length = ends - starts
     cr = (length > 0) & (buf[np.maximum(ends - 1, 0)] == ord("\r"))
     blank = (length - cr) == 0

@@ -306,3 +306,23 @@ def test_summary_json_is_the_nested_document(ids):
     expected = json.dumps({k: v for k, v in doc.items() if k != "runs"} | {"runs": list(entries.values())},
                           indent=1, ensure_ascii=False, default=_json_number) + "\n"
     assert text == expected
+
+
+def test_verdicts_worked_out_in_blocks_of_runs_are_the_same_tables(files):
+    from pumpdiag_cli.commands.diagnose import batch_block, blocked_verdicts
+
+    config = Config(svm={"train_steps_per_state": 100}, schedule={"normal_steps": 40, "ramp_steps": 60,
+                                                                  "fault_steps": 20})
+    models = load_models(files / "svm" / "svm.skops", config)
+    scenario = scenario_by_name(config, "S3")
+    d = diagnose(config, simulate(config, scenario, range(5)), single_model_set(config), models["S0"],
+                 config.diagnosis.alpha_p)
+    b = scenario_batch(config, scenario, d, 5)
+    b = b._replace(true_index=np.where(np.arange(5) == 3, -2, b.true_index))   # one run without truth
+    whole = batch_verdicts(config, b, "none")
+    blocked = blocked_verdicts(config, b, runs=2)
+    for name in ("summary", "alarms", "metrics"):
+        pd.testing.assert_frame_equal(getattr(blocked, name), getattr(whole, name))
+    assert len(whole.alarms) and len(whole.metrics) == 4 * 4     # 4 runs with truth × 4 methods
+    one = batch_verdicts(config, batch_block(b, np.array([3])), "none")
+    assert "eps_d" not in one.summary    # a block alone without truth has no truth columns

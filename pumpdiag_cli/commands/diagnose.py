@@ -256,8 +256,10 @@ class Verdicts(NamedTuple):
     residuals: pd.DataFrame | None
 
 
-def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residuals: bool = False) -> Verdicts:
-    """Every per-run table of a batch, each built once for all its runs."""
+def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residuals: bool = False,
+                   has_truth: bool | None = None) -> Verdicts:
+    """Every per-run table of a batch, each built once for all its runs; ``has_truth``
+    (default: some run has a true fault) adds the truth columns and metrics."""
     alarm, threshold = config.diagnosis.alarm, config.diagnosis.threshold
     labels, p = tables.method_axis(b.d)
     states, names = b.d.states, fault_names(config)
@@ -265,7 +267,8 @@ def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residua
     held = verdict.held_states(assessed, alarm.confirm_steps, alarm.window, alarm.clear_steps)
     eps = verdict.episodes(held, p)
     v = verdict.verdict(held, p, eps)
-    has_truth = (b.true_index >= -1).any()
+    if has_truth is None:
+        has_truth = bool((b.true_index >= -1).any())
     truth = verdict.truth_metrics(p, held if alarm.enabled else None, b.true_index, b.onset, b.ramp_steps,
                                   threshold) if has_truth else None
     summary = tables.verdict_frame(b.ids, labels, states, names, v, b.time, truth, b.fault, b.onset, b.time_labels)
@@ -297,6 +300,39 @@ def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residua
 #: Rows of probabilities.csv / residuals.csv built and written at a time: the large tables
 #: are streamed to their file, so memory does not grow with the number of runs.
 CHUNK_ROWS = 200_000
+#: Runs whose verdicts are worked out at a time (every verdict is per run; this bounds the
+#: temporaries: the stacked probabilities, assessed and held states of a block).
+VERDICT_RUNS = 1_000
+
+
+def batch_block(b: Batch, rows: np.ndarray) -> Batch:
+    """Runs ``rows`` of a batch (every per-run array, the diagnosis' too)."""
+    def part(a):
+        return None if a is None else a[rows]
+
+    d = b.d._replace(p_mm=b.d.p_mm[rows], p_svm=b.d.p_svm[rows], p_fused=b.d.p_fused[rows],
+                     loglik=part(b.d.loglik), residual=part(b.d.residual), white=part(b.d.white), sd=part(b.d.sd))
+    return b._replace(ids={k: np.asarray(v)[rows] for k, v in b.ids.items()}, run=b.run[rows], d=d,
+                      time=part(b.time), missing=part(b.missing), absent=part(b.absent), fault=b.fault[rows],
+                      true_index=b.true_index[rows], onset=b.onset[rows], ramp_steps=b.ramp_steps[rows],
+                      time_labels=part(b.time_labels))
+
+
+def blocked_verdicts(config: Config, b: Batch, runs: int = VERDICT_RUNS) -> Verdicts:
+    """:func:`batch_verdicts` (without the large tables) worked out ``runs`` runs at a
+    time: the same tables, in the same order, with bounded temporaries."""
+    if len(b.run) <= runs:
+        return batch_verdicts(config, b, "none")
+    has_truth = bool((b.true_index >= -1).any())
+    parts = [batch_verdicts(config, batch_block(b, np.arange(lo, min(lo + runs, len(b.run)))), "none",
+                            has_truth=has_truth) for lo in range(0, len(b.run), runs)]
+
+    def joined(frames: list[pd.DataFrame]) -> pd.DataFrame:
+        full = [f for f in frames if len(f)]
+        return pd.concat(full, ignore_index=True) if full else frames[0]
+
+    return Verdicts(joined([v.summary for v in parts]), joined([v.alarms for v in parts]),
+                    joined([v.metrics for v in parts]), None, None)
 
 
 def _run_blocks(b: Batch, per_run: int, rows: int | None) -> list[np.ndarray]:
@@ -522,7 +558,7 @@ def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: 
                    time_unit: str | None = None, log: Log = quiet, echo: Log = quiet) -> list[Verdicts]:
     """summary.json, alarms.csv, probabilities and residuals (streamed to their files; the
     :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``."""
-    results = [batch_verdicts(config, b, "none") for b in batches]
+    results = [blocked_verdicts(config, b) for b in batches]
     summary = pd.concat([r.summary for r in results], ignore_index=True)
     io.write_text(out / "summary.json", _summary_json(config, summary, time_unit))
     io.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
