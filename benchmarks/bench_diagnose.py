@@ -14,6 +14,7 @@ set, from ``wait4``), the bytes written and the largest file.
     python benchmarks/bench_diagnose.py --runs 1000           # one size
     python benchmarks/bench_diagnose.py --data /tmp/bench-diag  # keep (and reuse) the input files
     python benchmarks/bench_diagnose.py --tree /tmp/before    # an older checkout, for before/after
+    python benchmarks/bench_diagnose.py --runs 10000 --severity off --formats parquet
 
 Targets (issue 13): 1,000 runs ≤ 10 s and 10,000 runs ≤ 60 s end to end with
 ``--no-figures``. The machine is shared: run it when it is quiet.
@@ -70,6 +71,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=None, help="folder for the input files (kept)")
     parser.add_argument("--tree", type=Path, default=ROOT, help="the checkout whose pumpdiag runs")
     parser.add_argument("--formats", default="csv,parquet")
+    parser.add_argument("--severity", default="on,off", help="on, off or both (the severity outputs)")
     args = parser.parse_args()
     sizes = [int(r) for r in args.runs.split(",")]
     formats = args.formats.split(",")
@@ -88,8 +90,9 @@ def main() -> None:
     failed = False
     for runs in sizes:
         path = measurements(data, runs)
-        cases = [(fmt, "all", sev) for fmt in formats for sev in (True, False)]
-        if runs == min(sizes):
+        severity = [s == "on" for s in args.severity.split(",")]
+        cases = [(fmt, "all", sev) for fmt in formats for sev in severity]
+        if runs == min(sizes) and True in severity and "csv" in formats:
             cases += [("csv", "decisions", True), ("csv", "none", True)]
         for fmt, probs, sev in cases:
             out = Path(tmp.name) / f"out-{runs}-{fmt}-{probs}-{sev}"

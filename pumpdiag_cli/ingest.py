@@ -182,14 +182,23 @@ def _id_column(raw: pd.Series, column: str, source: str) -> np.ndarray:
         text = np.array(["" if math.isnan(v) else f"{v:.0f}" if float(v).is_integer() else repr(float(v))
                          for v in raw.to_numpy(dtype=float)], dtype=object)
         empty = raw.isna().to_numpy()
+        codes, stripped = np.arange(len(text)), text
+    elif pd.api.types.is_string_dtype(raw.dtype):
+        # each distinct cell once: a file of 10,000 runs repeats its ids over millions of rows
+        codes, uniques = raw.factorize()
+        stripped = np.array([str(u).strip() for u in uniques.tolist()] + [""], dtype=object)
+        empty = (codes < 0) | (stripped[codes] == "")
+        text = stripped[codes]
     else:
         stripped = raw.astype(str).str.strip()
         empty = (raw.isna() | (stripped == "")).to_numpy(dtype=bool)
         text = stripped.to_numpy(dtype=object)
+        codes, stripped = np.arange(len(text)), text
     if empty.any():
         raise InputError(f"{source}: row {int(np.argmax(empty)) + 1}, column {column}: empty cell")
     if column == "seed":
-        whole = pd.Series(text).str.fullmatch(r"\d+").to_numpy(dtype=bool)
+        digits = pd.Series(stripped).str.fullmatch(r"\d+").to_numpy(dtype=bool)
+        whole = digits[codes]
         if not whole.all():
             first = int(np.argmin(whole))
             raise InputError(f"{source}: row {first + 1}, column seed: {text[first]!r} is not a whole number "
@@ -202,12 +211,19 @@ def _run_codes(frame: pd.DataFrame, ids: dict[str, np.ndarray], source: str) -> 
     if "run" in ids:
         key = ids["run"]
         what = [("run", "run id")]
-    elif "scenario" in ids and "seed" in ids:
-        key = (pd.Series(ids["scenario"], dtype=object) + _SEP + pd.Series(ids["seed"], dtype=object)).to_numpy()
+    elif "scenario" in ids and "seed" in ids:   # the pairs, factorized as pairs of codes
+        sc, sc_names = pd.factorize(ids["scenario"])
+        se, se_names = pd.factorize(ids["seed"])
+        pair, first = pd.factorize(sc.astype(np.int64) * len(se_names) + se)
+        key = pair
+        uniques = [f"{sc_names[p // len(se_names)]}{_SEP}{se_names[p % len(se_names)]}" for p in first]
         what = [("scenario", "scenario")]
     else:
         return np.zeros(len(frame), dtype=np.intp), ["measurements"]
-    codes, uniques = pd.factorize(key, sort=False)
+    if "run" in ids:
+        codes, uniques = pd.factorize(key, sort=False)
+    else:
+        codes = key
     names = [str(u) for u in uniques]
     for column, label in what:
         for name in dict.fromkeys(n.split(_SEP)[0] for n in names):

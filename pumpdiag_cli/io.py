@@ -165,6 +165,14 @@ def _csv_rows(fh, columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
         fh.write("\n".join(map(",".join, zip(*cells))) + "\n")
 
 
+def _dictionary_columns(frame: pd.DataFrame) -> list[str]:
+    """The columns Parquet stores dictionary-encoded: text (ids, methods, states). Numbers are
+    stored plain: a dictionary of nearly unique probabilities costs three times the CPU of the
+    write and makes the file larger."""
+    return [str(c) for c, dtype in frame.dtypes.items()
+            if pd.api.types.is_string_dtype(dtype) or isinstance(dtype, pd.CategoricalDtype)]
+
+
 def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt: str = "csv") -> Path:
     """:func:`write_table` of the frames one after another (same columns), streamed: the
     file holds what ``write_table`` of their concatenation gives (the same bytes for CSV;
@@ -180,7 +188,7 @@ def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt
         path = out / f"{stem}.parquet"
         with atomic_path(path) as tmp:
             table = pa.Table.from_pandas(first, preserve_index=False)
-            with pq.ParquetWriter(tmp, table.schema) as writer:
+            with pq.ParquetWriter(tmp, table.schema, use_dictionary=_dictionary_columns(first)) as writer:
                 writer.write_table(table)
                 for frame in frames:
                     writer.write_table(pa.Table.from_pandas(frame, schema=table.schema, preserve_index=False))
@@ -210,7 +218,7 @@ def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> 
         except ImportError:
             raise InputError("--format parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
         with atomic_path(path) as tmp:
-            frame.to_parquet(tmp, index=False)
+            frame.to_parquet(tmp, index=False, use_dictionary=_dictionary_columns(frame))
         return path
     return write_csv(out / f"{stem}.csv", frame)
 
@@ -911,10 +919,17 @@ def _field_counts(raw: bytes) -> tuple[np.ndarray, np.ndarray]:
                                for lo in range(0, len(buf), block)] or [np.zeros(0, dtype=np.intp)])
     starts = np.concatenate([[0], newlines + 1])
     ends = np.concatenate([newlines, [len(buf)]])
-    commas = np.zeros(len(starts), dtype=np.int64)
-    for lo in range(0, len(buf), block):   # commas per line: the line of each comma, counted
-        at = np.flatnonzero(buf[lo:lo + block] == ord(",")) + lo
-        commas += np.bincount(np.searchsorted(newlines, at, side="left"), minlength=len(starts))
+    # commas per line: the running count of commas at each line's end, differenced
+    upto = np.empty(len(newlines) + 1, dtype=np.int64)
+    total, done = 0, 0
+    for lo in range(0, len(buf), block):
+        running = np.cumsum(buf[lo:lo + block] == ord(","), dtype=np.int32)
+        here = newlines[done:np.searchsorted(newlines, lo + block)]
+        upto[done:done + len(here)] = total + running[here - lo]
+        done += len(here)
+        total += int(running[-1])
+    upto[-1] = total
+    commas = np.diff(upto, prepend=0)
     length = ends - starts
     cr = (length > 0) & (buf[np.maximum(ends - 1, 0)] == ord("\r"))
     blank = (length - cr) == 0
