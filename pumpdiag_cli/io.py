@@ -97,20 +97,40 @@ def write_csv(path: Path, frame: pd.DataFrame) -> Path:
 
     The bytes are pandas' ``to_csv(index=False, float_format="%.10g", lineterminator="\\n")``;
     a frame of plain columns (floats, integers, booleans, text without commas, quotes or line
-    breaks) is written by :func:`_fast_csv`, which formats each distinct value of a column
-    once, about ten times faster on the large tables; any other frame goes to pandas."""
-    columns = _csv_columns(frame)
-    with atomic_path(path) as tmp:
-        if columns is None:
-            frame.to_csv(tmp, index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
-        else:
-            _fast_csv(tmp, [str(c) for c in frame.columns], columns)
+    breaks) is written by :func:`_csv_columns` / :func:`_csv_rows`, which format each distinct
+    value of a column once, about ten times faster on the large tables, and
+    :data:`_CSV_CHUNK_ROWS` rows at a time; any other frame goes to pandas."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
+        _write_csv_frames(fh, _slices(frame))
     return path
+
+
+def _slices(frame: pd.DataFrame) -> Iterator[pd.DataFrame]:
+    """The frame in slices of :data:`_CSV_CHUNK_ROWS` rows (the whole frame when smaller)."""
+    if len(frame) <= _CSV_CHUNK_ROWS:
+        yield frame
+        return
+    for lo in range(0, len(frame), _CSV_CHUNK_ROWS):
+        yield frame.iloc[lo:lo + _CSV_CHUNK_ROWS]
+
+
+def _write_csv_frames(fh, frames: Iterable[pd.DataFrame]) -> None:
+    """The header of the first frame, then every frame's rows."""
+    header = True
+    for frame in frames:
+        columns = _csv_columns(frame)
+        if columns is None:
+            frame.to_csv(fh, index=False, header=header, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
+        else:
+            if header:
+                fh.write(",".join(str(c) for c in frame.columns) + "\n")
+            _csv_rows(fh, columns)
+        header = False
 
 
 #: Every CSV's number format.
 CSV_FLOAT_FORMAT = "%.10g"
-#: Rows formatted at a time by :func:`_fast_csv` (bounds its memory to tens of MB).
+#: Rows formatted (and written to Parquet) at a time: bounds the writers' memory to tens of MB.
 _CSV_CHUNK_ROWS = 100_000
 #: Characters that make Python's csv writer quote a field (comma, quote, line breaks).
 _CSV_SPECIAL = re.compile(r'[,"\r\n]')
@@ -148,13 +168,6 @@ def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | N
             return None
         out.append((codes, np.array(text + [""], dtype=object)))   # code −1 (missing) → ""
     return out
-
-
-def _fast_csv(path: Path, names: list[str], columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
-    """Write the header and rows (see :func:`write_csv`)."""
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write(",".join(names) + "\n")
-        _csv_rows(fh, columns)
 
 
 def _csv_rows(fh, columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
@@ -195,16 +208,7 @@ def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt
         return path
     path = out / f"{stem}.csv"
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
-        header = True
-        for frame in itertools.chain([first], frames):
-            columns = _csv_columns(frame)
-            if columns is None:
-                frame.to_csv(fh, index=False, header=header, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
-            else:
-                if header:
-                    fh.write(",".join(str(c) for c in frame.columns) + "\n")
-                _csv_rows(fh, columns)
-            header = False
+        _write_csv_frames(fh, itertools.chain([first], frames))
     return path
 
 
@@ -217,6 +221,8 @@ def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> 
             import pyarrow  # noqa: F401
         except ImportError:
             raise InputError("--format parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
+        if len(frame) > _CSV_CHUNK_ROWS:   # row groups of a slice each: no second copy of a large table
+            return write_table_chunks(out, stem, _slices(frame), fmt)
         with atomic_path(path) as tmp:
             frame.to_parquet(tmp, index=False, use_dictionary=_dictionary_columns(frame))
         return path

@@ -240,7 +240,7 @@ def _mixed_frame(n: int, seed: int = 0) -> pd.DataFrame:
 
 
 @pytest.mark.parametrize("text", ["plain", "comma"])
-def test_csv_files_are_what_pandas_writes(tmp_path, text):
+def test_csv_files_are_what_pandas_writes(tmp_path, text, monkeypatch):
     from pumpdiag_cli import io
 
     frame = _mixed_frame(3000)
@@ -249,12 +249,15 @@ def test_csv_files_are_what_pandas_writes(tmp_path, text):
     reference = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
     io.write_csv(tmp_path / "one.csv", frame)
     assert (tmp_path / "one.csv").read_text(encoding="utf-8") == reference
+    monkeypatch.setattr(io, "_CSV_CHUNK_ROWS", 1100)   # a large table, written a slice at a time
+    io.write_csv(tmp_path / "sliced.csv", frame)
+    assert (tmp_path / "sliced.csv").read_text(encoding="utf-8") == reference
     # streamed in pieces: the bytes of the whole
     io.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 700] for lo in range(0, len(frame), 700)))
     assert (tmp_path / "pieces.csv").read_text(encoding="utf-8") == reference
 
 
-def test_parquet_in_pieces_holds_the_whole_table(tmp_path):
+def test_parquet_in_pieces_holds_the_whole_table(tmp_path, monkeypatch):
     pytest.importorskip("pyarrow")
     from pumpdiag_cli import io
 
@@ -262,6 +265,9 @@ def test_parquet_in_pieces_holds_the_whole_table(tmp_path):
     io.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 300] for lo in range(0, len(frame), 300)),
                           fmt="parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "pieces.parquet"), frame)
+    monkeypatch.setattr(io, "_CSV_CHUNK_ROWS", 700)   # a large table, a row group per slice
+    io.write_table(tmp_path, "sliced", frame, fmt="parquet")
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "sliced.parquet"), frame)
 
 
 @pytest.mark.parametrize("ids", ["run", "scenario"])
