@@ -139,6 +139,8 @@ _CSV_SPECIAL = re.compile(r'[,"\r\n]')
 def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | None:
     """Each column as (codes, text of each distinct value + "" for a missing one), or None
     when some column needs pandas' own writer (other dtypes, quoting, a single column)."""
+    import pandas as pd
+
     if frame.shape[1] < 2 or len(frame) == 0 or not all(isinstance(c, str) for c in frame.columns):
         return None
     if any(_CSV_SPECIAL.search(c) for c in frame.columns):
@@ -182,6 +184,8 @@ def _dictionary_columns(frame: pd.DataFrame) -> list[str]:
     """The columns Parquet stores dictionary-encoded: text (ids, methods, states). Numbers are
     stored plain: a dictionary of nearly unique probabilities costs three times the CPU of the
     write and makes the file larger."""
+    import pandas as pd
+
     return [str(c) for c, dtype in frame.dtypes.items()
             if pd.api.types.is_string_dtype(dtype) or isinstance(dtype, pd.CategoricalDtype)]
 
