@@ -8,6 +8,7 @@ import atexit
 import contextlib
 import datetime as _dt
 import hashlib
+import itertools
 import json
 import os
 import platform
@@ -15,7 +16,7 @@ import re
 import sys
 import tempfile
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,10 +93,128 @@ def write_text(path: Path, text: str) -> Path:
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> Path:
-    """CSV with a fixed float format, so equal numbers give equal bytes on any machine."""
-    with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False, float_format="%.10g", lineterminator="\n")
+    """CSV with a fixed float format, so equal numbers give equal bytes on any machine.
+
+    The bytes are pandas' ``to_csv(index=False, float_format="%.10g", lineterminator="\\n")``;
+    a frame of plain columns (floats, integers, booleans, text without commas, quotes or line
+    breaks) is written by :func:`_csv_columns` / :func:`_csv_rows`, which format each distinct
+    value of a column once, about ten times faster on the large tables, and
+    :data:`_CSV_CHUNK_ROWS` rows at a time; any other frame goes to pandas."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
+        _write_csv_frames(fh, _slices(frame))
     return path
+
+
+def _slices(frame: pd.DataFrame) -> Iterator[pd.DataFrame]:
+    """The frame in slices of :data:`_CSV_CHUNK_ROWS` rows (the whole frame when smaller)."""
+    if len(frame) <= _CSV_CHUNK_ROWS:
+        yield frame
+        return
+    for lo in range(0, len(frame), _CSV_CHUNK_ROWS):
+        yield frame.iloc[lo:lo + _CSV_CHUNK_ROWS]
+
+
+def _write_csv_frames(fh, frames: Iterable[pd.DataFrame]) -> None:
+    """The header of the first frame, then every frame's rows."""
+    header = True
+    for frame in frames:
+        columns = _csv_columns(frame)
+        if columns is None:
+            frame.to_csv(fh, index=False, header=header, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
+        else:
+            if header:
+                fh.write(",".join(str(c) for c in frame.columns) + "\n")
+            _csv_rows(fh, columns)
+        header = False
+
+
+#: Every CSV's number format.
+CSV_FLOAT_FORMAT = "%.10g"
+#: Rows formatted (and written to Parquet) at a time: bounds the writers' memory to tens of MB.
+_CSV_CHUNK_ROWS = 100_000
+#: Characters that make Python's csv writer quote a field (comma, quote, line breaks).
+_CSV_SPECIAL = re.compile(r'[,"\r\n]')
+
+
+def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Each column as (codes, text of each distinct value + "" for a missing one), or None
+    when some column needs pandas' own writer (other dtypes, quoting, a single column)."""
+    import pandas as pd
+
+    if frame.shape[1] < 2 or len(frame) == 0 or not all(isinstance(c, str) for c in frame.columns):
+        return None
+    if any(_CSV_SPECIAL.search(c) for c in frame.columns):
+        return None
+    out = []
+    for _, col in frame.items():
+        dtype = col.dtype
+        if dtype.kind == "f" and isinstance(dtype, np.dtype):
+            values = col.to_numpy()
+            zero = values == 0
+            if zero.any() and np.signbit(values[zero]).any() and not np.signbit(values[zero]).all():
+                # 0 and −0 are one value to factorize but "0" and "-0" in the file
+                text = np.array([CSV_FLOAT_FORMAT % v for v in values.tolist()] + [""], dtype=object)
+                out.append((np.where(np.isnan(values), -1, np.arange(len(values))), text))
+                continue
+            codes, uniques = pd.factorize(values)
+            text = [CSV_FLOAT_FORMAT % v for v in uniques.tolist()]
+        elif dtype.kind in "iub" and isinstance(dtype, np.dtype):
+            codes, uniques = pd.factorize(col.to_numpy())
+            text = [str(v) for v in uniques.tolist()]
+        elif pd.api.types.is_string_dtype(dtype) and not isinstance(dtype, pd.CategoricalDtype):
+            codes, uniques = col.factorize()   # pandas' text arrays factorize without Python strings
+            text = uniques.tolist()
+            if not all(isinstance(t, str) for t in text) or any(_CSV_SPECIAL.search(t) for t in text):
+                return None
+        else:
+            return None
+        out.append((codes, np.array(text + [""], dtype=object)))   # code −1 (missing) → ""
+    return out
+
+
+def _csv_rows(fh, columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """The rows of :func:`_csv_columns`' columns, :data:`_CSV_CHUNK_ROWS` at a time."""
+    n = len(columns[0][0])
+    for lo in range(0, n, _CSV_CHUNK_ROWS):
+        cells = [text[codes[lo:lo + _CSV_CHUNK_ROWS]] for codes, text in columns]
+        fh.write("\n".join(map(",".join, zip(*cells))) + "\n")
+
+
+def _dictionary_columns(frame: pd.DataFrame) -> list[str]:
+    """The columns Parquet stores dictionary-encoded: text (ids, methods, states). Numbers are
+    stored plain: a dictionary of nearly unique probabilities costs three times the CPU of the
+    write and makes the file larger."""
+    import pandas as pd
+
+    return [str(c) for c, dtype in frame.dtypes.items()
+            if pd.api.types.is_string_dtype(dtype) or isinstance(dtype, pd.CategoricalDtype)]
+
+
+def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt: str = "csv") -> Path:
+    """:func:`write_table` of the frames one after another (same columns), streamed: the
+    file holds what ``write_table`` of their concatenation gives (the same bytes for CSV;
+    for Parquet the same table, one row group per frame), without the whole table in memory."""
+    frames = iter(frames)
+    first = next(frames)
+    if fmt == "parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise InputError("--format parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
+        path = out / f"{stem}.parquet"
+        with atomic_path(path) as tmp:
+            table = pa.Table.from_pandas(first, preserve_index=False)
+            with pq.ParquetWriter(tmp, table.schema, use_dictionary=_dictionary_columns(first)) as writer:
+                writer.write_table(table)
+                for frame in frames:
+                    writer.write_table(pa.Table.from_pandas(frame, schema=table.schema, preserve_index=False))
+        return path
+    path = out / f"{stem}.csv"
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
+        _write_csv_frames(fh, itertools.chain([first], frames))
+    return path
+
 
 
 def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> Path:
@@ -106,8 +225,10 @@ def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> 
             import pyarrow  # noqa: F401
         except ImportError:
             raise InputError("--format parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
+        if len(frame) > _CSV_CHUNK_ROWS:   # row groups of a slice each: no second copy of a large table
+            return write_table_chunks(out, stem, _slices(frame), fmt)
         with atomic_path(path) as tmp:
-            frame.to_parquet(tmp, index=False)
+            frame.to_parquet(tmp, index=False, use_dictionary=_dictionary_columns(frame))
         return path
     return write_csv(out / f"{stem}.csv", frame)
 
@@ -783,6 +904,7 @@ def _read_csv(path: Path) -> pd.DataFrame:
 
     raw = path.read_bytes()
     _check_field_counts(raw, path)
+    del raw   # the file's bytes are not needed while pandas parses it (hundreds of MB for 10,000 runs)
     frame = pd.read_csv(path, skipinitialspace=True, index_col=False,
                         dtype={c: str for c in _TEXT_COLUMNS})
     header = pd.read_csv(path, skipinitialspace=True, header=None, nrows=1, dtype=str, index_col=False).iloc[0]
@@ -802,11 +924,22 @@ def _field_counts(raw: bytes) -> tuple[np.ndarray, np.ndarray]:
         rows = [(reader.line_num, len(r)) for r in reader if r]
         return (np.array([r[0] for r in rows], dtype=np.int64), np.array([r[1] for r in rows], dtype=np.int64))
     buf = np.frombuffer(raw, dtype=np.uint8)
-    newlines = np.flatnonzero(buf == ord("\n"))
+    block = 1 << 24   # bytes scanned at a time: the masks stay small for a file of any size
+    newlines = np.concatenate([np.flatnonzero(buf[lo:lo + block] == ord("\n")) + lo
+                               for lo in range(0, len(buf), block)] or [np.zeros(0, dtype=np.intp)])
     starts = np.concatenate([[0], newlines + 1])
     ends = np.concatenate([newlines, [len(buf)]])
-    commas = np.bincount(np.searchsorted(newlines, np.flatnonzero(buf == ord(",")), side="left"),
-                         minlength=len(starts))
+    # commas per line: the running count of commas at each line's end, differenced
+    upto = np.empty(len(newlines) + 1, dtype=np.int64)
+    total, done = 0, 0
+    for lo in range(0, len(buf), block):
+        running = np.cumsum(buf[lo:lo + block] == ord(","), dtype=np.int32)
+        here = newlines[done:np.searchsorted(newlines, lo + block)]
+        upto[done:done + len(here)] = total + running[here - lo]
+        done += len(here)
+        total += int(running[-1])
+    upto[-1] = total
+    commas = np.diff(upto, prepend=0)
     length = ends - starts
     cr = (length > 0) & (buf[np.maximum(ends - 1, 0)] == ord("\r"))
     blank = (length - cr) == 0
