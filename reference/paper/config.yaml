@@ -235,7 +235,12 @@ prognosis:
   write: true
   limit:
     severity: 1.0
-  rate_change: 1.0
+  rate_change:
+  - 0.1
+  - 4.0
+  switch_probability: 0.005
+  manoeuvre_steps: 7.0
+  state_noise: 0.1
   interval: 0.9
   alpha: 0.2
   lam: 0.5
