@@ -83,7 +83,7 @@ def _cpu_seconds(pid: int) -> float:
         return 0.0
 
 
-def run_sampled(cmd: list[str]) -> Sampled:
+def run_sampled(cmd: list[str], env: dict | None = None) -> Sampled:
     """Run ``cmd``, sampling the resident memory of it and of every descendant every 0.2 s.
 
     CPU time is the command's and its reaped workers' (rusage), or, where workers outlive
@@ -93,7 +93,7 @@ def run_sampled(cmd: list[str]) -> Sampled:
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu0 = usage.ru_utime + usage.ru_stime
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     stop = threading.Event()
 
     def sample() -> None:
@@ -120,18 +120,39 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=100_000)
     parser.add_argument("--jobs", default="2", help="worker count, or a comma list run one after the other")
     parser.add_argument("--alphas", default="0.90:1.00:0.005")
+    parser.add_argument("--svm", default="trained",
+                        help="trained (PUMPDIAG_CACHE=0: every run trains its SVM), cached (a trained-SVM cache "
+                             "primed by an untimed small run), or both: trained,cached")
     args = parser.parse_args()
+    cache = Path(tempfile.mkdtemp(prefix="pumpdiag-bigsweep-cache-"))
+    envs = {"trained": {**os.environ, "PUMPDIAG_CACHE": "0"},
+            "cached": {**os.environ, "PUMPDIAG_CACHE": "1", "PUMPDIAG_CACHE_DIR": str(cache)}}
+    modes = args.svm.split(",")
+    if "cached" in modes and run(10, 1, args.alphas, envs["cached"], quiet=True) is None:   # primes the cache
+        return 1
     walls, phases = {}, {}
-    for jobs in [int(j) for j in args.jobs.split(",")]:
-        measured = run(args.seeds, jobs, args.alphas)
-        if measured is None:
-            return 1
-        walls[jobs], phases[jobs] = measured
-    if len(walls) > 1:
-        base = min(walls)
-        for jobs, wall in walls.items():
-            print(f"wall time --jobs {jobs} / --jobs {base}: {wall / walls[base]:.2f}"
-                  + (f"; chunk phase alone: {phases[jobs] / phases[base]:.2f}" if phases[jobs] and phases[base] else ""))
+    for mode in modes:
+        for jobs in [int(j) for j in args.jobs.split(",")]:
+            print(f"--- SVM {mode}")
+            measured = run(args.seeds, jobs, args.alphas, envs[mode])
+            if measured is None:
+                return 1
+            walls[mode, jobs], phases[mode, jobs] = measured
+    shutil.rmtree(cache, ignore_errors=True)
+    print("--- side by side")
+    for mode, jobs in walls:
+        print(f"SVM {mode}, --jobs {jobs}: {walls[mode, jobs]:.2f} s wall")
+    for mode in modes:
+        jobs_list = sorted(j for m, j in walls if m == mode)
+        base = jobs_list[0]
+        for jobs in jobs_list[1:]:
+            ratio = walls[mode, jobs] / walls[mode, base]
+            print(f"SVM {mode}: wall time --jobs {jobs} / --jobs {base}: {ratio:.2f}"
+                  + (f"; chunk phase alone: {phases[mode, jobs] / phases[mode, base]:.2f}"
+                     if phases[mode, jobs] and phases[mode, base] else ""))
+    if len(modes) > 1:
+        for jobs in sorted({j for _, j in walls}):
+            print(f"--jobs {jobs}: cached / trained SVM wall time: {walls['cached', jobs] / walls['trained', jobs]:.2f}")
     return 0
 
 
@@ -141,13 +162,15 @@ def chunk_phase(run_log: Path) -> float | None:
     return float(match.group(1)) if match else None
 
 
-def run(seeds: int, jobs: int, alphas: str) -> tuple[float, float | None] | None:
+def run(seeds: int, jobs: int, alphas: str, env: dict | None = None,
+        quiet: bool = False) -> tuple[float, float | None] | None:
     out = Path(tempfile.mkdtemp(prefix="pumpdiag-bigsweep-")) / "run"
     exe = shutil.which("pumpdiag") or sys.executable
     cmd = ([exe] if exe.endswith("pumpdiag") else [exe, "-m", "pumpdiag_cli"]) + [
         "sweep-alpha", "--seeds", str(seeds), "--alphas", alphas, "--jobs", str(jobs), "--out", str(out)]
-    print("command:", " ".join(cmd))
-    run_ = run_sampled(cmd)
+    if not quiet:
+        print("command:", " ".join(cmd))
+    run_ = run_sampled(cmd, env)
     wall, peaks = run_.wall, run_.worker_peaks
     if run_.returncode != 0:
         print(run_.stderr)
@@ -156,10 +179,13 @@ def run(seeds: int, jobs: int, alphas: str) -> tuple[float, float | None] | None
     n_alpha = len(open(out / "sweep_summary.csv").read().splitlines()) - 1
     main_peak = run_.main_peak
     worker_peak = max(peaks.values(), default=0.0)
+    phase = chunk_phase(out / "run.log")
+    if quiet:
+        shutil.rmtree(out.parent, ignore_errors=True)
+        return wall, phase
     print(f"--jobs {jobs}")
     print(f"seeds per fault:          {seeds:,}")
     print(f"fault x alpha rows:       {n_alpha}")
-    phase = chunk_phase(out / "run.log")
     print(f"wall time:                {wall:.2f} s" + (f" (chunks {phase:.2f} s)" if phase else ""))
     print(f"CPU time (all processes): {run_.cpu:.2f} s")
     print(f"seed-alpha-fault rows/s:  {seeds * n_alpha / wall:,.0f}")
