@@ -442,8 +442,8 @@ def load_before_module(tree: Path | None, name: str):
     It is loaded from a temporary copy: numba caches compiled code beside the source file
     under the module's name, and a cache written under this benchmark's name would break
     the older checkout's own runs."""
-    if tree is None:
-        return None
+    if tree is None or not (Path(tree) / "pumpdiag_cli" / f"{name}.py").is_file():
+        return None   # an older checkout without this module (kernels.py came with the compiled loops)
     import atexit
     import importlib.util
 
@@ -890,7 +890,7 @@ def main(argv: list[str] | None = None) -> int:
          f"{svm.numpy_path * 1e6:.2f} us{before}")
     line(f"sweep chunk ({CHUNK_SEEDS} seeds), posterior + recursion",
          f"{chunk['SVM posterior'][0] + chunk['alpha_p recursion + metrics'][0]:.3f} s" + (
-             "" if chunk["SVM posterior"][1] is None else
+             "" if chunk["SVM posterior"][1] is None or chunk["alpha_p recursion + metrics"][1] is None else
              f"; before {chunk['SVM posterior'][1] + chunk['alpha_p recursion + metrics'][1]:.3f} s"))
     line(f"fast-bank tracemalloc peak ({sizes.memory_seeds} seeds)",
          f"{traced_peak / 1e6:,.1f} MB (full P, S history: {history_bytes / 1e6:,.0f} MB)")
