@@ -5,7 +5,8 @@ a model trained once can stand for every later run of the same config. An entry 
 run folder's ``svm.skops`` and ``svm_report.md`` as they were written, and the models'
 plain arrays (:class:`svm.PosteriorModel`, an ``.npz`` read without pickle), so a hit
 needs neither scikit-learn nor skops: their files are copied into the new run folder and
-the arrays go to the workers.
+the arrays go to the workers. A model file given with ``--model`` is remembered the same
+way (keyed by its bytes too), so loading it again skips skops and scikit-learn.
 
 The key is the SHA-256 of the whole resolved config, the model sets' states, the versions
 of pumpdiag, numpy, scikit-learn and skops, and the bytes of pumpdiag's own source files,
@@ -94,15 +95,11 @@ def _usable(model: PosteriorModel) -> bool:
     return shapes and all(np.all(np.isfinite(a)) for a in model) and bool(np.all(model.scale > 0))
 
 
-def find(config: Config, states: dict[str, list[str]]) -> Entry | None:
-    """The cached models of ``config``'s sets, or None (no cache, no entry, or a damaged one)."""
+def _read(folder: Path, states: dict[str, list[str]], files: tuple[str, ...]) -> dict[str, PosteriorModel] | None:
+    """An entry's arrays, or None (missing, unreadable or failing the checks)."""
     from .svm import PosteriorModel
 
-    where = root()
-    if where is None:
-        return None
-    folder = where / f"svm-{key(config, states)}"
-    if not all((folder / name).is_file() for name in (*FILES, _ARRAYS)):
+    if not all((folder / name).is_file() for name in (*files, _ARRAYS)):
         return None
     try:
         with np.load(folder / _ARRAYS, allow_pickle=False) as arrays:
@@ -112,23 +109,18 @@ def find(config: Config, states: dict[str, list[str]]) -> Entry | None:
     models = {k: m._replace(gamma=float(m.gamma), classes=m.classes.astype(int)) for k, m in models.items()}
     if not all(_usable(m) and len(m.classes) <= len(states[k]) for k, m in models.items()):
         return None
-    return Entry(folder, models)
+    return models
 
 
-def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel]) -> None:
-    """Keep ``out``'s model files and the models' arrays for later runs. Best effort: a
-    cache that cannot be written (read-only home, full disk) costs only the next run's
-    training time."""
-    where = root()
-    if where is None:
-        return
-    final = where / f"svm-{key(config, states)}"
+def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel]) -> None:
+    """An entry, renamed into place whole. Best effort: a cache that cannot be written
+    (read-only home, full disk) costs only the next run's time."""
     try:
-        where.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".entry-", dir=where))
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".entry-", dir=final.parent))
         try:
-            for name in FILES:
-                shutil.copyfile(out / name, tmp / name)
+            for name, source in files.items():
+                shutil.copyfile(source, tmp / name)
             np.savez(tmp / _ARRAYS, **{f"{k}.{f}": np.asarray(getattr(m, f)) for k, m in models.items()
                                        for f in m._fields})
             if final.exists():
@@ -139,3 +131,47 @@ def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[
                 shutil.rmtree(tmp, ignore_errors=True)
     except OSError:
         pass
+
+
+def find(config: Config, states: dict[str, list[str]]) -> Entry | None:
+    """The models trained before for ``config``'s sets, or None (no cache, no entry, or a
+    damaged one)."""
+    where = root()
+    if where is None:
+        return None
+    folder = where / f"svm-{key(config, states)}"
+    models = _read(folder, states, FILES)
+    return None if models is None else Entry(folder, models)
+
+
+def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel]) -> None:
+    """Keep ``out``'s model files and the models' arrays for later runs of ``config``."""
+    where = root()
+    if where is not None:
+        _write(where / f"svm-{key(config, states)}", {name: out / name for name in FILES}, models)
+
+
+def _file_key(path: Path, config: Config, states: dict[str, list[str]]) -> str:
+    """The file's bytes and what its load checks against (the config's fingerprint, the
+    sets' states), with the versions and the code: not the whole config, so a run with
+    other diagnosis or output settings reuses it."""
+    what = {"pumpdiag": __version__, "versions": _versions(), "code": _code(),
+            "fingerprint": io.config_fingerprint(config), "sets": states,
+            "file": hashlib.sha256(Path(path).read_bytes()).hexdigest()}
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
+def find_loaded(path: Path, config: Config, states: dict[str, list[str]]) -> dict[str, PosteriorModel] | None:
+    """The arrays of a model file loaded (and checked against ``config``) before: keyed by
+    the file's bytes as well, so an edited or replaced file is a miss."""
+    where = root()
+    if where is None or not Path(path).is_file():
+        return None
+    return _read(where / f"file-{_file_key(path, config, states)}", states, ())
+
+
+def store_loaded(path: Path, config: Config, states: dict[str, list[str]], models: dict[str, PosteriorModel]) -> None:
+    """Keep the arrays of a model file that loaded and passed its checks for ``config``."""
+    where = root()
+    if where is not None:
+        _write(where / f"file-{_file_key(path, config, states)}", {}, models)

@@ -397,11 +397,28 @@ def rows_for_faults(config: Config, y: np.ndarray, faults: tuple[str, ...],
     return np.repeat(y, len(faults), axis=0), base_theta, np.tile(delta, (n, 1))
 
 
-def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...]) -> SeverityRun:
+def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...],
+                          needed: np.ndarray | None = None) -> SeverityRun:
     """One severity filter per catalogued fault and seed, from step 0: rows seed-major,
-    (seeds·faults, …). Which one a method reports is decided by its isolation."""
+    (seeds·faults, …). Which one a method reports is decided by its isolation.
+
+    ``needed`` (seeds, faults) bool: filter only those rows (the faults some method ever
+    reports on that seed); the others are NaN. Each row's filter depends on its own row
+    only, so the rows filtered are the same numbers either way.
+    """
     yy, base, delta = rows_for_faults(config, y, faults)
-    return estimate_severity(config, yy, base, delta)
+    if needed is None:
+        return estimate_severity(config, yy, base, delta)
+    keep = np.asarray(needed, dtype=bool).reshape(-1).copy()
+    keep[0] |= not keep.any()          # an empty batch has no shapes to give
+    part = estimate_severity(config, yy[keep], base[keep], delta[keep])
+
+    def full(a: np.ndarray) -> np.ndarray:
+        out = np.full((len(keep), *a.shape[1:]), np.nan)
+        out[keep] = a
+        return out
+
+    return SeverityRun(full(part.s), full(part.rate), full(part.cov), full(part.modes), full(part.x), part.jitter)
 
 
 

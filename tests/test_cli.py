@@ -204,3 +204,27 @@ def test_diagnose_two_fault_writes_table4_and_figures(tmp_path):
     assert "| S1+S2 | S2 (second) | MM |" in (tmp_path / "table4.md").read_text()
     for stem in ("figure7_S1+S2", "figure8_S3+S4"):
         assert (tmp_path / f"{stem}.png").stat().st_size > 10_000 and (tmp_path / f"{stem}.pdf").exists()
+
+
+def test_a_model_file_loaded_before_gives_the_same_diagnosis_without_skops(trained, tmp_path, monkeypatch):
+    """The second ``--model`` load of the same file for the same config comes from the
+    cache (no skops load at all); an edited file is loaded, and checked, again."""
+    from pumpdiag_cli import io
+
+    monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
+    model = tmp_path / "svm.skops"
+    model.write_bytes((trained / "svm.skops").read_bytes())
+    args = ["diagnose", *FAST, "--set", "prognosis.write=false", "--no-figures", "--model", model]
+    first = invoke(*args, "--out", tmp_path / "a")
+    assert first.exit_code == 0, first.output
+    real = io.load_models
+    loads = []
+    monkeypatch.setattr(io, "load_models", lambda *a, **k: loads.append(1) or real(*a, **k))
+    second = invoke(*args, "--out", tmp_path / "b")
+    assert second.exit_code == 0, second.output
+    assert loads == []
+    for name in ("probabilities.csv", "metrics.csv", "table3.csv"):
+        assert (tmp_path / "b" / name).read_bytes() == (tmp_path / "a" / name).read_bytes()
+    model.write_bytes(model.read_bytes()[:-10])                        # damaged: loaded again, refused
+    third = invoke(*args, "--out", tmp_path / "c")
+    assert loads == [1] and third.exit_code == 2

@@ -70,8 +70,25 @@ def write_models(out: Path, config: Config, models: dict[str, Any], sets: dict[s
 
 
 def load_models(path: Path, config: Config) -> dict[str, Any]:
-    """{model-set key: fitted SVM} from a model file."""
-    return {k: v["model"] for k, v in io.load_models(path, config).items()}
+    """{model-set key: fitted SVM} from a model file.
+
+    A file that loaded and passed its checks for this config before gives its models'
+    plain arrays from the cache (:mod:`pumpdiag_cli.model_cache`; everything downstream
+    evaluates a :class:`svm.PosteriorModel`), without importing skops or scikit-learn."""
+    from .. import model_cache
+    from ..experiment import model_sets_needed
+
+    states = {s.key: list(s.states) for s in model_sets_needed(config)}
+    cached = model_cache.find_loaded(path, config, states)
+    if cached is not None:
+        return cached
+    models = {k: v["model"] for k, v in io.load_models(path, config).items()}
+    from ..svm import PosteriorModel, posterior_model
+
+    arrays = {k: posterior_model(m) for k, m in models.items()}
+    if set(arrays) == set(states) and all(isinstance(a, PosteriorModel) for a in arrays.values()):
+        model_cache.store_loaded(path, config, states, arrays)
+    return models
 
 
 def load_or_train(config: Config, model: Path | None, out: Path, log: Log) -> dict[str, Any]:

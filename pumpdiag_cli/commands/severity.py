@@ -63,7 +63,6 @@ def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None 
     """Every method's report on the single-fault set; with ``known``, one more row that is
     told the true fault from onset (evaluation only)."""
     faults = d.states[1:]
-    run = single_fault_severity(config, y, faults)
     labels = [(m, a) for m, a, _ in methods(d)]
     current = np.stack([current_fault(assess(p, config.diagnosis.threshold)) - 1 for _, _, p in methods(d)], axis=1)
     current = np.where(current >= 0, current, -1)
@@ -72,6 +71,10 @@ def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None 
         oracle = np.where(k >= config.schedule.normal_steps, faults.index(known), -1)
         current = np.concatenate([current, np.broadcast_to(oracle, (len(y), 1, len(k)))], axis=1)
         labels.append((KNOWN, np.nan))
+    # only the filters of faults some method reports on a seed are run (on a file of
+    # healthy or single-fault runs, mostly one of four)
+    needed = (current[:, :, None, :] == np.arange(len(faults))[None, None, :, None]).any(axis=(1, 3))
+    run = single_fault_severity(config, y, faults, needed)
     return _stage(config, run, (len(y), 1, len(faults)), current, faults, (), labels, "S0")
 
 
