@@ -425,6 +425,7 @@ def sweep_alpha(
     resume: Annotated[bool, typer.Option(help="Continue a killed sweep in --out from its finished chunks; its settings come from the folder's plan.")] = False,
     model: ModelOpt = None,
     keep_chunks: KeepChunksOpt = False,
+    figures: Annotated[bool, typer.Option("--figures/--no-figures", help="Draw the sweep's two figures (PNG + PDF).")] = True,
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -454,7 +455,7 @@ def sweep_alpha(
             _check_size(cfg, n_seeds, "--seeds", sweep_alphas=len(alpha_list), jobs=workers)
         _call(run_sweep, s, config=cfg, out=s.folder(out, force, resume), alphas=alpha_list, seeds=n_seeds, faults=faults,
               jobs=workers, backend=backend.value, scheduler=scheduler, resume=resume, model=model,
-              keep_chunks=keep_chunks)
+              keep_chunks=keep_chunks, figures=figures)
 
     _execute(_session("sweep-alpha", quiet, verbose, as_json), body)
 

@@ -294,3 +294,9 @@ def test_a_sweep_of_a_config_trained_before_reuses_its_svm(tmp_path, monkeypatch
     monkeypatch.setenv("PUMPDIAG_CACHE", "0")
     run("e")
     assert len(trained) == 4
+
+
+def test_sweep_without_figures_writes_the_same_tables_and_no_figure(serial, tmp_path):
+    assert sweep(tmp_path, "--no-figures") == serial[1]
+    assert (tmp_path / "sweep_summary.csv").read_bytes() == (serial[0] / "sweep_summary.csv").read_bytes()
+    assert not list(tmp_path.glob("*.png")) and not list(tmp_path.glob("*.pdf"))

@@ -166,7 +166,7 @@ def _import_plots() -> None:
 def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int, faults: Sequence[str],
               jobs: int = 1, backend: str = "joblib", scheduler: str | None = None, resume: bool = False,
               model: Path | None = None, keep_chunks: bool = False, log: Log = quiet,
-              manifest: bool = True) -> pd.DataFrame:
+              manifest: bool = True, figures: bool = True) -> pd.DataFrame:
     """ε_d, ε_i, false alarms and wrong isolations for every fault × α_p × seed.
 
     Seeds run in chunks (``sweep.chunk_seeds``) through :mod:`pumpdiag_cli.chunks`: each
@@ -217,7 +217,7 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
         log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
         shared = (config, posterior, tuple(alphas))
         chunks.start_plan(out, plan, resume)   # the folder is begun before the thread writes into it
-        background = Background(save, _import_plots)
+        background = Background(save, _import_plots if figures else lambda: None)
         try:
             path = chunks.run_chunked(alpha_worker, tasks, out=out, plan=plan, backend=pool, shared=shared,
                                       resume=resume, keep_chunks=keep_chunks, result="sweep.csv", log=log,
@@ -230,14 +230,15 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
             summary = pool.call(summarise_sweep, path, faults)
         else:
             summary = summarise_sweep(path, faults)
-    from .. import plots
-
     io.write_csv(out / "sweep_summary.csv", summary)
     io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
                   "interval over the seeds that reached it; α_p = 1 is the plain MM.\n\n" + sweep_summary_md(summary))
-    for fig, stem in ((plots.sweep_figure(summary), "sweep_eps"), (plots.tradeoff_figure(summary), "sweep_tradeoff")):
-        io.save_figure(fig, out, stem)
-        plots.close(fig)
+    if figures:
+        from .. import plots
+
+        for fig, stem in ((plots.sweep_figure(summary), "sweep_eps"), (plots.tradeoff_figure(summary), "sweep_tradeoff")):
+            io.save_figure(fig, out, stem)
+            plots.close(fig)
     if manifest:
         io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
