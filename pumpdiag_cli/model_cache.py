@@ -48,7 +48,10 @@ def root() -> Path | None:
         return None
     if os.environ.get("PUMPDIAG_CACHE_DIR"):
         return Path(os.environ["PUMPDIAG_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    try:
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    except RuntimeError:   # no home directory: no cache
+        return None
     return Path(base) / "pumpdiag"
 
 
