@@ -14,11 +14,12 @@ so any change to what training depends on, code included, is a miss. Entries liv
 ``$PUMPDIAG_CACHE_DIR``, else ``$XDG_CACHE_HOME/pumpdiag`` or ``~/.cache/pumpdiag``;
 ``PUMPDIAG_CACHE=0`` turns the cache off. An entry is written to a temporary folder and
 renamed into place, so a reader sees a whole entry or none; one that fails its checks is
-ignored (and retrained over).
+ignored (and retrained over). The newest :data:`MAX_ENTRIES` entries are kept.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -36,6 +37,8 @@ from .config import Config
 if TYPE_CHECKING:
     from .svm import PosteriorModel
 
+#: Entries kept; storing one more removes the least recently used (each is 30–200 kB).
+MAX_ENTRIES = 64
 #: The files of a run folder an entry keeps.
 FILES = ("svm.skops", "svm_report.md")
 _ARRAYS = "posterior.npz"
@@ -112,6 +115,8 @@ def _read(folder: Path, states: dict[str, list[str]], files: tuple[str, ...]) ->
     models = {k: m._replace(gamma=float(m.gamma), classes=m.classes.astype(int)) for k, m in models.items()}
     if not all(_usable(m) and len(m.classes) <= len(states[k]) for k, m in models.items()):
         return None
+    with contextlib.suppress(OSError):
+        os.utime(folder)          # recently used: the last to be removed
     return models
 
 
@@ -132,6 +137,10 @@ def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
+        entries = sorted((p for p in final.parent.iterdir() if p.name.startswith(("svm-", "file-"))),
+                         key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in entries[MAX_ENTRIES:]:
+            shutil.rmtree(old, ignore_errors=True)
     except OSError:
         pass
 
