@@ -77,7 +77,7 @@ def test_alpha_one_rows_are_the_mm_rows_of_diagnose(serial, tmp_path):
 
 def test_killed_sweep_resumes_to_the_same_bytes(tmp_path):
     args = ["sweep-alpha", "--set", "svm.train_steps_per_state=100", "--set", "sweep.chunk_seeds=2",
-            "--fault", "S2", "--seeds", "14", "--alphas", "0.95,1"]
+            "--fault", "S2", "--seeds", "60", "--alphas", "0.95,1"]   # 30 chunks: not all done within the kill
     whole = tmp_path / "whole"
     assert runner.invoke(app, [*args, "--out", str(whole)]).exit_code == 0
     killed = tmp_path / "killed"
@@ -93,7 +93,7 @@ def test_killed_sweep_resumes_to_the_same_bytes(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     done = len(list(chunks.glob("*.json")))      # a chunk is finished once its record is written
-    assert 2 <= done < 7 and not (killed / "sweep.csv").exists()
+    assert 2 <= done < 30 and not (killed / "sweep.csv").exists()
     # --resume needs no flag repeated: the settings come from the folder's plan
     result = runner.invoke(app, ["sweep-alpha", "--out", str(killed), "--resume"])
     assert result.exit_code == 0, result.output
