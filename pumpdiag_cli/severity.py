@@ -463,6 +463,30 @@ def reported(run: SeverityRun, shape: tuple[int, int, int], current: np.ndarray,
 _KERNEL: dict = {}
 
 
+def _cholesky_into(A, L, n):     # pragma: no cover (compiled)
+    """:func:`_cholesky` of one matrix, A[:n, :n] → L (lower, zeros above), in the compiled
+    loop; returns the number of pivots raised to the floor."""
+    jitter = 0
+    for a in range(n):
+        for b in range(n):
+            L[a, b] = 0.0
+    for j in range(n):
+        d = A[j, j]
+        for t in range(j):
+            d -= L[j, t] * L[j, t]
+        floor = JITTER * abs(A[j, j])
+        if not d > floor:
+            jitter += 1
+            d = max(floor, 2.2250738585072014e-308)
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = A[i, j]
+            for t in range(j):
+                v -= L[i, t] * L[j, t]
+            L[i, j] = v / L[j, j]
+    return jitter
+
+
 def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm, wc, scale, consts,
               out_s, out_rate, out_cov, out_modes, out_x):     # pragma: no cover (compiled)
     """The IMM of :func:`estimate_severity`, one row at a time with the row's numbers in
@@ -541,23 +565,7 @@ def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm
                     for b in range(n):
                         Pj[a, b] += Q[j, a, b]
                 # sigma points from the lower Cholesky factor (counted jitter on a bad pivot)
-                for a in range(n):
-                    for b in range(n):
-                        L[a, b] = 0.0
-                for cj in range(n):
-                    d = Pj[cj, cj]
-                    for t in range(cj):
-                        d -= L[cj, t] * L[cj, t]
-                    floor = 1e-12 * abs(Pj[cj, cj])
-                    if not d > floor:
-                        jitter += 1
-                        d = max(floor, 2.2250738585072014e-308)
-                    L[cj, cj] = math.sqrt(d)
-                    for i in range(cj + 1, n):
-                        v = Pj[i, cj]
-                        for t in range(cj):
-                            v -= L[i, t] * L[cj, t]
-                        L[i, cj] = v / L[cj, cj]
+                jitter += _cholesky_into(Pj, L, n)
                 for a in range(n):
                     chi[0, a] = xj[a]
                 for i in range(n):
@@ -614,23 +622,7 @@ def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm
                         for a in range(n):
                             Pxy[a, c] = 0.0
                 # C = chol(Syy); U = C⁻¹ P_xyᵀ; wv = C⁻¹ e
-                for a in range(m):
-                    for b in range(m):
-                        C[a, b] = 0.0
-                for cj in range(m):
-                    d = Syy[cj, cj]
-                    for t in range(cj):
-                        d -= C[cj, t] * C[cj, t]
-                    floor = 1e-12 * abs(Syy[cj, cj])
-                    if not d > floor:
-                        jitter += 1
-                        d = max(floor, 2.2250738585072014e-308)
-                    C[cj, cj] = math.sqrt(d)
-                    for i in range(cj + 1, m):
-                        v = Syy[i, cj]
-                        for t in range(cj):
-                            v -= C[i, t] * C[cj, t]
-                        C[i, cj] = v / C[cj, cj]
+                jitter += _cholesky_into(Syy, C, m)
                 logdet = 0.0
                 quad = 0.0
                 for i in range(m):
@@ -706,7 +698,13 @@ def _estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_the
     if not _KERNEL:
         import numba
 
-        _KERNEL["imm"] = numba.njit(cache=True, nogil=True, error_model="numpy")(_imm_rows)
+        def jit(fn):
+            return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+        # the loop calls its helper by this module's global name: compiled first, so that
+        # numba finds a compiled function there
+        globals()["_cholesky_into"] = jit(_cholesky_into)
+        _KERNEL["imm"] = jit(_imm_rows)
     pump = config.pump
     d, r = pump.plunger_diameter_mm * MM_TO_M, pump.distribution_radius_mm * MM_TO_M
     consts = np.array([math.radians(pump.swash_angle_deg), float(pump.plungers),
