@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from .. import io
 from ..config import Config
@@ -99,3 +99,41 @@ def load_or_train(config: Config, model: Path | None, out: Path, log: Log) -> di
     write_models(out, config, models, sets, evaluations)
     return models
 
+
+
+class SweepSvm(NamedTuple):
+    """The SVM of a chunked command (sweep-alpha, compare), as its workers get it."""
+
+    posterior: Any                  # svm.PosteriorModel (or a pipeline of another layout)
+    save: Callable[[], None]        # writes svm.skops and svm_report.md into the run folder
+    source: str                     # "file", "cache" or "trained" (the manifest says which)
+
+
+def sweep_svm(config: Config, model_set: ModelSet, out: Path, model: Path | None, resume: bool,
+              log: Log = quiet) -> SweepSvm:
+    """``--model``, the folder's own model file on ``--resume``, the model trained for this
+    config before (:mod:`pumpdiag_cli.model_cache`), or one trained now. Nothing is
+    written here: the caller runs ``save`` when the folder may be written (in a thread,
+    while the chunks run, if it likes); a model trained now is then kept in the cache."""
+    from .. import model_cache, svm
+    from ..experiment import train_svm
+
+    model_path = out / "svm.skops"
+    if model is not None or (resume and model_path.exists()):
+        models = load_models(model or model_path, config)
+        return SweepSvm(svm.posterior_model(models[model_set.key]), lambda: None, "file")
+    states = {model_set.key: list(model_set.states)}
+    cached = model_cache.find(config, states)
+    if cached is not None:
+        log(f"the SVM trained for this config before, from the cache ({cached.folder})")
+        return SweepSvm(cached.models[model_set.key], lambda: cached.copy_into(out), "cache")
+    log("training the SVM")
+    fitted, evaluation = train_svm(config, model_set)
+    arrays = {model_set.key: svm.posterior_model(fitted)}
+
+    def save() -> None:
+        write_models(out, config, {model_set.key: fitted}, {model_set.key: model_set}, {model_set.key: evaluation})
+        if all(isinstance(a, svm.PosteriorModel) for a in arrays.values()):
+            model_cache.store(config, states, out, arrays)
+
+    return SweepSvm(arrays[model_set.key], save, "trained")

@@ -15,9 +15,8 @@ import pandas as pd
 from .. import chunks, comparison, io, tables
 from ..config import Config
 from ..errors import ConfigError
-from ..experiment import single_model_set, train_svm
-from ..svm import posterior_model
-from .common import Log, load_models, quiet, write_models
+from ..experiment import single_model_set
+from .common import Log, quiet, sweep_svm
 
 RESULT = "compare_runs.csv"
 
@@ -155,27 +154,20 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     if comparison.HEALTHY in faults:
         raise ConfigError(f"compare: {comparison.HEALTHY!r} names the healthy runs, not a fault")
     plan = compare_plan(config, faults, seeds)
-    model_path = out / "svm.skops"
     ms = single_model_set(config)
     from ..experiment import warm_up
 
     with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
-        models = None
-        if model is not None or (resume and model_path.exists()):   # checked before anything is written
-            models = load_models(model or model_path, config)
         if resume:
             chunks.resume_settings(out, {})
-        if models is None:
-            log("training the SVM")
-            fitted, evaluation = train_svm(config, ms)
-            models = {ms.key: fitted}
-            write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})
+        svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written
+        svm.save()
         tasks = compare_tasks(config, faults, seeds)
         n_methods = len(comparison.comparison_plan(config).methods)
         log(f"compare: {n_methods} methods × {len(faults)} fault(s) × {seeds} seeds, and {seeds} healthy runs of "
             f"{config.compare.healthy_steps:,} steps")
         path = chunks.run_chunked(comparison.compare_worker, tasks, out=out, plan=plan, backend=pool,
-                                  shared=(config, posterior_model(models[ms.key])), resume=resume, keep_chunks=keep_chunks,
+                                  shared=(config, svm.posterior), resume=resume, keep_chunks=keep_chunks,
                                   result=RESULT, log=log, label="compare")
     runs = pd.read_csv(path, dtype={"scenario": str, "method": str})
     summary = comparison.summarise(runs, config)
@@ -188,7 +180,7 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     if manifest:
         io.write_manifest(out, config, started, {"seeds": seeds, "scenarios": list(faults), "jobs": pool.jobs,
                                                  "backend": backend, "resumed": resume, "chunks": len(tasks),
-                                                 "healthy_steps": config.compare.healthy_steps})
+                                                 "healthy_steps": config.compare.healthy_steps, "svm": svm.source})
     log(f"wrote {out / 'compare.csv'}")
     if echo is not None:   # the result to show: who wins, per fault × ARL₀
         for line in verdict.splitlines():

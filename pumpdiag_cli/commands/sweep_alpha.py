@@ -7,10 +7,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .. import chunks, io, model_cache
+from .. import chunks, io
 from ..config import Config
 from ..errors import InputError
-from .common import Log, load_models, quiet, write_models
+from .common import Log, quiet, sweep_svm
 
 if TYPE_CHECKING:   # pandas and matplotlib are imported where used: the workers need neither
     import numpy as np
@@ -178,46 +178,22 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     (:func:`svm.posterior_model`), and write their own chunk files; the model file is
     saved, and matplotlib imported, in a thread while they compute.
     """
-    from .. import svm
-    from ..experiment import single_model_set, train_svm
+    from ..experiment import single_model_set
 
     started = io.now()
     plan = sweep_plan(config, faults, seeds, alphas)
-    model_path = out / "svm.skops"
     ms = single_model_set(config)
     from ..experiment import warm_up
 
     with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
-        models = None
-        if model is not None or (resume and model_path.exists()):   # checked before anything is written
-            models = load_models(model or model_path, config)
         if resume:
             chunks.resume_settings(out, {})   # the folder must hold a readable plan
-        save: Callable[[], Any] = lambda: None   # noqa: E731
-        states = {ms.key: list(ms.states)}
-        cached = model_cache.find(config, states) if models is None else None
-        svm_source = "file" if models is not None else "cache" if cached is not None else "trained"
-        if cached is not None:
-            log(f"the SVM trained for this config before, from the cache ({cached.folder})")
-            posterior = cached.models[ms.key]
-            save = lambda: cached.copy_into(out)   # noqa: E731
-        else:
-            if models is None:
-                log("training the SVM")
-                fitted, evaluation = train_svm(config, ms)
-                models = {ms.key: fitted}
-                arrays = {ms.key: svm.posterior_model(fitted)}
-
-                def save() -> None:
-                    write_models(out, config, models, {ms.key: ms}, {ms.key: evaluation})
-                    if all(isinstance(a, svm.PosteriorModel) for a in arrays.values()):
-                        model_cache.store(config, states, out, arrays)
-            posterior = svm.posterior_model(models[ms.key])
+        svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written
         tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
         log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
-        shared = (config, posterior, tuple(alphas))
+        shared = (config, svm.posterior, tuple(alphas))
         chunks.start_plan(out, plan, resume)   # the folder is begun before the thread writes into it
-        background = Background(save, _import_plots if figures else lambda: None)
+        background = Background(svm.save, _import_plots if figures else lambda: None)
         try:
             path = chunks.run_chunked(alpha_worker, tasks, out=out, plan=plan, backend=pool, shared=shared,
                                       resume=resume, keep_chunks=keep_chunks, result="sweep.csv", log=log,
@@ -242,6 +218,6 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     if manifest:
         io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
-                                                 "chunks": len(tasks), "svm": svm_source})
+                                                 "chunks": len(tasks), "svm": svm.source})
     log(f"wrote {path}")
     return summary
