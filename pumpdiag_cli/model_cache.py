@@ -9,7 +9,8 @@ the arrays go to the workers. A model file given with ``--model`` is remembered 
 way (keyed by its bytes too), so loading it again skips skops and scikit-learn.
 
 The key is the SHA-256 of the whole resolved config, the model sets' states, the versions
-of pumpdiag, numpy, scikit-learn and skops, and the bytes of pumpdiag's own source files,
+of Python, pumpdiag and its dependencies (:func:`io.versions`, as the manifest lists them),
+and the bytes of pumpdiag's own source files,
 so any change to what training depends on, code included, is a miss. Entries live in
 ``$PUMPDIAG_CACHE_DIR``, else ``$XDG_CACHE_HOME/pumpdiag`` or ``~/.cache/pumpdiag``;
 ``PUMPDIAG_CACHE=0`` turns the cache off. An entry is written to a temporary folder and
@@ -25,7 +26,6 @@ import json
 import os
 import shutil
 import tempfile
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -58,16 +58,6 @@ def root() -> Path | None:
     return Path(base) / "pumpdiag"
 
 
-def _versions() -> dict[str, str]:
-    found = {}
-    for name in ("numpy", "scikit-learn", "skops"):
-        try:
-            found[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            found[name] = "-"
-    return found
-
-
 def _code() -> str:
     digest = hashlib.sha256()
     for path in sorted(_SOURCE.rglob("*.py")):
@@ -77,7 +67,7 @@ def _code() -> str:
 
 def key(config: Config, states: dict[str, list[str]]) -> str:
     """What a set of trained models depends on, as a hex digest."""
-    what = {"pumpdiag": __version__, "versions": _versions(), "code": _code(),
+    what = {"pumpdiag": __version__, "versions": io.versions(), "code": _code(),
             "config": config.model_dump(mode="json"), "sets": states}
     return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
@@ -167,7 +157,7 @@ def _file_key(path: Path, config: Config, states: dict[str, list[str]]) -> str:
     """The file's bytes and what its load checks against (the config's fingerprint, the
     sets' states), with the versions and the code: not the whole config, so a run with
     other diagnosis or output settings reuses it."""
-    what = {"pumpdiag": __version__, "versions": _versions(), "code": _code(),
+    what = {"pumpdiag": __version__, "versions": io.versions(), "code": _code(),
             "fingerprint": io.config_fingerprint(config), "sets": states,
             "file": hashlib.sha256(Path(path).read_bytes()).hexdigest()}
     return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
