@@ -21,6 +21,7 @@ ignored (and retrained over). The newest :data:`MAX_ENTRIES` entries are kept.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -58,7 +59,9 @@ def root() -> Path | None:
     return Path(base) / "pumpdiag"
 
 
+@functools.lru_cache(maxsize=1)
 def _code() -> str:
+    """The digest of pumpdiag's source files (read once per process: they do not change under it)."""
     digest = hashlib.sha256()
     for path in sorted(_SOURCE.rglob("*.py")):
         digest.update(path.relative_to(_SOURCE).as_posix().encode() + b"\0" + path.read_bytes())
