@@ -104,6 +104,8 @@ prognosis:                  # beyond the paper: severity s of the isolated fault
                             # or {channel: p_o, absolute_change: -2.0} (MPa), at the operating point
   rate_change: [0.1, 4.0]   # IMM of constant-velocity models: ṡ may drift by c × 1/T over one ramp
                             # length; first the quiet model, then the manoeuvre model(s); one value = one filter
+  manoeuvre: acceleration    # a manoeuvre model's noise: acceleration (as the quiet one's, own c) or
+                            # rate_jump (ṡ alone jumps by c/T per step: sharper kinks, noisier rate)
   switch_probability: 0.005 # IMM: P(quiet → manoeuvre) per step
   manoeuvre_steps: 7.0      # IMM: mean steps in a manoeuvre model before returning to the quiet one
   state_noise: 0.1          # × the diagnosis filters' Q on (N, M, p_i) in the severity filter

@@ -502,12 +502,16 @@ class PrognosisConfig(Strict):
     one value per model of the interacting multiple model (the first is the quiet model,
     left with ``switch_probability`` per step; the others are manoeuvre models held
     ``manoeuvre_steps`` on average); ``state_noise`` scales the diagnosis filters' Q on
-    (N, M, p_i). See the README, "Severity and remaining useful life".
+    (N, M, p_i). ``manoeuvre`` is how a manoeuvre model's noise enters: ``acceleration``
+    (the default), the quiet model's white-noise acceleration with its own c, or
+    ``rate_jump``, the rate ṡ alone jumps, by c/T per step (standard deviation) while the
+    model holds, and s moves only through the rate. See the README, "Severity and remaining useful life".
     """
 
     write: bool = True
     limit: Annotated[SeverityLimit | ChannelLimit, Field(union_mode="left_to_right")] = SeverityLimit()
     rate_change: RateChange | Annotated[tuple[RateChange, ...], Field(min_length=1, max_length=4)] = (0.1, 4.0)
+    manoeuvre: Literal["acceleration", "rate_jump"] = "acceleration"
     switch_probability: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = 0.005
     manoeuvre_steps: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False, strict=True)] = 7.0
     state_noise: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)] = 0.1

@@ -13,7 +13,9 @@ whose measurement is nonlinear in s (tan(γ + sΔγ) and z + sΔz in Eq. 21), so
 unscented transform is doing real work here. The models differ only in Q on (s, ṡ): the
 discretised white-noise acceleration model with intensity q = (c/T)² / T, so that the rate
 ṡ, left to itself, wanders by c/T over one ramp of T steps, one c per model
-(``prognosis.rate_change``; the first is the quiet model). Markov switching: the quiet model
+(``prognosis.rate_change``; the first is the quiet model). With ``prognosis.manoeuvre:
+rate_jump`` a manoeuvre model's Q is on ṡ alone, (c/T)² per step: the rate jumps, and s
+follows it (a kink of the profile is one such jump). Markov switching: the quiet model
 is left with probability ``switch_probability`` per step (to each other model alike), another
 model returns to it after ``manoeuvre_steps`` on average. Each step: mix the models'
 posteriors with weights P(model i before | model j now) (moment-matched), run every model's
@@ -89,6 +91,9 @@ def severity_tuning(config: Config) -> SeverityTuning:
     Q = np.zeros((len(rates), N_AUG, N_AUG))
     Q[:, :3, :3] = p.state_noise * base.Q
     Q[:, 3:, 3:] = q[:, None, None] * np.array([[1.0 / 3.0, 0.5], [0.5, 1.0]])
+    if p.manoeuvre == "rate_jump":   # a manoeuvre model: ṡ jumps by c/T per step (sd), s follows it
+        Q[1:, 3:, 3:] = 0.0
+        Q[1:, RATE, RATE] = (rates[1:] / t) ** 2
     P0 = np.zeros((N_AUG, N_AUG))
     P0[:3, :3] = base.P0
     P0[S, S] = PRIOR_SEVERITY_SD ** 2

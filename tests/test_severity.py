@@ -129,6 +129,30 @@ def test_imm_follows_the_ramp_and_its_end_where_either_single_model_fails():
     assert imm_rate < 0.75 * loud_rate
 
 
+def test_rate_jump_manoeuvre_follows_the_ramps_end_better():
+    """The ramp's end is one jump of the rate: a manoeuvre model whose noise is on ṡ alone
+    (``prognosis.manoeuvre: rate_jump``) covers the truth over the 40 steps after it more
+    often than the default white-noise acceleration model, and is still a filter of s: its
+    estimate is back on the truth by the end of the run (100 seeds of S3)."""
+    base_config = Config()
+    scenario = single_fault(base_config, "S3")
+    y = simulate(base_config, scenario, range(100))
+    yy, base, delta = rows_for_faults(base_config, y, ("S3",))
+    truth = scenario.ramp
+
+    def run(*overrides):
+        r = estimate_severity(load_config(None, list(overrides)), yy, base, delta)
+        iv = severity_interval(r, 0.90)
+        hit = (iv["s_lo"] <= truth) & (truth <= iv["s_hi"])
+        return hit[:, 300:340].mean(), np.abs(r.s[:, -1] - 1.0).max()
+
+    default_kink, _ = run()
+    jump_kink, jump_last = run("prognosis.manoeuvre=rate_jump", "prognosis.rate_change=[0.1, 0.75]",
+                               "prognosis.manoeuvre_steps=3.0", "prognosis.switch_probability=0.003")
+    assert jump_kink > default_kink + 0.05 and 0.75 <= jump_kink <= 0.97
+    assert jump_last < 0.1
+
+
 def test_rul_quantiles_solve_the_forecast_distribution():
     """Each RUL quantile t_p has P(s + ṡ t_p ≥ L) = p under the (s, ṡ) Gaussian, checked by
     sampling the joint Gaussian (an independent reference)."""
@@ -206,6 +230,7 @@ def test_profiles():
     ("prognosis.rate_change=[0.1, -1]", "prognosis.rate_change"),
     ("prognosis.switch_probability=0.9", "prognosis.switch_probability"),
     ("prognosis.manoeuvre_steps=0.5", "prognosis.manoeuvre_steps"),
+    ("prognosis.manoeuvre=sideways", "prognosis.manoeuvre"),
     ("prognosis.state_noise=0", "prognosis.state_noise"),
 ])
 def test_bad_prognosis_config_names_the_field(override, message):

@@ -256,8 +256,9 @@ def _estimator_text(config: Config) -> str:
     rates = p.rate_change if isinstance(p.rate_change, tuple) else (p.rate_change,)
     if len(rates) == 1:
         return f"one constant-velocity UKF, rate change c = {rates[0]:g}"
+    jumps = "; the manoeuvre models' rate jumps" if p.manoeuvre == "rate_jump" else ""
     return (f"IMM of {len(rates)} constant-velocity UKFs, c = {', '.join(f'{c:g}' for c in rates)} (quiet first; "
-            f"switch probability {p.switch_probability:g}, manoeuvres of {p.manoeuvre_steps:g} steps), "
+            f"switch probability {p.switch_probability:g}, manoeuvres of {p.manoeuvre_steps:g} steps{jumps}), "
             "moment-matched (s, ṡ)")
 
 
