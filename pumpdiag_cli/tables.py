@@ -114,6 +114,22 @@ def summary_frame(metrics: pd.DataFrame, keys: Sequence[str] = ("scenario", "met
     return pd.DataFrame(rows)
 
 
+def summary_of_groups(keys: dict[str, Sequence], values: dict[str, np.ndarray]) -> pd.DataFrame:
+    """:func:`summary_frame` of groups of equal size at once: ``keys`` (one value per group),
+    ``values`` (groups, seeds) per metric column; the same columns and numbers."""
+    n_groups, n = next(iter(values.values())).shape
+    out: dict[str, object] = {k: list(v) for k, v in keys.items()}
+    out["seeds"] = np.full(n_groups, n, dtype=np.int64)
+    for col in ("eps_d", "eps_i"):
+        s = summarise(values[col], axis=1)
+        out.update({f"{col}_median": s["median"], f"{col}_lo": s["lo"], f"{col}_hi": s["hi"],
+                    f"{col}_never": s["never"].astype(np.int64)})
+    for col in ("false_alarm_steps", "wrong_isolation_steps", "unknown_steps"):
+        if col in values:
+            out[f"{col}_mean"] = values[col].mean(axis=1)
+    return pd.DataFrame(out)
+
+
 def fmt(value: float | None, digits: int = 3) -> str:
     """A number for Markdown; never reached (NaN/None) is the paper's "/"."""
     if value is None or (isinstance(value, float) and math.isnan(value)):

@@ -85,3 +85,25 @@ def test_online_metrics_equal_the_batch_metrics():
         for key, value in batch.items():
             np.testing.assert_array_equal(got[key], value, err_msg=key)
         assert np.nansum(batch["eps_d"]) > 0 and batch["false_alarm_steps"].sum() > 0
+
+
+def test_summary_of_equal_groups_equals_the_per_group_summary():
+    """sweep-alpha's one-array summary (every α_p has the same seeds) gives the same columns
+    and numbers as the per-group pandas summary it replaced, never-reached seeds included."""
+    import pandas as pd
+
+    from pumpdiag_cli.tables import summary_frame, summary_of_groups
+
+    rng = np.random.default_rng(7)
+    groups, seeds = 5, 37
+    values = {"eps_d": rng.uniform(0, 1, (groups, seeds)), "eps_i": rng.uniform(0.5, 1.5, (groups, seeds)),
+              "false_alarm_steps": rng.integers(0, 9, (groups, seeds)).astype(float),
+              "wrong_isolation_steps": rng.integers(0, 90, (groups, seeds)).astype(float)}
+    values["eps_i"][rng.uniform(size=(groups, seeds)) < 0.2] = np.nan
+    values["eps_d"][3] = np.nan                                   # a group that never detects
+    alphas = [0.9, 0.925, 0.95, 0.975, 1.0]
+    long = pd.DataFrame({"scenario": "S2", "alpha_p": np.repeat(alphas, seeds),
+                         **{k: v.reshape(-1) for k, v in values.items()}})
+    expected = summary_frame(long, keys=("scenario", "alpha_p"))
+    got = summary_of_groups({"scenario": ["S2"] * groups, "alpha_p": alphas}, values)
+    pd.testing.assert_frame_equal(got, expected, check_exact=True)

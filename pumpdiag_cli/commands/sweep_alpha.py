@@ -115,11 +115,18 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     current: list[str] = []
 
     def flush() -> None:
-        for alpha in sorted(groups):
-            part = pd.DataFrame(np.concatenate(groups[alpha]), columns=list(VALUES)).sort_values("seed", kind="stable")
-            part.insert(0, "scenario", current[0])
-            part.insert(1, "alpha_p", alpha)
-            parts.append(tables.summary_frame(part, keys=("scenario", "alpha_p")))
+        alphas = sorted(groups)
+        rows = [np.concatenate(groups[alpha]) for alpha in alphas]
+        if len({len(r) for r in rows}) == 1:   # every α_p has the fault's seeds: one array (α_p, seeds)
+            block = np.stack([r[np.argsort(r[:, 0], kind="stable")] for r in rows])
+            parts.append(tables.summary_of_groups({"scenario": [current[0]] * len(alphas), "alpha_p": alphas},
+                                                  {c: block[:, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
+        else:
+            for alpha, r in zip(alphas, rows):
+                part = pd.DataFrame(r, columns=list(VALUES)).sort_values("seed", kind="stable")
+                part.insert(0, "scenario", current[0])
+                part.insert(1, "alpha_p", alpha)
+                parts.append(tables.summary_frame(part, keys=("scenario", "alpha_p")))
         groups.clear()
 
     dtypes = {"scenario": str, "alpha_p": float, **{c: float for c in VALUES}}   # integer counts are exact
