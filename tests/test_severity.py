@@ -105,20 +105,31 @@ def test_imm_of_equal_models_is_the_single_filter_and_its_modes_follow_the_marko
     assert np.array_equal(one.modes, np.ones_like(one.modes))
 
 
-def test_imm_follows_the_ramp_and_its_end_where_either_single_model_fails():
-    """On the linear ramp the IMM's quiet model gives a steadier rate than the manoeuvre
-    model alone, and the manoeuvre model keeps the interval honest after the ramp's end,
-    where the quiet model alone stops covering the truth (100 seeds of S2)."""
+def _ramp_filter(fault, seeds=100):
+    """The paper's linear ramp of ``fault`` on ``seeds`` seeds; returns run(*overrides) →
+    (the severity filter's run with those config overrides, whether its 90 % interval
+    covers the true severity, (seeds, steps))."""
     base_config = Config()
-    scenario = single_fault(base_config, "S2")
-    y = simulate(base_config, scenario, range(100))
-    yy, base, delta = rows_for_faults(base_config, y, ("S2",))
-    truth = scenario.ramp
+    scenario = single_fault(base_config, fault)
+    yy, base, delta = rows_for_faults(base_config, simulate(base_config, scenario, range(seeds)), (fault,))
 
     def run(*overrides):
         r = estimate_severity(load_config(None, list(overrides)), yy, base, delta)
         iv = severity_interval(r, 0.90)
-        after = ((iv["s_lo"] <= truth) & (truth <= iv["s_hi"]))[:, 300:].mean()
+        return r, (iv["s_lo"] <= scenario.ramp) & (scenario.ramp <= iv["s_hi"])
+
+    return run
+
+
+def test_imm_follows_the_ramp_and_its_end_where_either_single_model_fails():
+    """On the linear ramp the IMM's quiet model gives a steadier rate than the manoeuvre
+    model alone, and the manoeuvre model keeps the interval honest after the ramp's end,
+    where the quiet model alone stops covering the truth (100 seeds of S2)."""
+    ramp = _ramp_filter("S2")
+
+    def run(*overrides):
+        r, hit = ramp(*overrides)
+        after = hit[:, 300:].mean()
         rate_error = np.sqrt(np.mean((r.rate[:, 199] * 200 - 1.0) ** 2))    # at half the ramp, in units of 1/T
         return after, rate_error
 
@@ -134,16 +145,10 @@ def test_rate_jump_manoeuvre_follows_the_ramps_end_better():
     (``prognosis.manoeuvre: rate_jump``) covers the truth over the 40 steps after it more
     often than the default white-noise acceleration model, and is still a filter of s: its
     estimate is back on the truth by the end of the run (100 seeds of S3)."""
-    base_config = Config()
-    scenario = single_fault(base_config, "S3")
-    y = simulate(base_config, scenario, range(100))
-    yy, base, delta = rows_for_faults(base_config, y, ("S3",))
-    truth = scenario.ramp
+    ramp = _ramp_filter("S3")
 
     def run(*overrides):
-        r = estimate_severity(load_config(None, list(overrides)), yy, base, delta)
-        iv = severity_interval(r, 0.90)
-        hit = (iv["s_lo"] <= truth) & (truth <= iv["s_hi"])
+        r, hit = ramp(*overrides)
         return hit[:, 300:340].mean(), np.abs(r.s[:, -1] - 1.0).max()
 
     default_kink, _ = run()
