@@ -308,6 +308,21 @@ def _sweep_options(jobs: int, backend, scheduler: str | None, model: Path | None
     return _jobs(jobs)
 
 
+def _resumed_folder(out: Path | None, what: str) -> Path:
+    """``--resume``'s folder: it must be given (it holds the plan to continue)."""
+    if out is None:
+        raise InputError(f"--resume needs --out: the folder of the {what} to continue")
+    return out
+
+
+def _sweep_faults(cfg, fault: str | None) -> list[str]:
+    """``--fault`` of a sweep over single faults: one catalogue or unknown fault, or all."""
+    faults = list(cfg.faults) if fault in (None, "all") else [fault]
+    for name in faults:
+        _check_scenario(cfg, name, pairs=False)
+    return faults
+
+
 def _jobs(jobs: int) -> int:
     """``--jobs``: a positive count, or -1 for every CPU (resolved and capped by the sweep engine)."""
     if jobs == 0:
@@ -434,8 +449,7 @@ def sweep_alpha(
     def body(s: Session):
         workers = _sweep_options(jobs, backend, scheduler, model)
         if resume:
-            if out is None:
-                raise InputError("--resume needs --out: the folder of the sweep to continue")
+            _resumed_folder(out, "sweep")
             from .commands.sweep_alpha import resumed_options
 
             given_faults = None if fault in (None, "all") else [fault]
@@ -445,9 +459,7 @@ def sweep_alpha(
                                  f"scenarios = {faults}; leave the flag out to continue it")
         else:
             cfg = _config(s, config, set_)
-            faults = list(cfg.faults) if fault in (None, "all") else [fault]
-            for name in faults:
-                _check_scenario(cfg, name, pairs=False)
+            faults = _sweep_faults(cfg, fault)
         from .commands.sweep_alpha import parse_alphas, run_sweep
 
         if not resume:
@@ -513,8 +525,7 @@ def sweep(
 
         params = [parse_param(p) for p in param or []]
         if resume:
-            if out is None:
-                raise InputError("--resume needs --out: the folder of the sweep to continue")
+            _resumed_folder(out, "sweep")
             given = None if fault in (None, "all") else [fault]
             cfg, params, n_seeds, faults, with_cal, with_matched = resumed_options(
                 out, config, set_, params or None, seeds, given, calibrate, matched)
@@ -522,9 +533,7 @@ def sweep(
             if not params:
                 raise InputError("sweep needs at least one --param dotted.key=values (or --resume)")
             cfg = _config(s, config, set_)
-            faults = list(cfg.faults) if fault in (None, "all") else [fault]
-            for name in faults:
-                _check_scenario(cfg, name, pairs=False)
+            faults = _sweep_faults(cfg, fault)
             n_seeds, with_cal, with_matched = seeds or cfg.sweep.seeds, calibrate, matched
         _call(run_general_sweep, s, config=cfg, out=s.folder(out, force, resume), params=params,
               seeds=n_seeds, faults=faults, calibrate=with_cal, matched=with_matched, jobs=workers,
@@ -554,8 +563,7 @@ def compare(
     def body(s: Session):
         workers = _sweep_options(jobs, backend, scheduler, model)
         if resume:
-            if out is None:
-                raise InputError("--resume needs --out: the folder of the comparison to continue")
+            _resumed_folder(out, "comparison")
             from .commands.compare import resumed_options
 
             given = None if fault in (None, "all") else [fault]
