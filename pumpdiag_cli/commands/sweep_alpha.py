@@ -101,9 +101,9 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     """Per fault × α_p: medians with 90 % intervals, never counts and means, from sweep.csv.
 
     The file is read in blocks and summarised one fault at a time (its rows are contiguous:
-    the engine joins chunks fault by fault), each α_p's rows gathered apart and sorted by
-    seed, so memory is bounded by one fault's numbers (not by the whole sweep, and with
-    no copy of them sorted).
+    the engine joins chunks fault by fault), each α_p's rows gathered apart, then sorted by
+    seed and summarised one α_p at a time, so memory is bounded by one fault's numbers
+    (not by the whole sweep) and one α_p's sorted copy.
     """
     import numpy as np
     import pandas as pd
@@ -114,20 +114,12 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     groups: dict[float, list[np.ndarray]] = {}
     current: list[str] = []
 
-    def flush() -> None:
-        alphas = sorted(groups)
-        rows = [np.concatenate(groups[alpha]) for alpha in alphas]
-        if len({len(r) for r in rows}) == 1:   # every α_p has the fault's seeds: one array (α_p, seeds)
-            block = np.stack([r[np.argsort(r[:, 0], kind="stable")] for r in rows])
-            parts.append(tables.summary_of_groups({"scenario": [current[0]] * len(alphas), "alpha_p": alphas},
-                                                  {c: block[:, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
-        else:
-            for alpha, r in zip(alphas, rows):
-                part = pd.DataFrame(r, columns=list(VALUES)).sort_values("seed", kind="stable")
-                part.insert(0, "scenario", current[0])
-                part.insert(1, "alpha_p", alpha)
-                parts.append(tables.summary_frame(part, keys=("scenario", "alpha_p")))
-        groups.clear()
+    def flush() -> None:   # one α_p at a time (its rows sorted by seed): memory is one fault's numbers
+        for alpha in sorted(groups):
+            rows = np.concatenate(groups.pop(alpha))
+            rows = rows[np.argsort(rows[:, 0], kind="stable")]
+            parts.append(tables.summary_of_groups({"scenario": current[:1], "alpha_p": [alpha]},
+                                                  {c: rows[None, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
 
     dtypes = {"scenario": str, "alpha_p": float, **{c: float for c in VALUES}}   # integer counts are exact
     for block in pd.read_csv(path, chunksize=block_rows, dtype=dtypes):
