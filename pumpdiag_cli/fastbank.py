@@ -145,12 +145,22 @@ def run_fast_bank(
     covariances in ``state`` (from the general path) that differ between seeds make the
     general path run; where they are the same (one seed), the shared path takes over again.
     """
-    if shared is None:
-        shared = not (keep_all or track is not None or restart is not None or np.isnan(y).any()
+    chosen = shared is None
+    if chosen:
+        shared = not (keep_all or track is not None or restart is not None
                       or (state is not None and not _same_for_every_seed(state.P)))
-    run = _run_shared(np.asarray(y, dtype=float), models, tuning, innovations, state) if shared else \
-        _run_general(y, models, tuning, keep_all, track, restart, innovations, state)
-    if not np.isfinite(run.loglik).all():
+    if shared:
+        run, finite = _run_shared(np.asarray(y, dtype=float), models, tuning, innovations, state)
+        if not finite and chosen and np.isnan(y).any():
+            # missing channels make the covariances differ between seeds: the general path.
+            # Looked for only now: a NaN shows as a NaN log-likelihood, so complete data
+            # (the usual case) costs no pass over y.
+            run = _run_general(y, models, tuning, keep_all, track, restart, innovations, state)
+            finite = bool(np.isfinite(run.loglik).all())
+    else:
+        run = _run_general(y, models, tuning, keep_all, track, restart, innovations, state)
+        finite = bool(np.isfinite(run.loglik).all())
+    if not finite:
         raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
                              "(Q, R, initial covariance) and the measurement scale")
     return run
@@ -405,8 +415,9 @@ def _shared_start(models, tuning, state) -> tuple[Covariances, int, np.ndarray]:
 
 
 def _run_shared(y: np.ndarray, models: MeasurementModel, tuning: Tuning, innovations: bool = False,
-                state: BankState | None = None) -> FastBankRun:
-    """The same filters when every seed of a model shares its covariances.
+                state: BankState | None = None) -> tuple[FastBankRun, bool]:
+    """The same filters when every seed of a model shares its covariances; with whether
+    every log-likelihood is finite.
 
     Eq. 21 is affine in the state for a fixed θ (:func:`pump.affine_form`), so the unscented
     transform is exact and P, P_yy and the gain follow a recursion that never sees the
@@ -427,9 +438,9 @@ def _run_shared(y: np.ndarray, models: MeasurementModel, tuning: Tuning, innovat
 
     if x is None:
         x = np.broadcast_to(tuning.x0, (n_seeds, n_models, N_X)).copy()
-    loglik, res0, white0 = kernels.shared_means(y, H, b, gains, whiten, logdet, row, x, innovations)
+    loglik, res0, white0, finite = kernels.shared_means(y, H, b, gains, whiten, logdet, row, x, innovations)
     sd0 = np.broadcast_to(sd[row, 0][None], (n_seeds, steps, N_Y)) if innovations else None
     done = (state.steps if state is not None else 0) + steps
     P_end = cov.posterior(first + steps - 1) if steps else (tuning.P0 if state is None else state.P)
     end = BankState(x, P_end, done)
-    return FastBankRun(loglik, res0, jitter, 0, white_normal=white0, sd_normal=sd0, state=end)
+    return FastBankRun(loglik, res0, jitter, 0, white_normal=white0, sd_normal=sd0, state=end), finite

@@ -35,8 +35,10 @@ def test_compiled_bank_loop_equals_the_numpy_loop():
     outs = {}
     for compiled in (True, False):
         x = np.broadcast_to(tuning.x0, (37, 5, 3)).copy()
-        outs[compiled] = (*kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, x, True,
-                                                compiled=compiled), x)
+        *arrays, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, x, True,
+                                               compiled=compiled)
+        assert finite
+        outs[compiled] = (*arrays, x)
     for got, ref in zip(outs[True], outs[False]):
         _assert_close(got, ref)
 
