@@ -12,7 +12,7 @@ What is measured, and why:
    pipeline pays, outputs allocated included) on the compiled path (numba) and on the
    numpy path, side by side with a plain numpy batched UKF (the reference
    :func:`ukf.ukf_step` over the whole (seeds, models) batch, fewer steps at large B) and,
-   with ``--before TREE``, the same call of an older checkout's ``fastbank.py``.
+   with ``--before TREE``, the same call of an older checkout's bank (its whole package, so with its own compiled loops).
    The covariance recursion is computed once per process (cached): the first call's
    extra cost is shown on its own line.
 2. **filterpy, per filter step.** The same filter run one filter at a time through
@@ -216,16 +216,27 @@ def bench_fast_bank(setup: Setup, y: np.ndarray, repeats: int, mode: str) -> tup
 
 
 def load_before(tree: Path | None):
-    """The ``run_fast_bank`` of an older checkout's fastbank.py (loaded beside this one)."""
+    """The ``run_fast_bank`` of an older checkout, with that checkout's own modules.
+
+    Its whole ``pumpdiag_cli`` package is loaded, from a temporary copy, as a package of
+    another name, so that its fastbank.py runs with its own kernels.py, pump.py, … (a
+    fastbank.py loaded alone would import this checkout's kernels.py, whose interface may
+    have changed) and numba's on-disk cache of the copy cannot touch the older checkout's.
+    """
     if tree is None:
         return None
+    import atexit
     import importlib.util
 
-    path = Path(tree) / "pumpdiag_cli" / "fastbank.py"
-    spec = importlib.util.spec_from_file_location("pumpdiag_cli._before_fastbank", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)   # its relative imports resolve to this checkout's unchanged modules
-    return module.run_fast_bank
+    copy = Path(tempfile.mkdtemp(prefix="pumpdiag-before-")) / "pumpdiag_cli"
+    atexit.register(shutil.rmtree, copy.parent, True)
+    shutil.copytree(Path(tree) / "pumpdiag_cli", copy, ignore=shutil.ignore_patterns("__pycache__"))
+    name = "_pumpdiag_before"
+    spec = importlib.util.spec_from_file_location(name, copy / "__init__.py", submodule_search_locations=[str(copy)])
+    package = importlib.util.module_from_spec(spec)
+    sys.modules[name] = package
+    spec.loader.exec_module(package)
+    return importlib.import_module(f"{name}.fastbank").run_fast_bank
 
 
 def numpy_batched_ukf(setup: Setup, y: np.ndarray) -> np.ndarray:
