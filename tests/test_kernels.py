@@ -25,22 +25,43 @@ def _assert_close(a, b, tol=1e-12):
     assert np.max(np.abs(a - b)) <= tol * max(np.max(np.abs(b)), 1.0)
 
 
-def test_compiled_bank_loop_equals_the_numpy_loop():
+@pytest.mark.parametrize("n_seeds, steps, n_models", [(37, 400, 5), (5, 123, 1)],
+                         ids=["two full lane blocks and a rest", "fewer seeds than lanes, a partial tile, one model"])
+def test_compiled_bank_loop_equals_the_numpy_loop(n_seeds, steps, n_models):
     ms = single_model_set(CONFIG)
-    models = measurement_model(ms.thetas, CONFIG.pump)
+    models = measurement_model(ms.thetas[:n_models], CONFIG.pump)
     tuning = filter_tuning(CONFIG)
-    y = simulate(CONFIG, single_fault(CONFIG, "S2"), range(37))    # 37: two full lane blocks and a rest
+    y = simulate(CONFIG, single_fault(CONFIG, "S2"), range(n_seeds))[:, :steps].copy()
     H, b = affine_form(models)
     row, rec = covariances(models, tuning).rows(0, y.shape[1])
     outs = {}
     for compiled in (True, False):
-        x = np.broadcast_to(tuning.x0, (37, 5, 3)).copy()
+        x = np.broadcast_to(tuning.x0, (n_seeds, n_models, 3)).copy()
         *arrays, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, x, True,
                                                compiled=compiled)
         assert finite
         outs[compiled] = (*arrays, x)
     for got, ref in zip(outs[True], outs[False]):
         _assert_close(got, ref)
+
+
+def test_compiled_bank_loop_flags_non_finite_log_likelihoods_and_only_those():
+    """The loop's own finiteness flag (the sum of what it wrote): a NaN measurement makes it
+    False; log-likelihoods so large that their sum overflows leave it True."""
+    ms = single_model_set(CONFIG)
+    models = measurement_model(ms.thetas, CONFIG.pump)
+    tuning = filter_tuning(CONFIG)
+    y = simulate(CONFIG, single_fault(CONFIG, "S1"), range(20))[:, :40].copy()
+    H, b = affine_form(models)
+    row, rec = covariances(models, tuning).rows(0, y.shape[1])
+    start = np.broadcast_to(tuning.x0, (20, 5, 3))
+    huge = np.full_like(rec["logdet"], 1e306)    # each log-likelihood ≈ −5e305: finite, their sum is not
+    loglik, *_, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], huge, row, start.copy(), False)
+    with np.errstate(over="ignore"):
+        assert finite and np.isfinite(loglik).all() and not np.isfinite(loglik.sum())
+    y[17, 33, 4] = np.nan
+    loglik, *_, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, start.copy(), False)
+    assert not finite and np.isnan(loglik[17, 33]).all()
 
 
 def test_bank_is_the_same_with_and_without_numba(monkeypatch):

@@ -8,6 +8,7 @@ from scipy.stats import multivariate_normal
 
 from pumpdiag_cli.bank import Tuning, filter_tuning, run_bank
 from pumpdiag_cli.config import Config
+from pumpdiag_cli.errors import NumericalError
 from pumpdiag_cli.experiment import single_model_set
 from pumpdiag_cli.fastbank import run_fast_bank
 from pumpdiag_cli.pump import measurement_model
@@ -214,10 +215,16 @@ def test_shared_covariance_bank_equals_the_general_bank():
     assert relative_to_scale(shared.residual_normal, general.residual_normal, scale) < 1e-9
     np.testing.assert_allclose(shared.loglik, general.loglik, rtol=1e-9)
     np.testing.assert_allclose(shared.loglik, ref.loglik, rtol=1e-9)
-    # the default takes the shared path only when it applies
+    # the default takes the shared path only when it applies: with a channel missing it
+    # gives the general path's results
     y[0, 10, 2] = np.nan
     auto = run_fast_bank(y, models, filter_tuning(config))
     assert auto.missing_steps == 1 and np.isfinite(auto.loglik).all()
+    np.testing.assert_array_equal(auto.loglik, run_fast_bank(y, models, filter_tuning(config), shared=False).loglik)
+    # a measurement that is not a number but not missing either is a typed error
+    y[0, 10, 2] = np.inf
+    with pytest.raises(NumericalError, match="non-finite log-likelihoods"):
+        run_fast_bank(y, models, filter_tuning(config))
 
 
 def test_measurement_model_is_affine_in_the_state():
