@@ -99,7 +99,9 @@ def write_csv(path: Path, frame: pd.DataFrame) -> Path:
     a frame of plain columns (floats, integers, booleans, text without commas, quotes or line
     breaks) is written by :func:`_csv_columns` / :func:`_csv_rows`, which format each distinct
     value of a column once, about ten times faster on the large tables, and
-    :data:`_CSV_CHUNK_ROWS` rows at a time; any other frame goes to pandas."""
+    :data:`_CSV_CHUNK_ROWS` rows at a time (a large frame's numbers and rows by the compiled
+    loops of :mod:`pumpdiag_cli.csvtext` when numba is there: the same bytes, ~3× faster
+    again); any other frame goes to pandas."""
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
         _write_csv_frames(fh, _slices(frame))
     return path
@@ -116,9 +118,12 @@ def _slices(frame: pd.DataFrame) -> Iterator[pd.DataFrame]:
 
 def _write_csv_frames(fh, frames: Iterable[pd.DataFrame]) -> None:
     """The header of the first frame, then every frame's rows."""
+    from . import csvtext
+
     header = True
+    compiled = csvtext.enabled()
     for frame in frames:
-        columns = _csv_columns(frame)
+        columns = _csv_columns(frame, compiled and len(frame) >= _COMPILED_ROWS)
         if columns is None:
             frame.to_csv(fh, index=False, header=header, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
         else:
@@ -132,13 +137,19 @@ def _write_csv_frames(fh, frames: Iterable[pd.DataFrame]) -> None:
 CSV_FLOAT_FORMAT = "%.10g"
 #: Rows formatted (and written to Parquet) at a time: bounds the writers' memory to tens of MB.
 _CSV_CHUNK_ROWS = 100_000
+#: Frames of at least this many rows are formatted by the compiled loops (:mod:`.csvtext`)
+#: when numba is there; smaller ones by Python (the same bytes; no numba import for them).
+_COMPILED_ROWS = 5_000
 #: Characters that make Python's csv writer quote a field (comma, quote, line breaks).
 _CSV_SPECIAL = re.compile(r'[,"\r\n]')
 
 
-def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | None:
+def _csv_columns(frame: pd.DataFrame, compiled: bool = False) -> list | None:
     """Each column as (codes, text of each distinct value + "" for a missing one), or None
-    when some column needs pandas' own writer (other dtypes, quoting, a single column)."""
+    when some column needs pandas' own writer (other dtypes, quoting, a single column).
+    ``compiled``: a :class:`pumpdiag_cli.csvtext.Table` instead, whose numbers the compiled
+    loops format (the same text; numbers are not factorized)."""
+    from . import csvtext
     import pandas as pd
 
     if frame.shape[1] < 2 or len(frame) == 0 or not all(isinstance(c, str) for c in frame.columns):
@@ -148,6 +159,9 @@ def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | N
     out = []
     for _, col in frame.items():
         dtype = col.dtype
+        if dtype.kind == "f" and isinstance(dtype, np.dtype) and compiled:
+            out.append(("float", col.to_numpy()))
+            continue
         if dtype.kind == "f" and isinstance(dtype, np.dtype):
             values = col.to_numpy()
             zero = values == 0
@@ -158,6 +172,10 @@ def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | N
                 continue
             codes, uniques = pd.factorize(values)
             text = [CSV_FLOAT_FORMAT % v for v in uniques.tolist()]
+        elif compiled and isinstance(dtype, np.dtype) and (dtype.kind == "i" or dtype.kind == "u" and dtype.itemsize < 8) \
+                and (values := col.to_numpy().astype(np.int64, copy=False)).min() > np.iinfo(np.int64).min:
+            out.append(("int", values))
+            continue
         elif dtype.kind in "iub" and isinstance(dtype, np.dtype):
             codes, uniques = pd.factorize(col.to_numpy())
             text = [str(v) for v in uniques.tolist()]
@@ -168,12 +186,22 @@ def _csv_columns(frame: pd.DataFrame) -> list[tuple[np.ndarray, np.ndarray]] | N
                 return None
         else:
             return None
-        out.append((codes, np.array(text + [""], dtype=object)))   # code −1 (missing) → ""
-    return out
+        if compiled:
+            out.append(("text", np.asarray(codes), [str(t) for t in text]))
+        else:
+            out.append((codes, np.array(text + [""], dtype=object)))   # code −1 (missing) → ""
+    return csvtext.Table(out) if compiled else out
 
 
-def _csv_rows(fh, columns: list[tuple[np.ndarray, np.ndarray]]) -> None:
+def _csv_rows(fh, columns: list) -> None:
     """The rows of :func:`_csv_columns`' columns, :data:`_CSV_CHUNK_ROWS` at a time."""
+    from . import csvtext
+
+    if isinstance(columns, csvtext.Table):   # formatted and joined by the compiled loops, as bytes
+        fh.flush()
+        for lo in range(0, columns.rows, _CSV_CHUNK_ROWS):
+            fh.buffer.write(csvtext.csv_bytes(columns, lo, min(lo + _CSV_CHUNK_ROWS, columns.rows)))
+        return
     n = len(columns[0][0])
     for lo in range(0, n, _CSV_CHUNK_ROWS):
         cells = [text[codes[lo:lo + _CSV_CHUNK_ROWS]] for codes, text in columns]
@@ -215,6 +243,43 @@ def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt
         _write_csv_frames(fh, itertools.chain([first], frames))
     return path
 
+
+
+def write_table_blocks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt: str = "csv") -> Path | None:
+    """:func:`write_table` of the concatenation of ``frames`` (same columns), streamed: the
+    same file (for Parquet the same row groups too) with a few frames in memory instead of
+    the whole table; None, and no file, without frames."""
+    import pandas as pd
+
+    frames = iter(frames)
+    held, rows = [], 0
+    for frame in frames:
+        held.append(frame)
+        rows += len(frame)
+        if rows > _CSV_CHUNK_ROWS:
+            break
+    else:
+        if not held:
+            return None
+        return write_table(out, stem, pd.concat(held, ignore_index=True), fmt)
+    return write_table_chunks(out, stem, _rechunked(itertools.chain(held, frames), _CSV_CHUNK_ROWS), fmt)
+
+
+def _rechunked(frames: Iterable[pd.DataFrame], rows: int) -> Iterator[pd.DataFrame]:
+    """The rows of ``frames`` in frames of exactly ``rows`` rows (the last one: the rest)."""
+    import pandas as pd
+
+    held, n = [], 0
+    for frame in frames:
+        held.append(frame)
+        n += len(frame)
+        while n >= rows:
+            whole = pd.concat(held, ignore_index=True) if len(held) > 1 else held[0]
+            yield whole.iloc[:rows]
+            rest = whole.iloc[rows:]
+            held, n = ([rest] if len(rest) else []), len(rest)
+    if n:
+        yield pd.concat(held, ignore_index=True) if len(held) > 1 else held[0]
 
 
 def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> Path:

@@ -19,7 +19,7 @@ from ..ingest import Run
 from ..probability import assess
 from ..simulate import Scenario, scenario_by_name, simulate
 from .common import Log, load_or_train, quiet, ramp_spans, start
-from .severity import run_severity
+from .severity import run_severity, start_filters
 
 
 def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
@@ -597,11 +597,13 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
     diagnoses: list = []   # (scenario, Diagnosis) of the simulated single faults, for the severity
     diagnosed: list = []   # (run ids, Diagnosis) of a file's batches, for the severity
+    filters = None         # their severity filters, started early
     options = {"fmt": fmt, "probabilities": probabilities, "residuals": residuals, "figures": figures,
                "log": log, "echo": echo}
     if runs is not None:
         batches = diagnose_runs(config, models, runs, log, innovations=residuals)
         diagnosed = [(b.run, b.d) for b in batches]
+        filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
         unit = time_unit(runs)
         results = write_verdicts(config, out, batches, time_unit=unit, **options)
         write_tables(config, out, [r.metrics for r in results], unit="runs")
@@ -633,7 +635,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
 
             diagnose_unknown(config, models, seeds, out, log, figures=figures)
     run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, runs=runs, figures=figures, fmt=fmt,
-                 diagnosed=diagnosed)
+                 diagnosed=diagnosed, filters=filters)
     io.write_manifest(out, config, started, extra)
     log(f"wrote results to {out}")
     return out

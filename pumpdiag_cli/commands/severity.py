@@ -4,7 +4,7 @@ prognosis.csv / prognosis.md and one figure per fault, for every scenario and me
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -73,9 +73,16 @@ def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None 
         labels.append((KNOWN, np.nan))
     # only the filters of faults some method reports on a seed are run (on a file of
     # healthy or single-fault runs, mostly one of four)
-    needed = (current[:, :, None, :] == np.arange(len(faults))[None, None, :, None]).any(axis=(1, 3))
+    needed = np.zeros((len(y), len(faults)), dtype=bool)
+    for f in range(len(faults)):
+        needed[:, f] = (current == f).any(axis=(1, 2))
     run = single_fault_severity(config, y, faults, needed)
     return _stage(config, run, (len(y), 1, len(faults)), current, faults, (), labels, "S0")
+
+
+def block_diagnosis(d: Diagnosis, rows: np.ndarray) -> Diagnosis:
+    """Runs ``rows`` of a diagnosis (the probabilities :func:`single_stage` reads)."""
+    return d._replace(p_mm=d.p_mm[rows], p_svm=d.p_svm[rows], p_fused=d.p_fused[rows])
 
 
 def _true_rul(true_severity: np.ndarray, limit: float, onset: int) -> np.ndarray:
@@ -103,6 +110,16 @@ def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
     ``onset`` and ``dt`` (the time unit per step) are one value or one per run (a run
     without truth has fault None). All runs are tabled at once.
     """
+    frames = [part for _, part in stage_parts(stage, run_names, seeds, time, dt, true_severity, true_fault, onset)]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def stage_parts(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: np.ndarray | None = None,
+                dt: float | np.ndarray | None = None, true_severity: np.ndarray | None = None,
+                true_fault: str | Sequence | None = None,
+                onset: int | np.ndarray = 0) -> list[tuple[int, pd.DataFrame]]:
+    """:func:`stage_frame`'s rows method by method: (method index, its rows), methods
+    without rows left out."""
     rep, fc = stage.rep, stage.fc
     n_runs = rep.fault.shape[0]
     dt_row = np.broadcast_to(np.asarray(1.0 if dt is None else dt, dtype=float), (n_runs,))
@@ -113,6 +130,7 @@ def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
         sev = np.broadcast_to(sev, (n_runs, sev.shape[-1]))
         truth_row = np.empty(n_runs, dtype=object)
         truth_row[:] = true_fault if isinstance(true_fault, str) or true_fault is None else list(true_fault)
+    true_rul_of: dict[float, np.ndarray] = {}     # per fault's limit: a few
     frames = []
     for mi, (method, alpha) in enumerate(stage.labels):
         if method == KNOWN:
@@ -138,12 +156,14 @@ def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
             part["true_severity"] = np.where(right, sev[r, k], np.nan)
             limit = rep.limit[r, mi, k]
             true_rul = np.full(len(r), np.nan)
-            for lim in np.unique(limit[np.isfinite(limit)]):     # one per fault's limit: a few
+            for lim in np.unique(limit[np.isfinite(limit)]):
+                if lim not in true_rul_of:
+                    true_rul_of[lim] = _true_rul_rows(sev, lim, onset_row)
                 pick = limit == lim
-                true_rul[pick] = _true_rul_rows(sev, lim, onset_row)[r[pick], k[pick]]
+                true_rul[pick] = true_rul_of[lim][r[pick], k[pick]]
             part["true_rul"] = np.where(right, true_rul, np.nan)
-        frames.append(part)
-    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+        frames.append((mi, part))
+    return frames
 
 
 def stage_metrics(config: Config, stage: Stage, probs: dict[str, np.ndarray], fault: str, true_severity: np.ndarray,
@@ -398,58 +418,182 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     return SeverityOutputs(frames, mets)
 
 
+#: Runs of a measurement file whose severity is estimated, tabled and written at a time:
+#: bounds the memory (the filters' outputs, the reports and severity.csv's rows of a block).
+SEVERITY_RUNS = 500
+
+
+class RunFilters:
+    """The severity stages of a measurement file's runs, :data:`SEVERITY_RUNS` runs at a
+    time, worked out in a background thread ahead of their use (the compiled filter
+    releases the GIL): started before ``diagnose`` writes probabilities.csv, the first
+    blocks are filtered beside that, and each later one beside the tabling of the one
+    before. ``ahead`` blocks are in flight at most. Runs of equal length form one batch
+    (their :class:`Diagnosis` from ``diagnosed`` if there, else diagnosed here)."""
+
+    def __init__(self, config: Config, models: dict[str, Any], runs: Sequence,
+                 diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (), ahead: int = 2,
+                 block_runs: int = SEVERITY_RUNS):
+        from concurrent.futures import ThreadPoolExecutor
+
+        model_set = single_model_set(config)
+        self.config = config
+        self.batches = []      # (members, y, d)
+        by_length: dict[int, list[int]] = {}
+        for i, run in enumerate(runs):
+            by_length.setdefault(len(run.y), []).append(i)
+        for members in by_length.values():
+            y = np.stack([runs[i].y for i in members])
+            names = [runs[i].run for i in members]
+            d = next((dd for ids, dd in diagnosed if list(map(str, ids)) == names), None)
+            if d is None:
+                d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+            self.batches.append((members, y, d))
+        self.plan = [(b, np.arange(lo, min(lo + block_runs, len(members))))
+                     for b, (members, _, _) in enumerate(self.batches) for lo in range(0, len(members), block_runs)]
+        self.ahead = max(1, ahead)
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="severity")
+        self._futures = {i: self._submit(i) for i in range(min(self.ahead, len(self.plan)))}
+
+    def _submit(self, i: int):
+        b, rows = self.plan[i]
+        _, y, d = self.batches[b]
+        return self._pool.submit(single_stage, self.config, y[rows], block_diagnosis(d, rows))
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray, Stage]]:
+        """(batch, the block's rows in it, its Stage), in the order of the runs."""
+        try:
+            for i, (b, rows) in enumerate(self.plan):
+                if i + self.ahead < len(self.plan):
+                    self._futures[i + self.ahead] = self._submit(i + self.ahead)
+                yield b, rows, self._futures.pop(i).result()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
 def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Path, log: Log,
-                figures: bool = True, diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = ()) -> SeverityOutputs:
-    """Measurement files: each run's severity reports, and metrics where the file gives
-    ``true_state`` and ``ramp``. Runs of equal length run as one batch and are tabled at
-    once; the metrics are computed once per group of runs that share fault, onset and
-    severity path (usually all runs of one fault). ``diagnosed`` holds (run ids, Diagnosis)
-    pairs that ``diagnose`` already computed; a batch of the same runs is not filtered again."""
+                figures: bool = True, diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
+                fmt: str = "csv", filters: RunFilters | None = None) -> SeverityResult:
+    """Measurement files: each run's severity reports (severity.csv, written block by block
+    as :class:`RunFilters` delivers them), and metrics where the file gives ``true_state``
+    and ``ramp`` (prognosis.csv / .md). The metrics are those of each group of runs that
+    share fault, onset and severity path (usually all runs of one fault); each block
+    contributes its rows to its groups. ``diagnosed`` holds (run ids, Diagnosis) pairs that
+    ``diagnose`` already computed; a batch of the same runs is not filtered again."""
     from .diagnose import MAX_RUN_FIGURES
 
-    model_set = single_model_set(config)
-    frames, mets = [], []
-    by_length: dict[int, list[int]] = {}
-    for i, run in enumerate(runs):
-        by_length.setdefault(len(run.y), []).append(i)
+    filters = filters if filters is not None else RunFilters(config, models, runs, diagnosed)
+    groups: dict[tuple, list] = {}     # (batch, fault, onset, path) → [scenario, fault, onset, path, parts]
+    per_run: dict[str, dict[str, Any]] = {}
+    faults = single_model_set(config).states[1:]
+    has_truth = any(_run_truth(r, faults)[0] is not None for r in runs)   # the truth columns, in every block
     drawn = 0
-    for length, members in by_length.items():
-        y = np.stack([runs[i].y for i in members])
-        names = [runs[i].run for i in members]
-        d = next((dd for ids, dd in diagnosed if list(map(str, ids)) == names), None)
-        if d is None:
-            d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
-        stage = single_stage(config, y, d)
-        times = np.stack([runs[i].time if runs[i].time is not None else np.arange(length, dtype=float)
-                          for i in members])
-        dts = np.median(np.diff(times, axis=1), axis=1) if length > 1 else np.ones(len(members))
-        truths = [_run_truth(runs[i], stage.faults) for i in members]
-        sev = np.stack([runs[i].ramp if f is not None else np.full(length, np.nan)
-                        for i, (f, _) in zip(members, truths)])
-        seeds = [runs[i].seed for i in members]
-        has_truth = any(f is not None for f, _ in truths)
-        frames.append(stage_frame(stage, names, seeds, times, dts, sev if has_truth else None,
-                                  [f for f, _ in truths], np.array([o for _, o in truths])))
-        groups: dict[tuple, list[int]] = {}
-        for row, (fault, onset) in enumerate(truths):
-            if fault is not None:
-                groups.setdefault((fault, onset, sev[row].tobytes()), []).append(row)
-        for (fault, onset, _), rows in groups.items():
-            rows = np.asarray(rows)
-            part = _subset(stage, rows)
-            probs = {tables.method_label(m, a): p[rows, :, d.states.index(fault)] for m, a, p in methods(d)}
-            mets.append(stage_metrics(config, part, probs, fault, sev[rows[0]], onset,
-                                      runs[members[rows[0]]].scenario, [seeds[r] for r in rows]))
-        for row, i in enumerate(members):
-            if not figures or drawn >= MAX_RUN_FIGURES:
-                break
-            fault, onset = truths[row]
-            fig = severity_figure(config, _subset(stage, np.array([row])), 0, sev[row] if fault else None, fault,
-                                  f"Severity and RUL, run {runs[i].run}", onset)
-            io.save_figure(fig, out, io.safe_child(out, f"severity_run_{runs[i].run}").name)
-            plots.close(fig)
-            drawn += 1
-    return SeverityOutputs(frames, mets)
+
+    def frames() -> Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]]:
+        nonlocal drawn
+        for b, rows, stage in filters:
+            members, y, d = filters.batches[b]
+            block = [members[r] for r in rows]
+            length = y.shape[1]
+            names = [runs[i].run for i in block]
+            times = np.stack([runs[i].time if runs[i].time is not None else np.arange(length, dtype=float)
+                              for i in block])
+            dts = np.median(np.diff(times, axis=1), axis=1) if length > 1 else np.ones(len(block))
+            truths = [_run_truth(runs[i], stage.faults) for i in block]
+            sev = np.stack([runs[i].ramp if f is not None else np.full(length, np.nan)
+                            for i, (f, _) in zip(block, truths)])
+            seeds = [runs[i].seed for i in block]
+            parts = stage_parts(stage, names, seeds, times, dts, sev if has_truth else None,
+                                [f for f, _ in truths], np.array([o for _, o in truths]))
+            for _, part in parts:
+                for key, value in severity_summary(part).items():
+                    per_run.setdefault(key, {}).update(value)
+            mine: dict[tuple, list[int]] = {}
+            for row, (fault, onset) in enumerate(truths):
+                if fault is not None:
+                    mine.setdefault((b, fault, onset, sev[row].tobytes()), []).append(row)
+            for key, part_rows in mine.items():
+                part_rows = np.asarray(part_rows)
+                group = groups.setdefault(key, [runs[block[part_rows[0]]].scenario, key[1], key[2],
+                                                sev[part_rows[0]], []])
+                probs = {tables.method_label(m, a): p[rows[part_rows], :, d.states.index(key[1])]
+                         for m, a, p in methods(d)}
+                group[4].append((stage_metrics(config, _subset(stage, part_rows), probs, key[1], group[3], key[2],
+                                               group[0], [seeds[r] for r in part_rows]), len(part_rows)))
+            for row, i in enumerate(block):
+                if not figures or drawn >= MAX_RUN_FIGURES:
+                    break
+                fault, onset = truths[row]
+                fig = severity_figure(config, _subset(stage, np.array([row])), 0, sev[row] if fault else None, fault,
+                                      f"Severity and RUL, run {runs[i].run}", onset)
+                io.save_figure(fig, out, io.safe_child(out, f"severity_run_{runs[i].run}").name)
+                plots.close(fig)
+                drawn += 1
+            yield b, parts
+
+    with _MethodSpool() as spool:   # severity.csv is method-major (as one stage_frame of a batch's runs)
+        io.write_table_blocks(out, "severity", spool.reorder(frames(), len(filters.plan)), fmt)
+    metrics = [_method_major(g[4]) for g in groups.values()]
+    return _write_prognosis(config, out, metrics, per_run)
+
+
+class _MethodSpool:
+    """Puts a batch's rows method by method when they come block by block: a batch of one
+    block is passed through; otherwise each method's rows wait in a temporary file (pickled
+    frames, dtypes kept) until the batch's last block, and are read back in method order."""
+
+    def __enter__(self):
+        import tempfile
+
+        self._dir = tempfile.TemporaryDirectory(prefix="pumpdiag-severity-")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._dir.cleanup()
+
+    def reorder(self, blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]],
+                n_blocks: int) -> Iterator[pd.DataFrame]:
+        """``blocks`` yields (batch, [(method index, rows)]) in batch order."""
+        import pickle
+
+        if n_blocks == 1:
+            for _, parts in blocks:
+                yield from (part for _, part in parts)
+            return
+        files: dict[int, Any] = {}
+        batch = None
+
+        def flush() -> Iterator[pd.DataFrame]:
+            for mi in sorted(files):
+                fh = files.pop(mi)
+                fh.seek(0)
+                while True:
+                    try:
+                        yield pickle.load(fh)
+                    except EOFError:
+                        break
+                fh.close()
+
+        for b, parts in blocks:
+            if b != batch:
+                yield from flush()
+                batch = b
+            for mi, part in parts:
+                if mi not in files:
+                    files[mi] = open(Path(self._dir.name) / f"method{mi}.pickle", "w+b")
+                pickle.dump(part, files[mi], protocol=pickle.HIGHEST_PROTOCOL)
+        yield from flush()
+
+
+def _method_major(parts: list[tuple[pd.DataFrame, int]]) -> pd.DataFrame:
+    """A group's metrics from its blocks, as one :func:`stage_metrics` of all its runs gives
+    them: method by method, each with every run in order."""
+    frame = pd.concat([f for f, _ in parts], ignore_index=True)
+    method = np.concatenate([np.repeat(np.arange(len(f) // n), n) for f, n in parts])
+    return frame.iloc[np.argsort(method, kind="stable")].reset_index(drop=True)
 
 
 def _subset(stage: Stage, rows: np.ndarray) -> Stage:
@@ -486,28 +630,35 @@ def write_outputs(config: Config, out: Path, result: SeverityOutputs, fmt: str =
     frame = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     if frames:
         io.write_table(out, "severity", frame, fmt)
-    if not result.metrics:
-        return SeverityResult(None, severity_summary(frame))
-    summary = summarise(pd.concat(result.metrics, ignore_index=True))
+    return _write_prognosis(config, out, result.metrics, severity_summary(frame))
+
+
+def _write_prognosis(config: Config, out: Path, metrics: list[pd.DataFrame],
+                     per_run: dict[str, dict[str, Any]]) -> SeverityResult:
+    """prognosis.csv / prognosis.md from the per-seed metrics, if there are any."""
+    if not metrics:
+        return SeverityResult(None, per_run)
+    summary = summarise(pd.concat(metrics, ignore_index=True))
     io.write_csv(out / "prognosis.csv", summary)
     io.write_text(out / "prognosis.md", "# Severity and remaining useful life\n\n" + prognosis_markdown(config, summary))
-    return SeverityResult(summary, severity_summary(frame))
+    return SeverityResult(summary, per_run)
 
 
 def run_severity(config: Config, models: dict[str, Any], out: Path, log: Log = quiet, *, scenario: str = "single",
                  diagnoses: Sequence[tuple[Scenario, Diagnosis]] | None = None, runs: Sequence | None = None,
                  figures: bool = True, fmt: str = "csv",
-                 diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = ()) -> SeverityResult | None:
+                 diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
+                 filters: RunFilters | None = None) -> SeverityResult | None:
     """What ``diagnose`` calls once at its end: severity outputs for what it ran (the
-    single-fault ``diagnoses`` it collected, the configured pairs, or the measured ``runs``).
+    single-fault ``diagnoses`` it collected, the configured pairs, or the measured ``runs``;
+    their ``filters`` if :func:`start_filters` started them).
     Returns the prognosis table and the per-run final estimates; None when turned off."""
     if not config.prognosis.write:
         return None
     result = SeverityOutputs([], [])
     if runs is not None:
         log(f"estimating severity and RUL on {len(runs)} measured run(s)")
-        result = run_outputs(config, models, runs, out, log, figures, diagnosed)
-        return write_outputs(config, out, result, fmt)
+        return run_outputs(config, models, runs, out, log, figures, diagnosed, fmt, filters)
     seeds = config.monte_carlo.seeds
     if scenario in ("single", "all"):
         for sc, d in diagnoses or []:
@@ -527,6 +678,15 @@ def run_severity(config: Config, models: dict[str, Any], out: Path, log: Log = q
             result.frames.extend(part.frames)
             result.metrics.extend(part.metrics)
     return write_outputs(config, out, result, fmt)
+
+
+def start_filters(config: Config, models: dict[str, Any], runs: Sequence,
+                  diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = ()) -> RunFilters | None:
+    """Start the severity filters of measured ``runs`` in the background (for
+    :func:`run_severity` to collect); None when the severity outputs are off."""
+    if not config.prognosis.write:
+        return None
+    return RunFilters(config, models, runs, diagnosed)
 
 
 def severity_summary(frame: pd.DataFrame) -> dict[str, dict[str, Any]]:
