@@ -402,6 +402,17 @@ def rows_for_faults(config: Config, y: np.ndarray, faults: tuple[str, ...],
     return np.repeat(y, len(faults), axis=0), base_theta, np.tile(delta, (n, 1))
 
 
+def single_fault_rows(config: Config, y: np.ndarray, faults: tuple[str, ...],
+                      needed: np.ndarray) -> tuple[SeverityRun, np.ndarray]:
+    """:func:`single_fault_severity` of the ``needed`` rows only: (their filters, and each
+    seed·fault row's index among them, −1 for a row not filtered)."""
+    yy, base, delta = rows_for_faults(config, y, faults)
+    keep = np.asarray(needed, dtype=bool).reshape(-1).copy()
+    keep[0] |= not keep.any()          # an empty batch has no shapes to give
+    index = np.where(keep, np.cumsum(keep) - 1, -1)
+    return estimate_severity(config, yy[keep], base[keep], delta[keep]), index
+
+
 def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...],
                           needed: np.ndarray | None = None) -> SeverityRun:
     """One severity filter per catalogued fault and seed, from step 0: rows seed-major,
@@ -411,12 +422,10 @@ def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...]
     reports on that seed); the others are NaN. Each row's filter depends on its own row
     only, so the rows filtered are the same numbers either way.
     """
-    yy, base, delta = rows_for_faults(config, y, faults)
     if needed is None:
-        return estimate_severity(config, yy, base, delta)
-    keep = np.asarray(needed, dtype=bool).reshape(-1).copy()
-    keep[0] |= not keep.any()          # an empty batch has no shapes to give
-    part = estimate_severity(config, yy[keep], base[keep], delta[keep])
+        return estimate_severity(config, *rows_for_faults(config, y, faults))
+    part, index = single_fault_rows(config, y, faults, needed)
+    keep = index >= 0
 
     def full(a: np.ndarray) -> np.ndarray:
         out = np.full((len(keep), *a.shape[1:]), np.nan)
@@ -439,25 +448,30 @@ class Reported(NamedTuple):
 
 
 def reported(run: SeverityRun, shape: tuple[int, int, int], current: np.ndarray, limits: np.ndarray,
-             level: float) -> Reported:
+             level: float, rows: np.ndarray | None = None, per_row: dict[str, np.ndarray] | None = None) -> Reported:
     """Pick, per seed × method × step, the filter of the fault the method reports.
 
     ``run`` rows are (seeds, methods_or_1, faults) in C order (``shape``); ``current``
     (seeds, methods, steps) is the reported fault's index (−1: none); ``limits`` (faults,).
+    ``rows`` maps each of those rows to its row in ``run`` (−1: not filtered, never
+    reported) when ``run`` holds only some. ``per_row``: more (rows, steps) arrays of
+    ``run``'s rows to pick the same way; they come back in the result's ``est``.
     """
     seeds, groups, n_faults = shape
     steps = run.s.shape[1]
-    idx = np.maximum(current, 0)[:, :, None, :]
+    methods = current.shape[1]
     none = current < 0
+    group = np.arange(methods) if groups > 1 else np.zeros(methods, dtype=int)
+    flat = (np.arange(seeds)[:, None, None] * groups + group[None, :, None]) * n_faults + np.maximum(current, 0)
+    if rows is not None:
+        flat = np.maximum(rows[flat], 0)     # −1 only where nothing is reported (masked below)
+    k = np.arange(steps)
 
     def pick(a: np.ndarray) -> np.ndarray:
-        a = a.reshape(seeds, groups, n_faults, steps, *a.shape[2:])
-        a = np.broadcast_to(a, (seeds, current.shape[1], n_faults, steps, *a.shape[4:]))
-        i = idx.reshape(*idx.shape, *(1,) * (a.ndim - 4))
-        out = np.take_along_axis(a, i, axis=2)[:, :, 0]
+        out = a[flat, k]
         return np.where(none.reshape(*none.shape, *(1,) * (out.ndim - 3)), np.nan, out)
 
-    est = {key: pick(value) for key, value in severity_interval(run, level).items()}
+    est = {key: pick(value) for key, value in {**severity_interval(run, level), **(per_row or {})}.items()}
     cov = pick(run.cov)
     limit = np.where(none, np.nan, np.asarray(limits, dtype=float)[np.maximum(current, 0)])
     return Reported(current, est, cov, limit)

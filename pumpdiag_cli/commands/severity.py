@@ -30,6 +30,8 @@ from ..severity import (
     Reported,
     estimate_severity,
     reported,
+    severity_interval,
+    single_fault_rows,
     single_fault_severity,
 )
 from ..simulate import Scenario, profile_generator, scenario_by_name, simulate
@@ -51,17 +53,38 @@ class Stage(NamedTuple):
     fc: Forecast
 
 
-def _stage(config: Config, run, shape, current, faults, base: tuple[str, ...], labels, model_set) -> Stage:
+def _stage(config: Config, run, shape, current, faults, base: tuple[str, ...], labels, model_set,
+           rows: np.ndarray | None = None) -> Stage:
+    """The reports and RUL forecasts of a model set. The forecast is elementwise in the
+    filter's outputs, so it is worked out once per filter row (``run``'s rows: each
+    seed·fault, or the ``rows`` filtered) and picked like the estimates."""
     limits = np.array([limit_severity(config, combined_theta(config, base), combined_theta(config, (f,)))
                        for f in faults])
-    rep = reported(run, shape, current, limits, config.prognosis.interval)
-    fc = forecast(rep.est["s"], rep.est["rate"], rep.cov, rep.limit, config.prognosis.interval)
+    level = config.prognosis.interval
+    n_rows = int(np.prod(shape))
+    fault_of_row = np.tile(np.arange(len(faults)), n_rows // len(faults))
+    limit_of = limits[fault_of_row] if rows is None else limits[fault_of_row[rows >= 0]]
+    est = severity_interval(run, level)
+    fc = forecast(est["s"], est["rate"], run.cov, limit_of[:, None], level)
+    rep = reported(run, shape, current, limits, level, rows, {"_median": fc.median, "_lo": fc.lo, "_hi": fc.hi})
+    fc = Forecast(rep.est.pop("_median"), rep.est.pop("_lo"), rep.est.pop("_hi"))
     return Stage(model_set, tuple(faults), list(labels), rep, fc)
 
 
-def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None) -> Stage:
-    """Every method's report on the single-fault set; with ``known``, one more row that is
-    told the true fault from onset (evaluation only)."""
+class Filtered(NamedTuple):
+    """A block's single-fault filters and what each method reports (before the picking)."""
+
+    faults: tuple[str, ...]
+    labels: list[tuple[str, float]]
+    current: np.ndarray       # (seeds, methods, steps) the reported fault's index, −1 none
+    run: Any                  # SeverityRun of the rows filtered
+    rows: np.ndarray          # (seeds·faults,) each row's index in ``run``, −1 not filtered
+
+
+def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None) -> Filtered:
+    """What each method reports on the single-fault set, and the filters of the faults
+    some method reports on a seed (on a file of healthy or single-fault runs, mostly one of
+    four); with ``known``, one more row that is told the true fault from onset."""
     faults = d.states[1:]
     labels = [(m, a) for m, a, _ in methods(d)]
     current = np.stack([current_fault(assess(p, config.diagnosis.threshold)) - 1 for _, _, p in methods(d)], axis=1)
@@ -71,16 +94,25 @@ def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None 
         oracle = np.where(k >= config.schedule.normal_steps, faults.index(known), -1)
         current = np.concatenate([current, np.broadcast_to(oracle, (len(y), 1, len(k)))], axis=1)
         labels.append((KNOWN, np.nan))
-    # only the filters of faults some method reports on a seed are run (on a file of
-    # healthy or single-fault runs, mostly one of four)
     needed = np.zeros((len(y), len(faults)), dtype=bool)
     for f in range(len(faults)):
         needed[:, f] = (current == f).any(axis=(1, 2))
-    run = single_fault_severity(config, y, faults, needed)
-    return _stage(config, run, (len(y), 1, len(faults)), current, faults, (), labels, "S0")
+    run, rows = single_fault_rows(config, y, faults, needed)
+    return Filtered(faults, labels, current, run, rows)
 
 
-def block_diagnosis(d: Diagnosis, rows: np.ndarray) -> Diagnosis:
+def filtered_stage(config: Config, f: Filtered) -> Stage:
+    return _stage(config, f.run, (len(f.current), 1, len(f.faults)), f.current, f.faults, (), f.labels, "S0",
+                  f.rows)
+
+
+def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None) -> Stage:
+    """Every method's report on the single-fault set; with ``known``, one more row that is
+    told the true fault from onset (evaluation only)."""
+    return filtered_stage(config, filter_single(config, y, d, known))
+
+
+def block_diagnosis(d: Diagnosis, rows: np.ndarray | slice) -> Diagnosis:
     """Runs ``rows`` of a diagnosis (the probabilities :func:`single_stage` reads)."""
     return d._replace(p_mm=d.p_mm[rows], p_svm=d.p_svm[rows], p_fused=d.p_fused[rows])
 
@@ -425,14 +457,16 @@ SEVERITY_RUNS = 500
 
 class RunFilters:
     """The severity stages of a measurement file's runs, :data:`SEVERITY_RUNS` runs at a
-    time, worked out in a background thread ahead of their use (the compiled filter
-    releases the GIL): started before ``diagnose`` writes probabilities.csv, the first
-    blocks are filtered beside that, and each later one beside the tabling of the one
-    before. ``ahead`` blocks are in flight at most. Runs of equal length form one batch
+    time. The filters (what each method reports, and the compiled IMM, which releases the
+    GIL) run in a background thread ahead of their use: started before ``diagnose`` writes
+    probabilities.csv, the first ``ahead`` blocks are filtered beside that, and each later
+    one beside the tabling of those before; the reports and forecasts are picked here, as
+    each block is used. A block's filters are small (the rows some method reports, ~25 MB
+    per 500 runs), so ``ahead`` of them wait at most. Runs of equal length form one batch
     (their :class:`Diagnosis` from ``diagnosed`` if there, else diagnosed here)."""
 
     def __init__(self, config: Config, models: dict[str, Any], runs: Sequence,
-                 diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (), ahead: int = 2,
+                 diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (), ahead: int = 8,
                  block_runs: int = SEVERITY_RUNS):
         from concurrent.futures import ThreadPoolExecutor
 
@@ -449,24 +483,24 @@ class RunFilters:
             if d is None:
                 d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
             self.batches.append((members, y, d))
-        self.plan = [(b, np.arange(lo, min(lo + block_runs, len(members))))
+        self.plan = [(b, lo, min(lo + block_runs, len(members)))
                      for b, (members, _, _) in enumerate(self.batches) for lo in range(0, len(members), block_runs)]
         self.ahead = max(1, ahead)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="severity")
         self._futures = {i: self._submit(i) for i in range(min(self.ahead, len(self.plan)))}
 
     def _submit(self, i: int):
-        b, rows = self.plan[i]
+        b, lo, hi = self.plan[i]
         _, y, d = self.batches[b]
-        return self._pool.submit(single_stage, self.config, y[rows], block_diagnosis(d, rows))
+        return self._pool.submit(filter_single, self.config, y[lo:hi], block_diagnosis(d, slice(lo, hi)))
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray, Stage]]:
         """(batch, the block's rows in it, its Stage), in the order of the runs."""
         try:
-            for i, (b, rows) in enumerate(self.plan):
+            for i, (b, lo, hi) in enumerate(self.plan):
                 if i + self.ahead < len(self.plan):
                     self._futures[i + self.ahead] = self._submit(i + self.ahead)
-                yield b, rows, self._futures.pop(i).result()
+                yield b, np.arange(lo, hi), filtered_stage(self.config, self._futures.pop(i).result())
         finally:
             self.close()
 
