@@ -299,3 +299,50 @@ def test_true_remaining_life_of_every_run_at_once_equals_the_per_run_one():
     for i in range(6):
         np.testing.assert_array_equal(rows[i], _true_rul(sev[i], 1.0, int(onset[i])))
     assert np.isfinite(rows[0]).any() and np.isnan(rows[4]).all()
+
+
+def test_severity_of_a_file_in_blocks_of_runs_is_the_one_block_result(tmp_path, monkeypatch):
+    """diagnose --measurements estimates, tables and writes the severity a few runs at a time
+    (filtered in a background thread): severity.csv and prognosis.csv are the same bytes as
+    with every run in one block, for runs of two lengths and four faults, and the per-run
+    final estimates the same."""
+    import pandas as pd
+
+    from pumpdiag_cli.commands import severity as severity_cmd
+    from pumpdiag_cli.commands.common import train_models, write_models
+
+    small = ["svm.train_steps_per_state=100", "scenarios.pairs=[]", "schedule.normal_steps=40",
+             "schedule.ramp_steps=60", "schedule.fault_steps=20"]
+    config = load_config(None, small)
+    rows = []
+    for fault in ("S1", "S2", "S3", "S4"):
+        y = simulate(config, single_fault(config, fault), range(3))
+        scenario = single_fault(config, fault)
+        for seed in range(3):
+            steps = len(y[seed]) - (10 if seed == 2 else 0)        # the third seed of each is shorter
+            part = pd.DataFrame(y[seed][:steps], columns=["N", "M", "p_i", "p_o", "q"])
+            part.insert(0, "run", f"{fault}_{seed}")
+            part["true_state"] = scenario.true_state[:steps]
+            part["ramp"] = scenario.ramp[:steps]
+            rows.append(part)
+    pd.concat(rows, ignore_index=True).to_csv(tmp_path / "runs.csv", index=False)
+    model = write_models(tmp_path / "svm", config, *train_models(config)[:2])
+    args = ["diagnose", "--measurements", str(tmp_path / "runs.csv"), "--model", str(model), "--no-figures",
+            *(a for o in small for a in ("--set", o))]
+    outputs = []
+    real = severity_cmd.run_outputs
+
+    def keep(*a, **k):
+        outputs.append(real(*a, **k))
+        return outputs[-1]
+
+    monkeypatch.setattr(severity_cmd, "run_outputs", keep)
+    assert CliRunner().invoke(app, [*args, "--out", str(tmp_path / "one")]).exit_code == 0
+    monkeypatch.setattr(severity_cmd, "SEVERITY_RUNS", 2)        # 2 + 2 + 2 + 2 and 2 + 2 runs
+    result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "blocks")])
+    assert result.exit_code == 0, result.output
+    for name in ("severity.csv", "prognosis.csv", "prognosis.md"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "blocks" / name).read_bytes(), name
+    sev = pd.read_csv(tmp_path / "one" / "severity.csv")
+    assert sev["run"].nunique() == 12 and set(sev["fault"]) == {"S1", "S2", "S3", "S4"}
+    assert len(outputs[0].per_run) == 12 and outputs[0].per_run == outputs[1].per_run

@@ -467,8 +467,10 @@ class RunFilters:
 
     def __init__(self, config: Config, models: dict[str, Any], runs: Sequence,
                  diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (), ahead: int = 8,
-                 block_runs: int = SEVERITY_RUNS):
+                 block_runs: int | None = None):
         from concurrent.futures import ThreadPoolExecutor
+
+        block_runs = block_runs or SEVERITY_RUNS
 
         model_set = single_model_set(config)
         self.config = config
