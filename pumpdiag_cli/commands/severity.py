@@ -471,7 +471,6 @@ class RunFilters:
         from concurrent.futures import ThreadPoolExecutor
 
         block_runs = block_runs or SEVERITY_RUNS
-
         model_set = single_model_set(config)
         self.config = config
         self.batches = []      # (members, y, d)
@@ -544,8 +543,10 @@ def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Pat
             seeds = [runs[i].seed for i in block]
             parts = stage_parts(stage, names, seeds, times, dts, sev if has_truth else None,
                                 [f for f, _ in truths], np.array([o for _, o in truths]))
-            for _, part in parts:
-                for key, value in severity_summary(part).items():
+            for _, part in parts:   # each run's last row (a method's rows come run by run, step by step)
+                run, seed = part["run"].to_numpy(), part["seed"].to_numpy()
+                last = np.flatnonzero(np.append((run[1:] != run[:-1]) | (seed[1:] != seed[:-1]), True))
+                for key, value in severity_summary(part.iloc[last]).items():
                     per_run.setdefault(key, {}).update(value)
             mine: dict[tuple, list[int]] = {}
             for row, (fault, onset) in enumerate(truths):
@@ -570,58 +571,53 @@ def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Pat
                 drawn += 1
             yield b, parts
 
-    with _MethodSpool() as spool:   # severity.csv is method-major (as one stage_frame of a batch's runs)
-        io.write_table_blocks(out, "severity", spool.reorder(frames(), len(filters.plan)), fmt)
+    # severity.csv is method-major, as one stage_frame of a batch's runs gives it
+    io.write_table_blocks(out, "severity", _method_major_rows(frames(), len(filters.plan), out), fmt)
     metrics = [_method_major(g[4]) for g in groups.values()]
     return _write_prognosis(config, out, metrics, per_run)
 
 
-class _MethodSpool:
-    """Puts a batch's rows method by method when they come block by block: a batch of one
-    block is passed through; otherwise each method's rows wait in a temporary file (pickled
-    frames, dtypes kept) until the batch's last block, and are read back in method order."""
+def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]], n_blocks: int,
+                       folder: Path) -> Iterator[pd.DataFrame]:
+    """A batch's rows method by method when they come block by block (``blocks`` yields
+    (batch, [(method index, rows)]) in batch order). With one block they pass through;
+    otherwise each method's rows wait in an unnamed temporary file in ``folder`` (pickled
+    frames: dtypes kept; gone when closed, or if the process dies) until the batch's last
+    block, and are read back in method order."""
+    import pickle
+    import tempfile
 
-    def __enter__(self):
-        import tempfile
+    if n_blocks == 1:
+        for _, parts in blocks:
+            yield from (part for _, part in parts)
+        return
+    files: dict[int, Any] = {}
 
-        self._dir = tempfile.TemporaryDirectory(prefix="pumpdiag-severity-")
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._dir.cleanup()
-
-    def reorder(self, blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]],
-                n_blocks: int) -> Iterator[pd.DataFrame]:
-        """``blocks`` yields (batch, [(method index, rows)]) in batch order."""
-        import pickle
-
-        if n_blocks == 1:
-            for _, parts in blocks:
-                yield from (part for _, part in parts)
-            return
-        files: dict[int, Any] = {}
-        batch = None
-
-        def flush() -> Iterator[pd.DataFrame]:
-            for mi in sorted(files):
-                fh = files.pop(mi)
+    def flush() -> Iterator[pd.DataFrame]:
+        for mi in sorted(files):
+            fh = files.pop(mi)
+            with fh:
                 fh.seek(0)
                 while True:
                     try:
                         yield pickle.load(fh)
                     except EOFError:
                         break
-                fh.close()
 
+    try:
+        batch = None
         for b, parts in blocks:
             if b != batch:
                 yield from flush()
                 batch = b
             for mi, part in parts:
                 if mi not in files:
-                    files[mi] = open(Path(self._dir.name) / f"method{mi}.pickle", "w+b")
+                    files[mi] = tempfile.TemporaryFile(dir=folder)
                 pickle.dump(part, files[mi], protocol=pickle.HIGHEST_PROTOCOL)
         yield from flush()
+    finally:
+        for fh in files.values():
+            fh.close()
 
 
 def _method_major(parts: list[tuple[pd.DataFrame, int]]) -> pd.DataFrame:
