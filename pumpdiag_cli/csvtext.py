@@ -13,7 +13,10 @@ bytes are made by two compiled loops:
   by Python instead (a handful in a million). (Next to 10⁹ a wrong e by one gives the same
   digits: 10^(e+1)·(1 − δ) rounds up to 10^(e+1).)
   Python's own text is therefore the reference; a test holds the two equal.
-* :func:`join_rows`: every row's cells (each a slice of a byte pool) joined with commas and
+  A value equal to the one before it (bit for bit), and a column equal to an earlier one,
+  are copied instead of formatted again.
+* :func:`csv_bytes`: every row's cells (numbers formatted as above, integers as ``str``
+  writes them, text from a pool of each column's distinct values) joined with commas and
   line breaks into one buffer.
 
 Without numba (or with ``PUMPDIAG_NUMBA=0``) the column writer keeps its Python path.
@@ -27,6 +30,8 @@ import numpy as np
 
 from . import kernels
 
+#: The number format the loops write (io's CSV_FLOAT_FORMAT).
+FORMAT = "%.10g"
 #: Bytes of one formatted number: sign, ten digits, point, "e", exponent sign, two digits.
 WIDTH = 24
 #: Exact powers of ten, 10^0 … 10^22.
@@ -35,6 +40,7 @@ _COMPILED: dict = {}
 
 
 def enabled() -> bool:
+    """Whether the compiled loops run (numba there, ``PUMPDIAG_NUMBA`` not 0)."""
     return kernels.enabled()
 
 
@@ -53,7 +59,7 @@ def _format_floats(values, bits, pow10, out, lengths, fallback):     # pragma: n
             for b in range(lengths[i]):
                 out[i, b] = out[i - 1, b]
             continue
-        if v != v:
+        if math.isnan(v):
             out[i, 0], out[i, 1], out[i, 2] = 110, 97, 110              # nan
             lengths[i] = 3
             continue
@@ -73,7 +79,7 @@ def _format_floats(values, bits, pow10, out, lengths, fallback):     # pragma: n
             fallback[i] = True
             lengths[i] = 0
             continue
-        e = int(math.floor(math.log10(a)))
+        e = math.floor(math.log10(a))
         t = 0.0
         for _ in range(3):
             p = 9 - e
@@ -212,17 +218,17 @@ def _kernel(name: str):
     return _COMPILED[name]
 
 
-def format_floats(values: np.ndarray, fmt: str = "%.10g", out: np.ndarray | None = None,
+def format_floats(values: np.ndarray, out: np.ndarray | None = None,
                   lengths: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``fmt % v`` of every value as (bytes (n, WIDTH) uint8, lengths (n,)); into ``out`` /
-    ``lengths`` (views are fine) when given."""
+    """``"%.10g" % v`` of every value as (bytes (n, WIDTH) uint8, lengths (n,)); into
+    ``out`` / ``lengths`` (views are fine) when given."""
     values = np.ascontiguousarray(values, dtype=np.float64)
     out = np.zeros((len(values), WIDTH), dtype=np.uint8) if out is None else out
     lengths = np.zeros(len(values), dtype=np.int64) if lengths is None else lengths
     fallback = np.zeros(len(values), dtype=np.bool_)
     _kernel("_format_floats")(values, values.view(np.int64), _POW10, out, lengths, fallback)
     for i in np.flatnonzero(fallback):
-        text = (fmt % values[i]).encode("ascii")
+        text = (FORMAT % values[i]).encode("ascii")
         out[i, :len(text)] = np.frombuffer(text, dtype=np.uint8)
         lengths[i] = len(text)
     return out, lengths
@@ -273,7 +279,7 @@ def csv_bytes(table: Table, lo: int, hi: int) -> bytes:
                 dense[:, j] = dense[:, same]
                 dense_lengths[:, j] = dense_lengths[:, same]
             else:
-                format_floats(values, "%.10g", dense[:, j], dense_lengths[:, j])
+                format_floats(values, dense[:, j], dense_lengths[:, j])
                 dense_lengths[np.isnan(values), j] = 0
                 done.append((bits, j))
             j += 1

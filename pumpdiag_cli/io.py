@@ -121,7 +121,7 @@ def _write_csv_frames(fh, frames: Iterable[pd.DataFrame]) -> None:
     from . import csvtext
 
     header = True
-    compiled = csvtext.enabled()
+    compiled = csvtext.enabled() and CSV_FLOAT_FORMAT == csvtext.FORMAT
     for frame in frames:
         columns = _csv_columns(frame, compiled and len(frame) >= _COMPILED_ROWS)
         if columns is None:
@@ -149,8 +149,9 @@ def _csv_columns(frame: pd.DataFrame, compiled: bool = False) -> list | None:
     when some column needs pandas' own writer (other dtypes, quoting, a single column).
     ``compiled``: a :class:`pumpdiag_cli.csvtext.Table` instead, whose numbers the compiled
     loops format (the same text; numbers are not factorized)."""
-    from . import csvtext
     import pandas as pd
+
+    from . import csvtext
 
     if frame.shape[1] < 2 or len(frame) == 0 or not all(isinstance(c, str) for c in frame.columns):
         return None
@@ -172,9 +173,8 @@ def _csv_columns(frame: pd.DataFrame, compiled: bool = False) -> list | None:
                 continue
             codes, uniques = pd.factorize(values)
             text = [CSV_FLOAT_FORMAT % v for v in uniques.tolist()]
-        elif compiled and isinstance(dtype, np.dtype) and (dtype.kind == "i" or dtype.kind == "u" and dtype.itemsize < 8) \
-                and (values := col.to_numpy().astype(np.int64, copy=False)).min() > np.iinfo(np.int64).min:
-            out.append(("int", values))
+        elif compiled and _fits_int64(col):
+            out.append(("int", col.to_numpy().astype(np.int64, copy=False)))
             continue
         elif dtype.kind in "iub" and isinstance(dtype, np.dtype):
             codes, uniques = pd.factorize(col.to_numpy())
@@ -191,6 +191,15 @@ def _csv_columns(frame: pd.DataFrame, compiled: bool = False) -> list | None:
         else:
             out.append((codes, np.array(text + [""], dtype=object)))   # code −1 (missing) → ""
     return csvtext.Table(out) if compiled else out
+
+
+def _fits_int64(col: pd.Series) -> bool:
+    """A numpy integer column the compiled loop writes: every value an int64 with a
+    positive twin (not the smallest int64)."""
+    dtype = col.dtype
+    if not isinstance(dtype, np.dtype) or not (dtype.kind == "i" or (dtype.kind == "u" and dtype.itemsize < 8)):
+        return False
+    return len(col) == 0 or int(col.min()) > np.iinfo(np.int64).min
 
 
 def _csv_rows(fh, columns: list) -> None:

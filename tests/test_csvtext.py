@@ -9,7 +9,7 @@ import pytest
 from pumpdiag_cli import io
 
 pytest.importorskip("numba")
-from pumpdiag_cli import csvtext  # noqa: E402
+from pumpdiag_cli import csvtext
 
 
 def tricky_numbers(rng: np.random.Generator) -> np.ndarray:
@@ -32,10 +32,10 @@ def test_every_number_is_written_as_python_writes_it():
     values = tricky_numbers(np.random.default_rng(7))
     text, lengths = csvtext.format_floats(values)
     got = [bytes(text[i, :lengths[i]]).decode() for i in range(len(values))]
-    expected = ["%.10g" % v for v in values.tolist()]
+    expected = [io.CSV_FLOAT_FORMAT % v for v in values.tolist()]
     wrong = [(v, g, e) for v, g, e in zip(values.tolist(), got, expected) if g != e]
     assert not wrong, wrong[:5]
-    assert ("%.10g" % np.nan) == "nan" and bytes(csvtext.format_floats(np.array([np.nan]))[0][0, :3]) == b"nan"
+    assert io.CSV_FLOAT_FORMAT % np.nan == "nan" and bytes(csvtext.format_floats(np.array([np.nan]))[0][0, :3]) == b"nan"
 
 
 def table(rows: int, rng: np.random.Generator) -> pd.DataFrame:

@@ -28,6 +28,7 @@ from ..prognosis import (
 )
 from ..severity import (
     Reported,
+    SeverityRun,
     estimate_severity,
     reported,
     severity_interval,
@@ -77,7 +78,7 @@ class Filtered(NamedTuple):
     faults: tuple[str, ...]
     labels: list[tuple[str, float]]
     current: np.ndarray       # (seeds, methods, steps) the reported fault's index, −1 none
-    run: Any                  # SeverityRun of the rows filtered
+    run: SeverityRun          # the filters of the rows filtered
     rows: np.ndarray          # (seeds·faults,) each row's index in ``run``, −1 not filtered
 
 
@@ -102,6 +103,7 @@ def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None
 
 
 def filtered_stage(config: Config, f: Filtered) -> Stage:
+    """The reports and forecasts of :func:`filter_single`'s filters."""
     return _stage(config, f.run, (len(f.current), 1, len(f.faults)), f.current, f.faults, (), f.labels, "S0",
                   f.rows)
 
@@ -584,6 +586,7 @@ def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]
     otherwise each method's rows wait in an unnamed temporary file in ``folder`` (pickled
     frames: dtypes kept; gone when closed, or if the process dies) until the batch's last
     block, and are read back in method order."""
+    import contextlib
     import pickle
     import tempfile
 
@@ -592,6 +595,7 @@ def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]
             yield from (part for _, part in parts)
         return
     files: dict[int, Any] = {}
+    opened = contextlib.ExitStack()
 
     def flush() -> Iterator[pd.DataFrame]:
         for mi in sorted(files):
@@ -604,7 +608,7 @@ def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]
                     except EOFError:
                         break
 
-    try:
+    with opened:   # every file closed, also when the writer stops early
         batch = None
         for b, parts in blocks:
             if b != batch:
@@ -612,12 +616,9 @@ def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]
                 batch = b
             for mi, part in parts:
                 if mi not in files:
-                    files[mi] = tempfile.TemporaryFile(dir=folder)
+                    files[mi] = opened.enter_context(tempfile.TemporaryFile(dir=folder))  # noqa: SIM115
                 pickle.dump(part, files[mi], protocol=pickle.HIGHEST_PROTOCOL)
         yield from flush()
-    finally:
-        for fh in files.values():
-            fh.close()
 
 
 def _method_major(parts: list[tuple[pd.DataFrame, int]]) -> pd.DataFrame:
