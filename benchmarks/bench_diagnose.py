@@ -71,7 +71,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=None, help="folder for the input files (kept)")
     parser.add_argument("--tree", type=Path, default=ROOT, help="the checkout whose pumpdiag runs")
     parser.add_argument("--formats", default="csv,parquet")
-    parser.add_argument("--severity", default="on,off", help="on, off or both (the severity outputs)")
+    parser.add_argument("--severity", default="on,off", help="on, off or on,off (the severity outputs; default both)")
     args = parser.parse_args()
     sizes = [int(r) for r in args.runs.split(",")]
     formats = args.formats.split(",")
