@@ -238,6 +238,7 @@ prognosis:
   rate_change:
   - 0.1
   - 4.0
+  manoeuvre: acceleration
   switch_probability: 0.005
   manoeuvre_steps: 7.0
   state_noise: 0.1
