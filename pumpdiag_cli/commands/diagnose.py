@@ -605,10 +605,15 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
         diagnosed = [(b.run, b.d) for b in batches]
         filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
         unit = time_unit(runs)
-        results = write_verdicts(config, out, batches, time_unit=unit, **options)
-        write_tables(config, out, [r.metrics for r in results], unit="runs")
-        if figures:
-            _run_figures(config, batches, [r.summary for r in results], out, log, unit)
+        try:
+            results = write_verdicts(config, out, batches, time_unit=unit, **options)
+            write_tables(config, out, [r.metrics for r in results], unit="runs")
+            if figures:
+                _run_figures(config, batches, [r.summary for r in results], out, log, unit)
+        except BaseException:   # a failed write (or Ctrl-C): the filters' thread stops too
+            if filters is not None:
+                filters.close()
+            raise
         extra.pop("seeds")
         extra.update(runs=[str(r) for b in batches for r in b.run], measurements=str(measurements),
                      cholesky_jitter=sum(b.d.jitter for b in batches),
