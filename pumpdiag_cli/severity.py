@@ -413,28 +413,11 @@ def single_fault_rows(config: Config, y: np.ndarray, faults: tuple[str, ...],
     return estimate_severity(config, yy[keep], base[keep], delta[keep]), index
 
 
-def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...],
-                          needed: np.ndarray | None = None) -> SeverityRun:
+def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...]) -> SeverityRun:
     """One severity filter per catalogued fault and seed, from step 0: rows seed-major,
-    (seeds·faults, …). Which one a method reports is decided by its isolation.
-
-    ``needed`` (seeds, faults) bool: filter only those rows (the faults some method ever
-    reports on that seed); the others are NaN. Each row's filter depends on its own row
-    only, so the rows filtered are the same numbers either way.
-    """
-    if needed is None:
-        return estimate_severity(config, *rows_for_faults(config, y, faults))
-    part, index = single_fault_rows(config, y, faults, needed)
-    keep = index >= 0
-
-    def full(a: np.ndarray) -> np.ndarray:
-        out = np.full((len(keep), *a.shape[1:]), np.nan)
-        out[keep] = a
-        return out
-
-    return SeverityRun(full(part.s), full(part.rate), full(part.cov), full(part.modes), full(part.x), part.jitter)
-
-
+    (seeds·faults, …). Which one a method reports is decided by its isolation
+    (:func:`single_fault_rows` filters only the rows some method reports)."""
+    return estimate_severity(config, *rows_for_faults(config, y, faults))
 
 
 class Reported(NamedTuple):

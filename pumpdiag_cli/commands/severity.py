@@ -31,7 +31,6 @@ from ..severity import (
     SeverityRun,
     estimate_severity,
     reported,
-    severity_interval,
     single_fault_rows,
     single_fault_severity,
 )
@@ -65,8 +64,7 @@ def _stage(config: Config, run, shape, current, faults, base: tuple[str, ...], l
     n_rows = int(np.prod(shape))
     fault_of_row = np.tile(np.arange(len(faults)), n_rows // len(faults))
     limit_of = limits[fault_of_row] if rows is None else limits[fault_of_row[rows >= 0]]
-    est = severity_interval(run, level)
-    fc = forecast(est["s"], est["rate"], run.cov, limit_of[:, None], level)
+    fc = forecast(run.s, run.rate, run.cov, limit_of[:, None], level)
     rep = reported(run, shape, current, limits, level, rows, {"_median": fc.median, "_lo": fc.lo, "_hi": fc.hi})
     fc = Forecast(rep.est.pop("_median"), rep.est.pop("_lo"), rep.est.pop("_hi"))
     return Stage(model_set, tuple(faults), list(labels), rep, fc)
