@@ -23,7 +23,6 @@ backend, interrupted and resumed or not.
 from __future__ import annotations
 
 import hashlib
-import io as _stdio
 import json
 import os
 import sys
@@ -414,74 +413,10 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-#: Characters that make csv quote a field (then the table goes through pandas' writer).
-_QUOTED = (",", '"', "\n", "\r")
-
-
-def _column_text(values: Any, rows: int) -> list[str] | None:
-    """One column as the strings ``DataFrame.to_csv(float_format="%.10g")`` writes, or
-    None where this formatter does not know them (the caller then uses pandas).
-
-    Each distinct value is formatted once: a sweep column holds few (α_p, seeds, steps),
-    so this costs a lookup per row, not a ``%`` format per row.
-    """
-    import numpy as np
-
-    if isinstance(values, str):
-        values = [values] * rows
-    arr = np.asarray(values)
-    if arr.ndim == 0:
-        arr = np.full(rows, arr[()])
-    if arr.ndim != 1 or len(arr) != rows:
-        return None
-    kind = arr.dtype.kind
-    if kind == "f" and arr.dtype.itemsize == 8:
-        bits, inverse = np.unique(arr.view(np.int64), return_inverse=True)   # −0 and 0 stay apart
-        text = ["" if v != v else "%.10g" % v for v in bits.view(np.float64).tolist()]
-    elif kind in "iu":
-        bits, inverse = np.unique(arr, return_inverse=True)
-        text = [str(v) for v in bits.tolist()]
-    elif kind == "b":
-        return ["True" if v else "False" for v in arr.tolist()]
-    elif kind in "OU":
-        items = arr.tolist()
-        if not all(type(v) is str and v and not any(c in v for c in _QUOTED) for v in set(items)):
-            return None
-        return items
-    else:
-        return None
-    lookup = np.array(text, dtype=object)
-    return lookup[inverse.reshape(-1)].tolist()
-
-
-def csv_text(table: Any) -> tuple[str, list[str], int]:
-    """(CSV text, columns, rows) of a worker's table: a DataFrame, or a dict of columns
-    (1-D arrays, or a scalar for a constant column). The bytes are those of
-    :func:`io.write_csv` (pandas' ``to_csv`` with ``%.10g``), written by a faster route
-    where every column is a plain number, boolean or safe-string column."""
-    columns = [str(c) for c in table.keys()]
-    if isinstance(table, dict):
-        import numpy as np
-
-        rows = max((len(v) for v in table.values() if not isinstance(v, str) and np.ndim(v) > 0), default=1)
-    else:
-        rows = len(table)
-    if len(set(columns)) == len(columns) and columns and not any(c in name for name in columns for c in _QUOTED):
-        texts = [_column_text(table[c], rows) for c in table.keys()]
-        if all(t is not None for t in texts):
-            lines = [",".join(columns), *map(",".join, zip(*texts))]
-            return "\n".join(lines) + "\n", columns, rows
-    import pandas as pd
-
-    frame = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
-    text = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
-    return text, [str(c) for c in frame.columns], len(frame)
-
-
 def _write_chunk_csv(chunk_dir: Path, task: Task, table: Any) -> dict[str, Any]:
     """Write the chunk's CSV (atomically) and verify it: its record's shape and checksum,
     read back from the file."""
-    text, columns, rows = csv_text(table)
+    text, columns, rows = io.csv_text(table)
     path = _csv_path(chunk_dir, task)
     with io.atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8", newline="") as fh:

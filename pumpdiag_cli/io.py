@@ -193,6 +193,65 @@ def _csv_columns(frame: pd.DataFrame, compiled: bool = False) -> list | None:
     return csvtext.Table(out) if compiled else out
 
 
+def _dict_columns(table: dict[str, Any], rows: int) -> list | None:
+    """:func:`_csv_columns` of a dict of columns (1-D arrays, or a scalar or text for a
+    constant column: a sweep worker's table, made without pandas), the same (codes, text)
+    pairs; None where pandas' writer is needed."""
+    if len(table) < 2 or len(set(table)) < len(table) or any(_CSV_SPECIAL.search(str(c)) for c in table):
+        return None
+    out = []
+    for values in table.values():
+        arr = np.asarray([values] * rows if isinstance(values, str) else values)
+        if arr.ndim == 0:
+            arr = np.full(rows, arr[()])
+        if arr.ndim != 1 or len(arr) != rows:
+            return None
+        kind = arr.dtype.kind
+        if kind == "f" and arr.dtype.itemsize == 8:
+            bits, codes = np.unique(arr.view(np.int64), return_inverse=True)   # −0 and 0 stay apart
+            text = ["" if v != v else CSV_FLOAT_FORMAT % v for v in bits.view(np.float64).tolist()]
+        elif kind in "iu":
+            uniques, codes = np.unique(arr, return_inverse=True)
+            text = [str(v) for v in uniques.tolist()]
+        elif kind == "b":
+            codes, text = arr.astype(np.int64), ["False", "True"]
+        elif kind in "OU":
+            if kind == "O" and not all(type(v) is str for v in arr.tolist()):
+                return None
+            uniques, codes = np.unique(arr.astype(str), return_inverse=True)
+            text = uniques.tolist()
+            if not all(t and not _CSV_SPECIAL.search(t) for t in text):
+                return None
+        else:
+            return None
+        out.append((codes.reshape(-1), np.array(text + [""], dtype=object)))
+    return out
+
+
+def csv_text(table: pd.DataFrame | dict[str, Any]) -> tuple[str, list[str], int]:
+    """(CSV text, columns, rows) of a table, the bytes :func:`write_csv` writes: a DataFrame,
+    or a dict of columns (see :func:`_dict_columns`; what a sweep worker returns)."""
+    import io as _stdio
+
+    columns = [str(c) for c in table.keys()]
+    if isinstance(table, dict):
+        rows = max((len(v) for v in table.values() if not isinstance(v, str) and np.ndim(v) > 0), default=1)
+        parts = _dict_columns(table, rows)
+    else:
+        rows = len(table)
+        parts = _csv_columns(table)
+    if parts is None:
+        import pandas as pd
+
+        frame = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
+        text = frame.to_csv(index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
+        return text, [str(c) for c in frame.columns], len(frame)
+    buffer = _stdio.StringIO()
+    buffer.write(",".join(columns) + "\n")
+    _csv_rows(buffer, parts)
+    return buffer.getvalue(), columns, rows
+
+
 def _fits_int64(col: pd.Series) -> bool:
     """A numpy integer column the compiled loop writes: every value an int64 with a
     positive twin (not the smallest int64)."""

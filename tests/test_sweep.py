@@ -225,7 +225,7 @@ def test_workers_of_a_killed_sweep_exit_instead_of_lingering(tmp_path):
 def test_chunk_formatter_writes_the_bytes_of_pandas_to_csv():
     import numpy as np
 
-    from pumpdiag_cli.chunks import csv_text
+    from pumpdiag_cli.io import csv_text
 
     rng = np.random.default_rng(5)
     floats = np.concatenate([[np.nan, -0.0, 0.0, 1e-300, np.inf, -np.inf, 1e16, 2.5, 1 / 3], rng.normal(size=91)])
