@@ -308,7 +308,7 @@ def test_severity_of_a_file_in_blocks_of_runs_is_the_one_block_result(tmp_path, 
     final estimates the same."""
     import pandas as pd
 
-    from pumpdiag_cli.commands import severity as severity_cmd
+    from pumpdiag_cli.commands import severity_files as severity_cmd
     from pumpdiag_cli.commands.common import train_models, write_models
 
     small = ["svm.train_steps_per_state=100", "scenarios.pairs=[]", "schedule.normal_steps=40",

@@ -19,7 +19,8 @@ from ..ingest import Run
 from ..probability import assess
 from ..simulate import Scenario, scenario_by_name, simulate
 from .common import Log, load_or_train, quiet, ramp_spans, start
-from .severity import run_severity, start_filters
+from .severity import run_severity
+from .severity_files import start_filters
 
 
 def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
