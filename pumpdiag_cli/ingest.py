@@ -209,21 +209,16 @@ def _id_column(raw: pd.Series, column: str, source: str) -> np.ndarray:
 def _run_codes(frame: pd.DataFrame, ids: dict[str, np.ndarray], source: str) -> tuple[np.ndarray, list[str]]:
     """Each row's run number (0, 1, … in order of first appearance) and the run names."""
     if "run" in ids:
-        key = ids["run"]
+        codes, uniques = pd.factorize(ids["run"], sort=False)
         what = [("run", "run id")]
     elif "scenario" in ids and "seed" in ids:   # the pairs, factorized as pairs of codes
         sc, sc_names = pd.factorize(ids["scenario"])
         se, se_names = pd.factorize(ids["seed"])
-        pair, first = pd.factorize(sc.astype(np.int64) * len(se_names) + se)
-        key = pair
+        codes, first = pd.factorize(sc.astype(np.int64) * len(se_names) + se)
         uniques = [f"{sc_names[p // len(se_names)]}{_SEP}{se_names[p % len(se_names)]}" for p in first]
         what = [("scenario", "scenario")]
     else:
         return np.zeros(len(frame), dtype=np.intp), ["measurements"]
-    if "run" in ids:
-        codes, uniques = pd.factorize(key, sort=False)
-    else:
-        codes = key
     names = [str(u) for u in uniques]
     for column, label in what:
         for name in dict.fromkeys(n.split(_SEP)[0] for n in names):
