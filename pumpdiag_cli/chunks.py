@@ -4,9 +4,9 @@ Every command that runs many seeds (``sweep-alpha``, ``sweep``, ``compare``) spl
 work into :class:`Task` chunks, hands them to :func:`run_chunked` with a module-level
 worker function, and gets one table back. The engine
 
-* runs the chunks in this process, in joblib (loky) worker processes, or on a Dask
-  cluster (:class:`Backend`), with BLAS limited to one thread per worker, so that
-  ``--jobs 2`` uses two cores and not four;
+* runs the chunks in this process, in worker processes on this machine (forked on
+  Linux, joblib's loky elsewhere), or on a Dask cluster (:class:`Backend`), with BLAS
+  limited to one thread per worker, so that ``--jobs 2`` uses two cores and not four;
 * writes each finished chunk atomically under ``chunks/`` beside a small JSON record of
   what it is (the plan's hash, the task's name and seeds, its row count, columns and the
   SHA-256 of its bytes), so that ``--resume`` reruns every chunk that is missing, damaged,
@@ -203,12 +203,29 @@ def _watch_parent(parent: int | None) -> None:
 Warm = str | tuple[Callable[..., Any], tuple]
 
 
-def _init_worker(parent: int | None, warm: tuple[Warm, ...]) -> None:
+def _init_worker(parent: int | None, warm: tuple[Warm, ...], forked: bool = False) -> None:
     """A fresh worker process: watch its parent, and import (or compute) what its chunks
-    will need (``warm``), while the parent is still training the SVM."""
+    will need (``warm``), while the parent is still training the SVM.
+
+    A ``forked`` worker starts as a copy of the parent: it drops the parent's run folders
+    and locks (the parent claims and adopts the files a worker writes), leaves Ctrl-C and
+    SIGTERM to the parent (which stops its workers), and sets the one-thread BLAS
+    environment for anything it loads or starts.
+    """
+    _watch_parent(parent)
+    if forked:
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        io.forget_runs()
+        os.environ.update(ONE_THREAD)
+    _warm(warm)
+
+
+def _warm(warm: tuple[Warm, ...]) -> None:
     import importlib
 
-    _watch_parent(parent)
     for item in warm:
         try:
             if isinstance(item, str):
@@ -240,15 +257,61 @@ def _run_task(worker: Callable, shared: Any, task: Task, index: int, chunk_dir: 
     return index, _write_chunk_csv(Path(chunk_dir), task, table)
 
 
+def _process_pool(jobs: int, warm: tuple[Warm, ...]) -> Any:
+    """``jobs`` worker processes, each started with :func:`_init_worker`.
+
+    On Linux, while this process runs no other thread (forking a process with threads
+    can copy a lock that some thread held), this process imports and computes ``warm``
+    once, then forks the workers: they start in milliseconds with all of it (numba's
+    loaded loops, the covariance recursion), and the parent has it too for its own work
+    (the SVM's training data run through the filters). Elsewhere (macOS and Windows
+    spawn), joblib's loky starts fresh interpreters, which then take about 0.4 s each to
+    start Python and import numpy again, and ``warm`` runs in each. Either way a chunk's
+    numbers depend on its task only, so the results are the same bytes.
+    """
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        _warm(warm)
+        return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_init_worker, initargs=(os.getpid(), (), True))
+    from joblib.externals.loky import get_reusable_executor
+
+    return get_reusable_executor(max_workers=jobs, timeout=300, initializer=_init_worker,
+                                 initargs=(os.getpid(), warm), env=ONE_THREAD)
+
+
+def _stop_pool(executor: Any) -> None:
+    """Stop a pool's workers at once, whatever they are doing (a failed or interrupted run
+    must not wait for the chunks still running)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    if not isinstance(executor, ProcessPoolExecutor):   # loky's
+        executor.shutdown(wait=False, kill_workers=True)
+        return
+    processes = list((getattr(executor, "_processes", None) or {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+    for process in processes:
+        process.join()
+    executor.shutdown(wait=True)   # its manager thread ends: this process is single-threaded again
+
+
 class Backend:
-    """Where chunks run: this process (``jobs`` 1), joblib (loky) processes, or a Dask cluster.
+    """Where chunks run: this process (``jobs`` 1), worker processes (:func:`_process_pool`),
+    or a Dask cluster.
 
     A Dask scheduler is contacted when the block is entered, so an unreachable address is
-    refused before anything is trained or written. joblib's worker processes are started
-    when the block is entered, too, and import the modules named in ``warm`` (those the
-    worker function needs; or call a ``(function, args)`` of it), so that their start-up
-    overlaps the parent's own work (the SVM's training). Inside the block the parent's BLAS also runs one thread: its workers,
-    or its own chunks, keep every core busy.
+    refused before anything is trained or written. The local worker processes (backend
+    ``joblib``) are started when the block is entered, too, ready with the modules named
+    in ``warm`` (those the worker function needs; or a ``(function, args)`` of it called):
+    forked from this process once it has them (Linux), or spawned to import them while
+    this process goes on (the SVM's training; see :func:`_process_pool`). Inside the
+    block the parent's BLAS also runs one thread: its workers, or its own chunks, keep
+    every core busy.
     """
 
     def __init__(self, kind: str = "joblib", jobs: int = 1, scheduler: str | None = None,
@@ -281,11 +344,8 @@ class Backend:
                                  f"({exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
             return self
         if self.jobs > 1:
-            from joblib.externals.loky import get_reusable_executor
-
-            self.executor = get_reusable_executor(max_workers=self.jobs, timeout=300, initializer=_init_worker,
-                                                  initargs=(os.getpid(), self.warm), env=ONE_THREAD)
-            for _ in range(self.jobs):   # spawn the workers now; they import while we train
+            self.executor = _process_pool(self.jobs, self.warm)
+            for _ in range(self.jobs):   # start the workers now; they import while we train
                 self.executor.submit(_ready)
         from threadpoolctl import threadpool_limits
 
@@ -302,7 +362,7 @@ class Backend:
         if self.executor is not None:
             # every chunk is in, or the run failed: stop the workers now (an orderly shutdown
             # at the interpreter's exit waits seconds for processes that have nothing to do)
-            self.executor.shutdown(wait=False, kill_workers=True)
+            _stop_pool(self.executor)
             self.executor = None
 
     def call(self, function: Callable[..., Any], *args: Any) -> Any:

@@ -25,7 +25,7 @@ import numpy as np
 
 from . import __version__
 from .config import Config, check_safe_name, dump_config
-from .errors import InputError, ModelFileError
+from .errors import InputError, ModelFileError, PumpdiagError
 
 if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's workers write without it)
     import pandas as pd
@@ -377,6 +377,87 @@ def save_figure(fig: Any, folder: Path, stem: str) -> list[Path]:
     return out
 
 
+def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]], parallel: bool = False) -> list[Path]:
+    """Draw and save figures (:func:`save_figure`): ``figures`` are (builder, stem) pairs,
+    a builder returning a matplotlib figure, which is closed once saved.
+
+    With ``parallel``, on Linux and in a process that runs no other thread (a fork copies
+    only the calling thread, and any lock another one held), every figure but the first
+    is drawn in a forked child process while this one draws the first: drawing is Python
+    through and through (threads would take turns), ~0.3 s a figure. The files are the
+    same bytes either way; a child that fails is an error naming the figure.
+    """
+    import matplotlib.pyplot as plt
+
+    figures = list(figures)
+    children: list[tuple[int, int, str]] = []   # (pid, read end of its error pipe, stem)
+    if parallel and len(figures) > 1 and sys.platform.startswith("linux") and threading.active_count() == 1:
+        for builder, stem in figures[1:]:
+            children.append(_figure_child(folder, builder, stem))
+        figures = figures[:1]
+    out: list[Path] = []
+    try:
+        for builder, stem in figures:
+            fig = builder()
+            out += save_figure(fig, folder, stem)
+            plt.close(fig)
+    except BaseException:
+        for pid, _, _ in children:
+            with contextlib.suppress(OSError):
+                os.kill(pid, 9)
+        raise
+    finally:
+        problems = [_reap_figure_child(*child) for child in children]
+    problem = next((p for p in problems if p), None)
+    if problem:
+        raise PumpdiagError(problem)
+    for _, _, stem in children:
+        for path in _figure_paths(folder, stem):
+            adopt(path)
+            out.append(path)
+    return out
+
+
+def _figure_paths(folder: Path, stem: str) -> list[Path]:
+    return [Path(folder) / f"{stem}.{ext}" for ext in ("png", "pdf")]
+
+
+def _figure_child(folder: Path, builder: Callable[[], Any], stem: str) -> tuple[int, int, str]:
+    """Fork a child that draws and saves one figure; (its pid, its error pipe, the stem)."""
+    import signal
+
+    for path in _figure_paths(folder, stem):
+        claim(path)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid:
+        os.close(write)
+        return pid, read, stem
+    code = 1   # the child: never returns, never runs the parent's exit handlers
+    try:
+        os.close(read)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        forget_runs()
+        save_figure(builder(), folder, stem)
+        code = 0
+    except BaseException as exc:
+        with contextlib.suppress(BaseException):
+            os.write(write, f"{exc.__class__.__name__}: {exc}".encode("utf-8", "replace")[:4000])
+    finally:
+        os._exit(code)
+
+
+def _reap_figure_child(pid: int, read: int, stem: str) -> str | None:
+    """Wait for a figure child; what went wrong, or None."""
+    with os.fdopen(read, "rb") as fh:
+        message = fh.read().decode("utf-8", "replace")
+    _, status = os.waitpid(pid, 0)
+    if os.waitstatus_to_exitcode(status) == 0:
+        return None
+    return f"drawing the figure {stem} failed: {message or 'its process ended with status ' + str(status)}"
+
+
 def claim(path: Path) -> None:
     """Before another process (a sweep's worker) writes ``path``: the checks of this
     process's own writes (the folder locked and marked incomplete, no foreign file replaced)."""
@@ -465,6 +546,14 @@ def _run_of(path: Path) -> _Run | None:
         if where.is_relative_to(run.folder):
             return run
     return None
+
+
+def forget_runs() -> None:
+    """In a worker process forked from a run: the run folders and their locks are the
+    parent's; forget them, without touching a file (the worker's own writes are plain
+    atomic writes, which the parent claims and adopts)."""
+    _RUNS.clear()
+    _OWN_LOCKS.clear()
 
 
 def close_runs() -> None:

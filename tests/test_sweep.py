@@ -51,7 +51,39 @@ def test_sweep_writes_rows_summary_and_figures(serial):
 
 
 def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
+    import json
+
     assert sweep(tmp_path, "--jobs", "2") == serial[1]
+    # with two jobs the second figure is drawn in a second process: the same picture, a file of the run
+    listed = json.loads((tmp_path / "manifest.json").read_text())["files"]
+    for name in ("sweep_eps.png", "sweep_tradeoff.png", "sweep_summary.csv"):
+        assert (tmp_path / name).read_bytes() == (serial[0] / name).read_bytes(), name
+        assert any(name in str(entry) for entry in listed), name
+    assert not list(tmp_path.glob("*.tmp*")) and not (tmp_path / "INCOMPLETE").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="figures are drawn in forked processes on Linux")
+def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pumpdiag_cli import io
+    from pumpdiag_cli.errors import PumpdiagError
+
+    def good():
+        fig, ax = plt.subplots()
+        ax.plot([0, 1], [1, 0])
+        return fig
+
+    def bad():
+        raise ValueError("no data to draw")
+
+    with pytest.raises(PumpdiagError, match="sweep_tradeoff.*no data to draw"):
+        io.save_figures(tmp_path, [(good, "sweep_eps"), (bad, "sweep_tradeoff")], parallel=True)
+    assert (tmp_path / "sweep_eps.png").is_file()               # the other figure is whole
+    assert not list(tmp_path.glob("sweep_tradeoff*")) and not list(tmp_path.glob("*.tmp*"))
 
 
 def test_sweep_is_identical_on_a_dask_cluster(serial, tmp_path):
@@ -184,16 +216,16 @@ def test_sweep_with_a_bad_model_file_exits_2_and_writes_nothing(tmp_path):
     assert not out.exists()
 
 
-def _loky_children(pid):
+def _children(pid):
+    """The processes whose parent is ``pid`` (a sweep's workers: forked, or loky's)."""
     found = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
             try:
                 stat = open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()
-                cmd = open(f"/proc/{entry}/cmdline").read()
             except OSError:
                 continue
-            if int(stat[1]) == pid and "popen_loky_posix" in cmd:
+            if int(stat[1]) == pid and stat[0] != "Z":
                 found.append(int(entry))
     return found
 
@@ -208,10 +240,10 @@ def test_workers_of_a_killed_sweep_exit_instead_of_lingering(tmp_path):
     workers = []
     chunk_dir = tmp_path / "run" / "chunks"
     while time.monotonic() < deadline and proc.poll() is None and not (
-            len(workers) == 2 and chunk_dir.is_dir() and any(chunk_dir.glob("*.json"))):
-        workers = _loky_children(proc.pid)   # kill once both workers are busy with chunks
+            len(workers) >= 2 and chunk_dir.is_dir() and any(chunk_dir.glob("*.json"))):
+        workers = _children(proc.pid)   # kill once both workers are busy with chunks
         time.sleep(0.1)
-    assert len(workers) == 2, "the sweep's workers never started"
+    assert len(workers) >= 2, "the sweep's workers never started"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     deadline = time.monotonic() + 30

@@ -159,6 +159,11 @@ class Background:
 
 
 def _import_plots() -> None:
+    """What the figures need, the PNG and PDF writers included (imported once here, not
+    in each process that draws one)."""
+    import matplotlib.backends.backend_agg
+    import matplotlib.backends.backend_pdf  # noqa: F401
+
     from .. import plots  # noqa: F401
 
 
@@ -208,12 +213,11 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     io.write_csv(out / "sweep_summary.csv", summary)
     io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
                   "interval over the seeds that reached it; α_p = 1 is the plain MM.\n\n" + sweep_summary_md(summary))
-    if figures:
+    if figures:   # with --jobs > 1, the second figure is drawn in a second process
         from .. import plots
 
-        for fig, stem in ((plots.sweep_figure(summary), "sweep_eps"), (plots.tradeoff_figure(summary), "sweep_tradeoff")):
-            io.save_figure(fig, out, stem)
-            plots.close(fig)
+        io.save_figures(out, [(lambda: plots.sweep_figure(summary), "sweep_eps"),
+                              (lambda: plots.tradeoff_figure(summary), "sweep_tradeoff")], parallel=pool.jobs > 1)
     if manifest:
         io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
