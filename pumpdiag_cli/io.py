@@ -381,19 +381,21 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
     """Draw and save figures (:func:`save_figure`): ``figures`` are (builder, stem) pairs,
     a builder returning a matplotlib figure, which is closed once saved.
 
-    With ``parallel``, on Linux and in a process that runs no other thread (a fork copies
-    only the calling thread, and any lock another one held), every figure but the first
-    is drawn in a forked child process while this one draws the first: drawing is Python
-    through and through (threads would take turns), ~0.3 s a figure. The files are the
-    same bytes either way; a child that fails is an error naming the figure.
+    With ``parallel`` (and where :func:`can_fork`), every figure but the first is drawn in
+    a :class:`ForkedJob` while this process draws the first: drawing is Python through
+    and through (threads would take turns), ~0.3 s a figure. The files are the same bytes
+    either way; a child that fails is an error naming the figure.
     """
     import matplotlib.pyplot as plt
 
     figures = list(figures)
-    children: list[tuple[int, int, str]] = []   # (pid, read end of its error pipe, stem)
-    if parallel and len(figures) > 1 and sys.platform.startswith("linux") and threading.active_count() == 1:
+    children: list[ForkedJob] = []
+    if parallel and len(figures) > 1 and can_fork():
         for builder, stem in figures[1:]:
-            children.append(_figure_child(folder, builder, stem))
+            def draw(builder: Callable[[], Any] = builder, stem: str = stem) -> None:
+                save_figure(builder(), folder, stem)
+
+            children.append(ForkedJob(draw, _figure_paths(folder, stem), f"drawing the figure {stem}"))
         figures = figures[:1]
     out: list[Path] = []
     try:
@@ -402,19 +404,11 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
             out += save_figure(fig, folder, stem)
             plt.close(fig)
     except BaseException:
-        for pid, _, _ in children:
-            with contextlib.suppress(OSError):
-                os.kill(pid, 9)
+        for child in children:
+            child.cancel()
         raise
-    finally:
-        problems = [_reap_figure_child(*child) for child in children]
-    problem = next((p for p in problems if p), None)
-    if problem:
-        raise PumpdiagError(problem)
-    for _, _, stem in children:
-        for path in _figure_paths(folder, stem):
-            adopt(path)
-            out.append(path)
+    for child in children:
+        out += child.wait()
     return out
 
 
@@ -422,40 +416,100 @@ def _figure_paths(folder: Path, stem: str) -> list[Path]:
     return [Path(folder) / f"{stem}.{ext}" for ext in ("png", "pdf")]
 
 
-def _figure_child(folder: Path, builder: Callable[[], Any], stem: str) -> tuple[int, int, str]:
-    """Fork a child that draws and saves one figure; (its pid, its error pipe, the stem)."""
-    import signal
-
-    for path in _figure_paths(folder, stem):
-        claim(path)
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid:
-        os.close(write)
-        return pid, read, stem
-    code = 1   # the child: never returns, never runs the parent's exit handlers
-    try:
-        os.close(read)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        forget_runs()
-        save_figure(builder(), folder, stem)
-        code = 0
-    except BaseException as exc:
-        with contextlib.suppress(BaseException):
-            os.write(write, f"{exc.__class__.__name__}: {exc}".encode("utf-8", "replace")[:4000])
-    finally:
-        os._exit(code)
+def can_fork() -> bool:
+    """Whether a :class:`ForkedJob` can start here: on Linux, in a process that runs no
+    other thread (a fork copies the calling thread only, and any lock another one held)."""
+    return sys.platform.startswith("linux") and threading.active_count() == 1
 
 
-def _reap_figure_child(pid: int, read: int, stem: str) -> str | None:
-    """Wait for a figure child; what went wrong, or None."""
-    with os.fdopen(read, "rb") as fh:
-        message = fh.read().decode("utf-8", "replace")
-    _, status = os.waitpid(pid, 0)
-    if os.waitstatus_to_exitcode(status) == 0:
-        return None
-    return f"drawing the figure {stem} failed: {message or 'its process ended with status ' + str(status)}"
+class ForkedJob:
+    """``job()`` in a child process forked now: files of the run written beside this
+    process's work, in parallel.
+
+    The child forgets this process's run folders (:func:`forget_runs`; its writes are
+    plain atomic writes), ignores Ctrl-C and takes SIGTERM's default (the parent stops
+    it), runs ``prepare()`` (imports, say) at once, and then ``job()``: at once, or with
+    ``gated`` once :meth:`go` says so (a child forked at the start of a run imports on a
+    core the parent leaves idle, and makes the run's last outputs when they can be made).
+    The ``files`` it writes are claimed here before it may write them and adopted by
+    :meth:`wait`, which raises a PumpdiagError with the child's message if it failed. A
+    child whose parent dies, or that is cancelled, before its go exits without running
+    ``job``. Needs :func:`can_fork`.
+    """
+
+    def __init__(self, job: Callable[[], Any], files: Iterable[Path], what: str,
+                 prepare: Callable[[], Any] | None = None, gated: bool = False):
+        import signal
+
+        self.files, self.what = [Path(f) for f in files], what
+        self._ended: tuple[int, str] | None = None   # (exit code, message) once reaped
+        if not gated:
+            for path in self.files:
+                claim(path)
+        go_read, self._go = os.pipe()
+        self._errors, error_write = os.pipe()
+        self.pid = os.fork()
+        if self.pid:
+            os.close(go_read)
+            os.close(error_write)
+            if not gated:
+                os.close(self._go)
+                self._go = -1
+            return
+        code = 1   # the child: never returns, never runs the parent's exit handlers
+        try:
+            os.close(self._go)
+            os.close(self._errors)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            forget_runs()
+            if prepare is not None:
+                prepare()
+            if not gated or os.read(go_read, 1) == b"g":
+                job()
+            code = 0
+        except BaseException as exc:
+            with contextlib.suppress(BaseException):
+                os.write(error_write, f"{exc.__class__.__name__}: {exc}".encode("utf-8", "replace")[:4000])
+        finally:
+            os._exit(code)
+
+    def go(self) -> None:
+        """Let a gated child run its job (its files are claimed first)."""
+        for path in self.files:
+            claim(path)
+        os.write(self._go, b"g")
+        os.close(self._go)
+        self._go = -1
+
+    def _reap(self) -> tuple[int, str]:
+        if self._ended is None:
+            if self._go >= 0:        # never told to go: end of file, and it exits
+                os.close(self._go)
+                self._go = -1
+            with os.fdopen(self._errors, "rb") as fh:
+                message = fh.read().decode("utf-8", "replace")
+            _, status = os.waitpid(self.pid, 0)
+            self._ended = (os.waitstatus_to_exitcode(status), message)
+        return self._ended
+
+    def wait(self) -> list[Path]:
+        """Wait for the child; the files it wrote (adopted as this run's), or a PumpdiagError."""
+        code, message = self._reap()
+        if code != 0:
+            raise PumpdiagError(f"{self.what} failed: {message or f'its process ended with code {code}'}")
+        written = [path for path in self.files if path.exists()]
+        for path in written:
+            adopt(path)
+        return written
+
+    def cancel(self) -> None:
+        """Stop the child, whatever it is doing, and reap it (once: a child already reaped
+        is left alone)."""
+        if self._ended is None:
+            with contextlib.suppress(OSError):
+                os.kill(self.pid, 9)
+            self._reap()
 
 
 def claim(path: Path) -> None:

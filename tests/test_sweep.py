@@ -62,26 +62,34 @@ def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
     assert not list(tmp_path.glob("*.tmp*")) and not (tmp_path / "INCOMPLETE").exists()
 
 
+def _fresh_python(script, tmp_path):
+    """Run ``script`` in a fresh interpreter (one thread: the forked paths run there,
+    whatever threads earlier tests left in this process)."""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=180,
+                          cwd=tmp_path, env={**os.environ, "MPLBACKEND": "Agg"})
+    return done
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="figures are drawn in forked processes on Linux")
 def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pumpdiag_cli import io
-    from pumpdiag_cli.errors import PumpdiagError
-
-    def good():
-        fig, ax = plt.subplots()
-        ax.plot([0, 1], [1, 0])
-        return fig
-
-    def bad():
-        raise ValueError("no data to draw")
-
-    with pytest.raises(PumpdiagError, match="sweep_tradeoff.*no data to draw"):
-        io.save_figures(tmp_path, [(good, "sweep_eps"), (bad, "sweep_tradeoff")], parallel=True)
+    script = (
+        "import matplotlib.pyplot as plt\n"
+        "from pathlib import Path\n"
+        "from pumpdiag_cli import io\n"
+        "from pumpdiag_cli.errors import PumpdiagError\n"
+        "def good():\n"
+        "    fig, ax = plt.subplots()\n"
+        "    ax.plot([0, 1], [1, 0])\n"
+        "    return fig\n"
+        "def bad():\n"
+        "    raise ValueError('no data to draw')\n"
+        "try:\n"
+        "    io.save_figures(Path('.'), [(good, 'sweep_eps'), (bad, 'sweep_tradeoff')], parallel=True)\n"
+        "except PumpdiagError as exc:\n"
+        "    print('error:', exc)\n")
+    done = _fresh_python(script, tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "error: drawing the figure sweep_tradeoff failed: ValueError: no data to draw" in done.stdout
     assert (tmp_path / "sweep_eps.png").is_file()               # the other figure is whole
     assert not list(tmp_path.glob("sweep_tradeoff*")) and not list(tmp_path.glob("*.tmp*"))
 
@@ -214,6 +222,46 @@ def test_sweep_with_a_bad_model_file_exits_2_and_writes_nothing(tmp_path):
     result = runner.invoke(app, ["sweep-alpha", "--model", str(bad), "--out", str(out)])
     assert result.exit_code == 2 and "not a skops model file" in result.output
     assert not out.exists()
+    # with two jobs the workers and the process for the summary and figures are started
+    # first: the refusal stops them all and still writes nothing
+    before = set(_children(os.getpid())) if os.path.isdir("/proc") else set()
+    result = runner.invoke(app, ["sweep-alpha", "--model", str(bad), "--jobs", "2", "--out", str(out)])
+    assert result.exit_code == 2 and "not a skops model file" in result.output
+    assert not out.exists()
+    if os.path.isdir("/proc"):   # none of them is left running (loky's, where it is used, end a moment later)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not _stray(before):
+            time.sleep(0.1)
+        assert _stray(before)
+
+
+def _stray(before):
+    """Whether every child of this process but those in ``before`` (and a resource
+    tracker, which lives as long as the process) has ended."""
+    def tracker(pid):
+        try:
+            return "resource_tracker" in open(f"/proc/{pid}/cmdline").read()
+        except OSError:
+            return False
+    return all(pid in before or tracker(pid) for pid in _children(os.getpid()))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the outputs process is forked on Linux")
+def test_a_failure_in_the_sweeps_outputs_process_is_an_error_and_no_manifest(tmp_path):
+    args = [*SWEEP, "--fault", "S1", "--jobs", "2", "--out", "run"]
+    script = (
+        "from pumpdiag_cli.commands import sweep_alpha\n"
+        "def broken(*args, **kwargs):\n"
+        "    raise OSError('disk full')\n"
+        "sweep_alpha.write_outputs = broken   # the forked process inherits it\n"
+        "from pumpdiag_cli.cli import app\n"
+        f"app({args!r})\n")
+    done = _fresh_python(script, tmp_path)
+    out = tmp_path / "run"
+    assert done.returncode == 1, done.stderr
+    assert "error: the sweep's summary and figures failed: OSError: disk full" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert (out / "sweep.csv").is_file() and not (out / "manifest.json").exists() and (out / "INCOMPLETE").exists()
 
 
 def _children(pid):

@@ -102,8 +102,8 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
 
     The file is read in blocks and summarised one fault at a time (its rows are contiguous:
     the engine joins chunks fault by fault), each α_p's rows gathered apart, then sorted by
-    seed and summarised one α_p at a time, so memory is bounded by one fault's numbers
-    (not by the whole sweep) and one α_p's sorted copy.
+    seed and summarised all together, so memory is bounded by one fault's numbers (not by
+    the whole sweep) and their sorted copy.
     """
     import numpy as np
     import pandas as pd
@@ -114,12 +114,18 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     groups: dict[float, list[np.ndarray]] = {}
     current: list[str] = []
 
-    def flush() -> None:   # one α_p at a time (its rows sorted by seed): memory is one fault's numbers
-        for alpha in sorted(groups):
-            rows = np.concatenate(groups.pop(alpha))
-            rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    def flush() -> None:   # every α_p of the fault at once, each one's rows sorted by seed
+        alphas = sorted(groups)
+        rows = [np.concatenate(groups.pop(alpha)) for alpha in alphas]
+        rows = [r[np.argsort(r[:, 0], kind="stable")] for r in rows]
+        if len({len(r) for r in rows}) == 1:
+            stacked = np.stack(rows)
+            parts.append(tables.summary_of_groups({"scenario": current[:1] * len(alphas), "alpha_p": alphas},
+                                                  {c: stacked[:, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
+            return
+        for alpha, r in zip(alphas, rows):   # α_p values with different seed counts: one at a time
             parts.append(tables.summary_of_groups({"scenario": current[:1], "alpha_p": [alpha]},
-                                                  {c: rows[None, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
+                                                  {c: r[None, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
 
     dtypes = {"scenario": str, "alpha_p": float, **{c: float for c in VALUES}}   # integer counts are exact
     for block in pd.read_csv(path, chunksize=block_rows, dtype=dtypes):
@@ -167,20 +173,56 @@ def _import_plots() -> None:
     from .. import plots  # noqa: F401
 
 
+def _import_tables() -> None:
+    import pandas  # noqa: F401
+
+    from .. import tables  # noqa: F401
+
+
+def output_files(out: Path, figures: bool) -> list[Path]:
+    """What :func:`write_outputs` writes."""
+    names = ["sweep_summary.csv", "sweep_summary.md"]
+    if figures:
+        names += [f"{stem}.{ext}" for stem in ("sweep_eps", "sweep_tradeoff") for ext in ("png", "pdf")]
+    return [out / name for name in names]
+
+
+def write_outputs(out: Path, faults: Sequence[str], seeds: int, figures: bool, parallel: bool = False,
+                  summary: pd.DataFrame | None = None) -> pd.DataFrame:
+    """What follows the chunks: the summary of ``out/sweep.csv`` (unless given) as
+    sweep_summary.csv and .md, and the two figures (with ``parallel``, drawn at once)."""
+    if summary is None:
+        summary = summarise_sweep(out / "sweep.csv", faults)
+    io.write_csv(out / "sweep_summary.csv", summary)
+    io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
+                  "interval over the seeds that reached it; α_p = 1 is the plain MM.\n\n" + sweep_summary_md(summary))
+    if figures:
+        from .. import plots
+
+        io.save_figures(out, [(lambda: plots.sweep_figure(summary), "sweep_eps"),
+                              (lambda: plots.tradeoff_figure(summary), "sweep_tradeoff")], parallel=parallel)
+    return summary
+
+
 def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int, faults: Sequence[str],
               jobs: int = 1, backend: str = "joblib", scheduler: str | None = None, resume: bool = False,
               model: Path | None = None, keep_chunks: bool = False, log: Log = quiet,
-              manifest: bool = True, figures: bool = True) -> pd.DataFrame:
+              manifest: bool = True, figures: bool = True) -> pd.DataFrame | None:
     """ε_d, ε_i, false alarms and wrong isolations for every fault × α_p × seed.
 
     Seeds run in chunks (``sweep.chunk_seeds``) through :mod:`pumpdiag_cli.chunks`: each
     finished chunk is kept, verified, under ``chunks/`` until the sweep ends, so ``resume``
     picks up a killed sweep where it stopped; ``sweep.csv`` is the chunks joined in a fixed
     order — the same bytes at any worker count, on either backend, interrupted or not.
+    Returns the summary (:func:`write_outputs`), or None when another process made it.
 
-    The workers start (and import) while the SVM is trained, get its plain-array form
-    (:func:`svm.posterior_model`), and write their own chunk files; the model file is
-    saved, and matplotlib imported, in a thread while they compute.
+    The workers get the SVM's plain-array form (:func:`svm.posterior_model`) and write
+    their own chunk files; the model file is saved in a thread while they compute. With
+    ``jobs`` > 1 (where :func:`io.can_fork`) the summary and the figures are made by a
+    process forked first of all: it imports pandas and matplotlib while this one loads
+    its compiled loops (a core that would idle), and writes its files once ``sweep.csv``
+    is whole, drawing the two figures at once. With one job they are made here (and
+    matplotlib imported in the thread).
     """
     from ..experiment import single_model_set
 
@@ -189,35 +231,42 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     ms = single_model_set(config)
     from ..experiment import warm_up
 
-    with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
-        if resume:
-            chunks.resume_settings(out, {})   # the folder must hold a readable plan
-        svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written
-        tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
-        log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
-        shared = (config, svm.posterior, tuple(alphas))
-        chunks.start_plan(out, plan, resume)   # the folder is begun before the thread writes into it
-        background = Background(svm.save, _import_plots if figures else lambda: None)
-        try:
-            path = chunks.run_chunked(alpha_worker, tasks, out=out, plan=plan, backend=pool, shared=shared,
-                                      resume=resume, keep_chunks=keep_chunks, result="sweep.csv", log=log,
-                                      label="sweep-alpha")
-        except BaseException:
-            background.thread.join()   # the run's own error is the one to report
-            raise
-        background.wait()
-        if seeds * len(alphas) > SUMMARY_IN_WORKER_ROWS:
-            summary = pool.call(summarise_sweep, path, faults)
+    outputs = None
+    if chunks.resolve_jobs(jobs) > 1 and io.can_fork():
+        outputs = io.ForkedJob(lambda: write_outputs(out, faults, seeds, figures, parallel=True),
+                               output_files(out, figures), "the sweep's summary and figures", gated=True,
+                               prepare=_import_plots if figures else _import_tables)
+    try:
+        with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
+            if resume:
+                chunks.resume_settings(out, {})   # the folder must hold a readable plan
+            svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written
+            tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
+            log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
+            shared = (config, svm.posterior, tuple(alphas))
+            chunks.start_plan(out, plan, resume)   # the folder is begun before the thread writes into it
+            background = Background(svm.save, _import_plots if figures and outputs is None else lambda: None)
+            try:
+                path = chunks.run_chunked(alpha_worker, tasks, out=out, plan=plan, backend=pool, shared=shared,
+                                          resume=resume, keep_chunks=keep_chunks, result="sweep.csv", log=log,
+                                          label="sweep-alpha")
+            except BaseException:
+                background.thread.join()   # the run's own error is the one to report
+                raise
+            background.wait()
+            summary = None
+            if outputs is None and seeds * len(alphas) > SUMMARY_IN_WORKER_ROWS:
+                summary = pool.call(summarise_sweep, path, faults)
+        if outputs is not None:
+            outputs.go()
+            outputs.wait()
+            summary = None
         else:
-            summary = summarise_sweep(path, faults)
-    io.write_csv(out / "sweep_summary.csv", summary)
-    io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
-                  "interval over the seeds that reached it; α_p = 1 is the plain MM.\n\n" + sweep_summary_md(summary))
-    if figures:   # with --jobs > 1, the second figure is drawn in a second process
-        from .. import plots
-
-        io.save_figures(out, [(lambda: plots.sweep_figure(summary), "sweep_eps"),
-                              (lambda: plots.tradeoff_figure(summary), "sweep_tradeoff")], parallel=pool.jobs > 1)
+            summary = write_outputs(out, faults, seeds, figures, summary=summary)
+    except BaseException:
+        if outputs is not None:
+            outputs.cancel()
+        raise
     if manifest:
         io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
