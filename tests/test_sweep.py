@@ -50,6 +50,18 @@ def test_sweep_writes_rows_summary_and_figures(serial):
         assert (out / f"{stem}.png").stat().st_size > 10_000 and (out / f"{stem}.pdf").exists()
 
 
+def test_sweep_summary_is_the_same_read_in_blocks_of_any_size(serial):
+    from pumpdiag_cli.commands.sweep_alpha import summarise_sweep
+
+    out, _ = serial
+    faults = ["S1", "S2", "S3", "S4"]
+    whole = summarise_sweep(out / "sweep.csv", faults)          # every α_p of a fault at once
+    pd.testing.assert_frame_equal(summarise_sweep(out / "sweep.csv", faults, block_rows=5), whole)  # one at a time
+    written = pd.read_csv(out / "sweep_summary.csv")
+    assert list(written.columns) == list(whole.columns) and len(written) == len(whole) == 12
+    assert (written["eps_d_never"] == whole["eps_d_never"]).all()
+
+
 def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
     import json
 

@@ -102,8 +102,9 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
 
     The file is read in blocks and summarised one fault at a time (its rows are contiguous:
     the engine joins chunks fault by fault), each α_p's rows gathered apart, then sorted by
-    seed and summarised all together, so memory is bounded by one fault's numbers (not by
-    the whole sweep) and their sorted copy.
+    seed and summarised: all α_p together when the fault has at most ``block_rows`` rows,
+    else one α_p at a time, so memory is bounded by one fault's numbers (not by the whole
+    sweep) and one α_p's sorted copy.
     """
     import numpy as np
     import pandas as pd
@@ -114,16 +115,18 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     groups: dict[float, list[np.ndarray]] = {}
     current: list[str] = []
 
-    def flush() -> None:   # every α_p of the fault at once, each one's rows sorted by seed
+    def flush() -> None:   # each α_p's rows sorted by seed; all α_p at once if the fault is small
         alphas = sorted(groups)
-        rows = [np.concatenate(groups.pop(alpha)) for alpha in alphas]
-        rows = [r[np.argsort(r[:, 0], kind="stable")] for r in rows]
-        if len({len(r) for r in rows}) == 1:
-            stacked = np.stack(rows)
+        sizes = {sum(len(b) for b in groups[alpha]) for alpha in alphas}
+        if len(sizes) == 1 and sizes.pop() * len(alphas) <= block_rows:
+            rows = [np.concatenate(groups.pop(alpha)) for alpha in alphas]
+            stacked = np.stack([r[np.argsort(r[:, 0], kind="stable")] for r in rows])
             parts.append(tables.summary_of_groups({"scenario": current[:1] * len(alphas), "alpha_p": alphas},
                                                   {c: stacked[:, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
             return
-        for alpha, r in zip(alphas, rows):   # α_p values with different seed counts: one at a time
+        for alpha in alphas:   # a large fault one α_p at a time: memory is its numbers and one sorted copy
+            r = np.concatenate(groups.pop(alpha))
+            r = r[np.argsort(r[:, 0], kind="stable")]
             parts.append(tables.summary_of_groups({"scenario": current[:1], "alpha_p": [alpha]},
                                                   {c: r[None, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
 
