@@ -40,7 +40,8 @@ What is measured, and why:
    time and the process's max RSS. With ``--before TREE``, the older checkout's one-pass
    bank + recursion on 100,000 steps, for comparison (its memory grows with the steps).
 9. **End-to-end** wall time of ``pumpdiag sweep-alpha`` (4 faults × 1,000 seeds × 21 α_p
-   values, 2 jobs) as a subprocess.
+   values, 2 jobs) as a subprocess, twice with a fresh trained-SVM cache: training the SVM,
+   then taking it from the cache.
 10. **The machine**, since every figure above depends on it.
 
 In-process timings use this process's CPU time (``time.process_time``; ``--wall`` for
@@ -780,31 +781,38 @@ def pumpdiag_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "pumpdiag_cli.cli"]
 
 
-def bench_sweep(n_seeds: int) -> float | None:
-    """Wall time of ``pumpdiag sweep-alpha`` as a subprocess; None if it failed."""
+def bench_sweep(n_seeds: int) -> dict[str, float] | None:
+    """Wall times of ``pumpdiag sweep-alpha`` as a subprocess, run twice with a fresh
+    trained-SVM cache: {"trained": the first run, which trains the SVM; "cached": the
+    second, which takes it from the cache}; None if a run failed."""
     heading(f"9. end-to-end sweep-alpha ({n_seeds} seeds per fault, alphas {SWEEP_ALPHAS}, {SWEEP_JOBS} jobs)")
+    times = {}
     with tempfile.TemporaryDirectory(prefix="pumpdiag-bench-") as tmp:
-        cmd = [*pumpdiag_command(), "sweep-alpha", "--seeds", str(n_seeds), "--alphas", SWEEP_ALPHAS,
-               "--jobs", str(SWEEP_JOBS), "--out", str(Path(tmp) / "sweep")]
-        line("command", shlex.join(cmd))
-        start = time.perf_counter()
-        try:
-            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=SWEEP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            print(f"sweep-alpha: not available (timed out after {SWEEP_TIMEOUT_S:.0f} s)", flush=True)
-            return None
-        except OSError as exc:  # no such executable: what a shell would report as 127
-            print("sweep-alpha: not available (exit code 127)", flush=True)
-            line("  reason", str(exc))
-            return None
-        seconds = time.perf_counter() - start
-    if proc.returncode != 0:
-        print(f"sweep-alpha: not available (exit code {proc.returncode})", flush=True)
-        tail = proc.stderr.strip().splitlines()[-1:] or ["(no stderr)"]
-        line("  last stderr line", tail[0][:200])
-        return None
-    line("wall time", f"{seconds:.1f} s")
-    return seconds
+        env = {**os.environ, "PUMPDIAG_CACHE_DIR": str(Path(tmp) / "cache")}
+        for kind in ("trained", "cached"):
+            cmd = [*pumpdiag_command(), "sweep-alpha", "--seeds", str(n_seeds), "--alphas", SWEEP_ALPHAS,
+                   "--jobs", str(SWEEP_JOBS), "--out", str(Path(tmp) / kind)]
+            if kind == "trained":
+                line("command", shlex.join(cmd))
+            start = time.perf_counter()
+            try:
+                proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=SWEEP_TIMEOUT_S, env=env)
+            except subprocess.TimeoutExpired:
+                print(f"sweep-alpha: not available (timed out after {SWEEP_TIMEOUT_S:.0f} s)", flush=True)
+                return None
+            except OSError as exc:  # no such executable: what a shell would report as 127
+                print("sweep-alpha: not available (exit code 127)", flush=True)
+                line("  reason", str(exc))
+                return None
+            seconds = time.perf_counter() - start
+            if proc.returncode != 0:
+                print(f"sweep-alpha: not available (exit code {proc.returncode})", flush=True)
+                tail = proc.stderr.strip().splitlines()[-1:] or ["(no stderr)"]
+                line("  last stderr line", tail[0][:200])
+                return None
+            times[kind] = seconds
+            line(f"wall time, SVM {kind}", f"{seconds:.2f} s")
+    return times
 
 
 # ------------------------------------------------------------------ main
@@ -922,9 +930,10 @@ def main(argv: list[str] | None = None) -> int:
     elif sweep_s is None:
         line("sweep-alpha", "not available")
     else:
-        met = verdict(sweep_s < TARGET_SWEEP_S) if sizes.sweep_seeds == FULL.sweep_seeds else "(reduced size)"
-        line(f"sweep-alpha, {sizes.sweep_seeds} seeds (target < {TARGET_SWEEP_S:g} s)",
-             f"{sweep_s:.1f} s {met}")
+        for kind, seconds in sweep_s.items():
+            met = verdict(seconds <= TARGET_SWEEP_S) if sizes.sweep_seeds == FULL.sweep_seeds else "(reduced size)"
+            line(f"sweep-alpha, {sizes.sweep_seeds} seeds, SVM {kind} (target <= {TARGET_SWEEP_S:g} s)",
+                 f"{seconds:.2f} s {met}")
     return 0 if agree else 1
 
 
