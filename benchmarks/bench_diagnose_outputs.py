@@ -26,6 +26,7 @@ def main() -> None:
 
     from pumpdiag_cli import tables
     from pumpdiag_cli.commands import diagnose as dg
+    from pumpdiag_cli.commands import run_tables
     from pumpdiag_cli.config import load_config
     from pumpdiag_cli.experiment import single_model_set, train_svm
     from pumpdiag_cli.ingest import Run
@@ -46,7 +47,7 @@ def main() -> None:
     t0 = time.perf_counter()
     (batch,) = dg.diagnose_runs(config, models, runs, lambda _: None)
     t1 = time.perf_counter()
-    verdicts = dg.batch_verdicts(config, batch, "all")
+    verdicts = run_tables.batch_verdicts(config, batch, "all")
     t2 = time.perf_counter()
     # the loop this replaces: one probabilities and one metrics frame per run
     d = batch.d

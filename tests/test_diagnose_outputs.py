@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 
 from pumpdiag_cli.cli import app
 from pumpdiag_cli.commands.common import load_models
-from pumpdiag_cli.commands.diagnose import batch_verdicts, scenario_batch
+from pumpdiag_cli.commands.diagnose import scenario_batch
+from pumpdiag_cli.commands.run_tables import batch_verdicts
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.experiment import diagnose, single_model_set
 from pumpdiag_cli.ingest import Run
@@ -191,7 +192,8 @@ def test_iso_times_are_reported_as_the_file_wrote_them(files):
     """A run whose ingest gives ISO-8601 times (seconds since 1970 and the file's text)."""
     from dataclasses import dataclass
 
-    from pumpdiag_cli.commands.diagnose import diagnose_runs, time_unit, verdict_lines
+    from pumpdiag_cli.commands.diagnose import diagnose_runs, time_unit
+    from pumpdiag_cli.commands.run_tables import verdict_lines
 
     TimedRun = Run
     if "time_labels" not in Run.__dataclass_fields__:
@@ -274,7 +276,7 @@ def test_parquet_in_pieces_holds_the_whole_table(tmp_path, monkeypatch):
 def test_summary_json_is_the_nested_document(ids):
     """summary.json equals json.dumps of the document built record by record (the
     reference: runs in order of first appearance, each with its methods, then its fault)."""
-    from pumpdiag_cli.commands.diagnose import _json_number, _summary_json
+    from pumpdiag_cli.commands.run_tables import json_number, summary_json
 
     rng = np.random.default_rng(2)
     runs, methods = 7, 3
@@ -294,7 +296,7 @@ def test_summary_json_is_the_nested_document(ids):
                           "ok": rng.random(n) < 0.5})
     frame = frame.sample(frac=1.0, random_state=3).reset_index(drop=True)
     config = Config()
-    text = _summary_json(config, frame, "s")
+    text = summary_json(config, frame, "s")
 
     id_cols = ["run"] if ids == "run" else ["scenario", "seed"]
     whole = [c for c in frame.columns if c.endswith(("_step", "_steps")) or c == "flicker"]
@@ -310,12 +312,12 @@ def test_summary_json_is_the_nested_document(ids):
     steps = [m["first_alarm_step"] for r in doc["runs"] for m in r["methods"]]
     assert None in steps and all(s is None or type(s) is int for s in steps)
     expected = json.dumps({k: v for k, v in doc.items() if k != "runs"} | {"runs": list(entries.values())},
-                          indent=1, ensure_ascii=False, default=_json_number) + "\n"
+                          indent=1, ensure_ascii=False, default=json_number) + "\n"
     assert text == expected
 
 
 def test_verdicts_worked_out_in_blocks_of_runs_are_the_same_tables(files):
-    from pumpdiag_cli.commands.diagnose import batch_block, blocked_verdicts
+    from pumpdiag_cli.commands.run_tables import batch_block, blocked_verdicts
 
     config = Config(svm={"train_steps_per_state": 100}, schedule={"normal_steps": 40, "ramp_steps": 60,
                                                                   "fault_steps": 20})

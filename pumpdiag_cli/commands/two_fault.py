@@ -14,7 +14,7 @@ from ..errors import InputError
 
 from ..simulate import simulate
 from .common import Log, ramp_spans
-from .diagnose import fault_names
+from .run_tables import fault_names
 
 
 def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path, log: Log,
