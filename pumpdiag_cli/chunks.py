@@ -214,11 +214,7 @@ def _init_worker(parent: int | None, warm: tuple[Warm, ...], forked: bool = Fals
     """
     _watch_parent(parent)
     if forked:
-        import signal
-
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        io.forget_runs()
+        io.forked_child()
         os.environ.update(ONE_THREAD)
     _warm(warm)
 
@@ -269,7 +265,7 @@ def _process_pool(jobs: int, warm: tuple[Warm, ...]) -> Any:
     start Python and import numpy again, and ``warm`` runs in each. Either way a chunk's
     numbers depend on its task only, so the results are the same bytes.
     """
-    if sys.platform.startswith("linux") and threading.active_count() == 1:
+    if io.can_fork():
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 

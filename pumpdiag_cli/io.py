@@ -312,7 +312,6 @@ def write_table_chunks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt
     return path
 
 
-
 def write_table_blocks(out: Path, stem: str, frames: Iterable[pd.DataFrame], fmt: str = "csv") -> Path | None:
     """:func:`write_table` of the concatenation of ``frames`` (same columns), streamed: the
     same file (for Parquet the same row groups too) with a few frames in memory instead of
@@ -366,14 +365,18 @@ def write_table(out: Path, stem: str, frame: pd.DataFrame, fmt: str = "csv") -> 
     return write_csv(out / f"{stem}.csv", frame)
 
 
+def figure_paths(folder: Path, stem: str) -> list[Path]:
+    """The files :func:`save_figure` writes: ``stem``.png and ``stem``.pdf."""
+    return [Path(folder) / f"{stem}.{ext}" for ext in ("png", "pdf")]
+
+
 def save_figure(fig: Any, folder: Path, stem: str) -> list[Path]:
     """Save a matplotlib figure as PNG and PDF, each atomically."""
-    out = []
-    for ext in ("png", "pdf"):
-        path = Path(folder) / f"{stem}.{ext}"
+    out = figure_paths(folder, stem)
+    for path in out:
+        ext = path.suffix[1:]
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None, bbox_inches="tight")
-        out.append(path)
     return out
 
 
@@ -395,7 +398,7 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
             def draw(builder: Callable[[], Any] = builder, stem: str = stem) -> None:
                 save_figure(builder(), folder, stem)
 
-            children.append(ForkedJob(draw, _figure_paths(folder, stem), f"drawing the figure {stem}"))
+            children.append(ForkedJob(draw, figure_paths(folder, stem), f"drawing the figure {stem}"))
         figures = figures[:1]
     out: list[Path] = []
     try:
@@ -412,10 +415,6 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
     return out
 
 
-def _figure_paths(folder: Path, stem: str) -> list[Path]:
-    return [Path(folder) / f"{stem}.{ext}" for ext in ("png", "pdf")]
-
-
 def can_fork() -> bool:
     """Whether a :class:`ForkedJob` can start here: on Linux, in a process that runs no
     other thread (a fork copies the calling thread only, and any lock another one held)."""
@@ -426,9 +425,7 @@ class ForkedJob:
     """``job()`` in a child process forked now: files of the run written beside this
     process's work, in parallel.
 
-    The child forgets this process's run folders (:func:`forget_runs`; its writes are
-    plain atomic writes), ignores Ctrl-C and takes SIGTERM's default (the parent stops
-    it), runs ``prepare()`` (imports, say) at once, and then ``job()``: at once, or with
+    The child starts as :func:`forked_child` says, runs ``prepare()`` (imports, say) at once, and then ``job()``: at once, or with
     ``gated`` once :meth:`go` says so (a child forked at the start of a run imports on a
     core the parent leaves idle, and makes the run's last outputs when they can be made).
     The ``files`` it writes are claimed here before it may write them and adopted by
@@ -439,8 +436,6 @@ class ForkedJob:
 
     def __init__(self, job: Callable[[], Any], files: Iterable[Path], what: str,
                  prepare: Callable[[], Any] | None = None, gated: bool = False):
-        import signal
-
         self.files, self.what = [Path(f) for f in files], what
         self._ended: tuple[int, str] | None = None   # (exit code, message) once reaped
         if not gated:
@@ -460,9 +455,7 @@ class ForkedJob:
         try:
             os.close(self._go)
             os.close(self._errors)
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            forget_runs()
+            forked_child()
             if prepare is not None:
                 prepare()
             if not gated or os.read(go_read, 1) == b"g":
@@ -602,10 +595,17 @@ def _run_of(path: Path) -> _Run | None:
     return None
 
 
-def forget_runs() -> None:
-    """In a worker process forked from a run: the run folders and their locks are the
-    parent's; forget them, without touching a file (the worker's own writes are plain
-    atomic writes, which the parent claims and adopts)."""
+def forked_child() -> None:
+    """What a process forked from a run does first (a sweep's worker, a :class:`ForkedJob`).
+
+    The run folders and their locks are the parent's: it forgets them, without touching a
+    file (its own writes are plain atomic writes, which the parent claims and adopts). It
+    ignores Ctrl-C and takes SIGTERM's default: the parent, which gets them too, stops it.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _RUNS.clear()
     _OWN_LOCKS.clear()
 

@@ -118,17 +118,12 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     def flush() -> None:   # each α_p's rows sorted by seed; all α_p at once if the fault is small
         alphas = sorted(groups)
         sizes = {sum(len(b) for b in groups[alpha]) for alpha in alphas}
-        if len(sizes) == 1 and sizes.pop() * len(alphas) <= block_rows:
-            rows = [np.concatenate(groups.pop(alpha)) for alpha in alphas]
+        together = len(sizes) == 1 and sizes.pop() * len(alphas) <= block_rows
+        for batch in [alphas] if together else [[alpha] for alpha in alphas]:   # else one sorted copy at a time
+            rows = [np.concatenate(groups.pop(alpha)) for alpha in batch]
             stacked = np.stack([r[np.argsort(r[:, 0], kind="stable")] for r in rows])
-            parts.append(tables.summary_of_groups({"scenario": current[:1] * len(alphas), "alpha_p": alphas},
+            parts.append(tables.summary_of_groups({"scenario": current[:1] * len(batch), "alpha_p": batch},
                                                   {c: stacked[:, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
-            return
-        for alpha in alphas:   # a large fault one α_p at a time: memory is its numbers and one sorted copy
-            r = np.concatenate(groups.pop(alpha))
-            r = r[np.argsort(r[:, 0], kind="stable")]
-            parts.append(tables.summary_of_groups({"scenario": current[:1], "alpha_p": [alpha]},
-                                                  {c: r[None, :, i] for i, c in enumerate(VALUES) if c != "seed"}))
 
     dtypes = {"scenario": str, "alpha_p": float, **{c: float for c in VALUES}}   # integer counts are exact
     for block in pd.read_csv(path, chunksize=block_rows, dtype=dtypes):
@@ -182,12 +177,14 @@ def _import_tables() -> None:
     from .. import tables  # noqa: F401
 
 
+#: The sweep's figures: ε against α_p, and the detection/false-alarm trade-off.
+FIGURES = ("sweep_eps", "sweep_tradeoff")
+
+
 def output_files(out: Path, figures: bool) -> list[Path]:
     """What :func:`write_outputs` writes."""
-    names = ["sweep_summary.csv", "sweep_summary.md"]
-    if figures:
-        names += [f"{stem}.{ext}" for stem in ("sweep_eps", "sweep_tradeoff") for ext in ("png", "pdf")]
-    return [out / name for name in names]
+    files = [out / "sweep_summary.csv", out / "sweep_summary.md"]
+    return files + [path for stem in FIGURES if figures for path in io.figure_paths(out, stem)]
 
 
 def write_outputs(out: Path, faults: Sequence[str], seeds: int, figures: bool, parallel: bool = False,
@@ -202,8 +199,9 @@ def write_outputs(out: Path, faults: Sequence[str], seeds: int, figures: bool, p
     if figures:
         from .. import plots
 
-        io.save_figures(out, [(lambda: plots.sweep_figure(summary), "sweep_eps"),
-                              (lambda: plots.tradeoff_figure(summary), "sweep_tradeoff")], parallel=parallel)
+        eps, tradeoff = FIGURES
+        io.save_figures(out, [(lambda: plots.sweep_figure(summary), eps),
+                              (lambda: plots.tradeoff_figure(summary), tradeoff)], parallel=parallel)
     return summary
 
 
@@ -263,7 +261,6 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
         if outputs is not None:
             outputs.go()
             outputs.wait()
-            summary = None
         else:
             summary = write_outputs(out, faults, seeds, figures, summary=summary)
     except BaseException:
