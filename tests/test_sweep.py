@@ -191,9 +191,9 @@ def test_resume_reruns_damaged_or_foreign_chunks_and_keeps_the_result(tmp_path):
 
 def test_unreachable_dask_scheduler_is_refused_before_anything_is_written(tmp_path, monkeypatch):
     pytest.importorskip("distributed")
-    from pumpdiag_cli import chunks
+    from pumpdiag_cli import backends
 
-    monkeypatch.setattr(chunks, "DASK_TIMEOUT", "0.5s")
+    monkeypatch.setattr(backends, "DASK_TIMEOUT", "0.5s")
     out = tmp_path / "run"
     result = runner.invoke(app, ["sweep-alpha", "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9",
                                  "--out", str(out)])
@@ -215,7 +215,7 @@ def test_progress_off_a_terminal_is_a_plain_line_with_rate_and_eta():
 
 
 def test_jobs_are_capped_at_the_cpus_and_minus_one_means_all():
-    from pumpdiag_cli.chunks import resolve_jobs
+    from pumpdiag_cli.backends import resolve_jobs
 
     cpus = os.cpu_count()
     assert resolve_jobs(-1) == cpus and resolve_jobs(10_000) == cpus and resolve_jobs(1) == 1
@@ -346,10 +346,10 @@ def test_sweep_workers_import_neither_scikit_learn_nor_pandas_nor_matplotlib(tmp
     script = (
         "import pickle, sys\n"
         "from pathlib import Path\n"
-        "from pumpdiag_cli import chunks\n"
+        "from pumpdiag_cli import backends, chunks\n"
         "from pumpdiag_cli.commands.sweep_alpha import alpha_worker\n"
         f"shared = pickle.loads(Path({str(shared)!r}).read_bytes())\n"
-        f"_, record = chunks._run_task(alpha_worker, shared, chunks.Task('S1', (0, 1)), 0, {str(tmp_path)!r})\n"
+        f"_, record = backends.run_task(alpha_worker, shared, chunks.Task('S1', (0, 1)), 0, {str(tmp_path)!r})\n"
         "print(record['rows'], sorted(m for m in ('sklearn', 'pandas', 'matplotlib', 'skops') if m in sys.modules))\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import chunks, comparison, io, tables
+from .. import backends, chunks, comparison, io, tables
 from ..config import Config
 from ..errors import ConfigError
 from ..experiment import single_model_set
@@ -157,7 +157,7 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     ms = single_model_set(config)
     from ..experiment import warm_up
 
-    with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
+    with backends.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
         if resume:
             chunks.resume_settings(out, {})
         svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written

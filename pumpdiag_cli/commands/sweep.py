@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pandas as pd
 
-from .. import chunks, io, tables
+from .. import backends, chunks, io, tables
 from ..config import Config, apply_overrides, dump_config, validate
 from ..errors import ConfigError, InputError
 from .common import Log, quiet
@@ -261,7 +261,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
     variants = ["uncalibrated"] + (["calibrated"] if calibrate else []) + (["matched"] if matched else [])
     plan = sweep_plan(config, params, faults, seeds, variants)
     keys = [p.key for p in params]
-    with chunks.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:
+    with backends.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:
         if resume:
             chunks.resume_settings(out, {})
         # the SVM depends on the config the filters assume: train each distinct one once,

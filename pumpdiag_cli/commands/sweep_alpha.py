@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .. import chunks, io
+from .. import backends, chunks, io
 from ..config import Config
 from ..errors import InputError
 from .common import Log, quiet, sweep_svm
@@ -233,12 +233,12 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     from ..experiment import warm_up
 
     outputs = None
-    if chunks.resolve_jobs(jobs) > 1 and io.can_fork():
+    if backends.resolve_jobs(jobs) > 1 and io.can_fork():
         outputs = io.ForkedJob(lambda: write_outputs(out, faults, seeds, figures, parallel=True),
                                output_files(out, figures), "the sweep's summary and figures", gated=True,
                                prepare=_import_plots if figures else _import_tables)
     try:
-        with chunks.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
+        with backends.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
             if resume:
                 chunks.resume_settings(out, {})   # the folder must hold a readable plan
             svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written
