@@ -1,7 +1,8 @@
 """The ``pumpdiag`` command line: each command parses its options and calls one function of
-:mod:`pumpdiag_cli.commands`. Errors become a message on stderr and an exit code: 0 ok,
-1 runtime failure, 2 bad input or usage, 143 SIGTERM (handled like Ctrl-C). Tracebacks are
-shown only with PUMPDIAG_DEBUG=1 (or true/yes/on; 0 and empty keep them off).
+:mod:`pumpdiag_cli.commands`, run by :mod:`pumpdiag_cli.session`. Errors become a message on
+stderr and an exit code: 0 ok, 1 runtime failure, 2 bad input or usage, 143 SIGTERM
+(handled like Ctrl-C). Tracebacks are shown only with PUMPDIAG_DEBUG=1 (or true/yes/on; 0
+and empty keep them off).
 
 Conventions every command follows:
 
@@ -17,23 +18,17 @@ Conventions every command follows:
 
 from __future__ import annotations
 
-import datetime as _dt
 import enum
-import inspect
-import json
 import os
-import signal
 import sys
-import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Optional
 
 import typer
 
 from . import __version__
-from .errors import InputError, PumpdiagError
+from .errors import InputError
+from .session import Session, call_command, execute, open_session
 
 app = typer.Typer(
     add_completion=True,
@@ -95,156 +90,6 @@ BackendOpt = Annotated[BackendChoice, typer.Option(help="joblib (this machine) o
 ModelOpt = Annotated[Optional[Path], typer.Option(help="svm.skops from train-svm (default: train afresh).")]
 KeepChunksOpt = Annotated[bool, typer.Option(help="Keep the chunk files under chunks/ after the join.")]
 SchedulerOpt = Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --backend dask).")]
-
-
-# ---------------------------------------------------------------- terminal and run.log
-
-class Session:
-    """One command's terminal: ``log`` (stderr, and run.log), ``echo`` (stdout result lines),
-    and at the end the run folder or the JSON summary on stdout and run.log in the folder."""
-
-    def __init__(self, command: str, quiet: bool = False, verbose: bool = False, as_json: bool = False):
-        if quiet and verbose:
-            raise InputError("--quiet and --verbose exclude each other")
-        self.command, self.quiet, self.verbose, self.as_json = command, quiet, verbose, as_json
-        self.started = time.monotonic()
-        self.lines: list[str] = []
-        self.out: Path | None = None
-
-    def _record(self, message: str) -> float:
-        elapsed = time.monotonic() - self.started
-        stamp = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-        self.lines.append(f"{stamp} {elapsed:8.2f} s  {message}")
-        return elapsed
-
-    def log(self, message: str) -> None:
-        """Progress: stderr unless ``-q``; always run.log."""
-        elapsed = self._record(message)
-        if not self.quiet:
-            typer.echo(f"[{elapsed:7.2f} s] {message}" if self.verbose else message, err=True)
-
-    def debug(self, message: str) -> None:
-        """Details: stderr only with ``-v``; always run.log."""
-        elapsed = self._record(message)
-        if self.verbose:
-            typer.echo(f"[{elapsed:7.2f} s] {message}", err=True)
-
-    def echo(self, line: str) -> None:
-        """A result line: stdout (with ``--json`` it goes to the log, stdout holds only JSON)."""
-        if self.as_json:
-            self.log(line)
-            return
-        self._record(f"stdout: {line}")
-        typer.echo(line)
-
-    def folder(self, out: Path | None, force: bool = False, resume: bool = False) -> Path:
-        from .io import run_folder
-
-        self.out = run_folder(out, self.command, force, resume=resume)
-        self.debug(f"run folder {self.out}")
-        return self.out
-
-    def write_log(self) -> None:
-        """run.log in the run folder, if the run wrote anything there (a refused run leaves nothing)."""
-        if self.out is None or not self.out.is_dir() or not any(p.name != "run.log" for p in self.out.iterdir()):
-            return
-        from . import io
-
-        path = self.out / "run.log"
-        old = path.read_text(encoding="utf-8") if path.exists() else ""   # a resumed sweep keeps its history
-        header = f"# pumpdiag {__version__}: {' '.join([Path(sys.argv[0]).name, *sys.argv[1:]])}\n"
-        io.write_text(path, old + header + "\n".join(self.lines) + "\n")
-
-    def result(self) -> None:
-        """The last stdout output: the run folder, or the JSON summary."""
-        if self.out is None:
-            return
-        if self.as_json:
-            summary = self.out / "summary.json"
-            if summary.is_file():
-                typer.echo(summary.read_text(encoding="utf-8").rstrip("\n"))
-            else:
-                typer.echo(json.dumps({"out": str(self.out), "command": self.command, "pumpdiag": __version__}))
-        else:
-            typer.echo(str(self.out))
-
-
-def _debug() -> bool:
-    return os.environ.get("PUMPDIAG_DEBUG", "").strip().lower() in ("1", "true", "yes", "on")
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (what batch schedulers send), raised where the process is, like Ctrl-C."""
-
-
-def _terminate(signum, frame):
-    raise Terminated()
-
-
-def _execute(session: Session, body: Callable[[Session], Any]) -> None:
-    """Run a command body; map pumpdiag's typed errors (and anything unexpected) to a
-    message and an exit code; write run.log and the stdout result. SIGTERM is handled like
-    Ctrl-C (temporary files removed, exit 143); a run folder no manifest finished is
-    unlocked before run.log is written."""
-    code = 0
-    main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
-    try:
-        body(session)
-        session.debug(f"done in {time.monotonic() - session.started:.2f} s")
-    except PumpdiagError as exc:
-        if _debug():
-            raise
-        session._record(f"error: {exc}")
-        typer.echo(f"error: {exc}", err=True)
-        code = exc.exit_code
-    except Terminated:
-        message = "terminated (SIGTERM); temporary files removed, the run folder is left marked INCOMPLETE"
-        session._record(message)
-        typer.echo(message, err=True)
-        code = 143
-    except KeyboardInterrupt:
-        session._record("interrupted")
-        typer.echo("interrupted", err=True)
-        code = 130
-    except (typer.Exit, typer.Abort, SystemExit):
-        raise
-    except Exception as exc:  # a bug or an environment failure: say so, briefly
-        if _debug():
-            raise
-        message = f"error: unexpected {exc.__class__.__name__}: {exc} (set PUMPDIAG_DEBUG=1 for a traceback)"
-        session._record(message)
-        typer.echo(message, err=True)
-        code = 1
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
-        io = sys.modules.get("pumpdiag_cli.io")
-        if io is not None:
-            io.close_runs()
-    try:
-        session.write_log()
-    except (PumpdiagError, OSError) as exc:   # cannot write run.log: say so, keep the run's own outcome
-        typer.echo(f"error: cannot write run.log: {exc}", err=True)
-        code = code or 1
-    if code:
-        raise typer.Exit(code)
-    session.result()
-
-
-def _session(command: str, quiet: bool, verbose: bool, as_json: bool) -> Session:
-    try:
-        return Session(command, quiet, verbose, as_json)
-    except InputError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(exc.exit_code) from None
-
-
-def _call(func: Callable[..., Any], session: Session, **kwargs: Any) -> Any:
-    """Call a command function with the session's ``log``, and its ``echo`` where it takes one."""
-    if "echo" in inspect.signature(func).parameters:
-        kwargs["echo"] = session.echo
-    return func(log=session.log, **kwargs)
 
 
 # ---------------------------------------------------------------- checks before the heavy imports
@@ -371,9 +216,9 @@ def simulate(
         _check_size(cfg, seeds or cfg.monte_carlo.seeds, "--seeds")
         from .commands.simulate import run_simulate
 
-        _call(run_simulate, s, config=cfg, out=s.folder(out, force), faults=faults, seeds=seeds or cfg.monte_carlo.seeds)
+        call_command(run_simulate, s, config=cfg, out=s.folder(out, force), faults=faults, seeds=seeds or cfg.monte_carlo.seeds)
 
-    _execute(_session("simulate", quiet, verbose, as_json), body)
+    execute(open_session("simulate", quiet, verbose, as_json), body)
 
 
 @app.command("train-svm")
@@ -387,9 +232,9 @@ def train_svm(
         cfg = _config(s, config, set_)
         from .commands.train_svm import run_train_svm
 
-        _call(run_train_svm, s, config=cfg, out=s.folder(out, force))
+        call_command(run_train_svm, s, config=cfg, out=s.folder(out, force))
 
-    _execute(_session("train-svm", quiet, verbose, as_json), body)
+    execute(open_session("train-svm", quiet, verbose, as_json), body)
 
 
 @app.command()
@@ -419,11 +264,11 @@ def diagnose(
             _check_size(cfg, cfg.monte_carlo.seeds, "monte_carlo.seeds")
         from .commands.diagnose import run_diagnose
 
-        _call(run_diagnose, s, config=cfg, out=s.folder(out, force), model=model, measurements=measurements,
+        call_command(run_diagnose, s, config=cfg, out=s.folder(out, force), model=model, measurements=measurements,
               units=parsed_units, scenario=scenario.value, fmt=format_.value, probabilities=probabilities.value,
               residuals=residuals, figures=figures)
 
-    _execute(_session("diagnose", quiet, verbose, as_json), body)
+    execute(open_session("diagnose", quiet, verbose, as_json), body)
 
 
 @app.command("sweep-alpha")
@@ -465,11 +310,11 @@ def sweep_alpha(
         if not resume:
             alpha_list, n_seeds = parse_alphas(alphas, cfg), seeds or cfg.sweep.seeds
             _check_size(cfg, n_seeds, "--seeds", sweep_alphas=len(alpha_list), jobs=workers)
-        _call(run_sweep, s, config=cfg, out=s.folder(out, force, resume), alphas=alpha_list, seeds=n_seeds, faults=faults,
+        call_command(run_sweep, s, config=cfg, out=s.folder(out, force, resume), alphas=alpha_list, seeds=n_seeds, faults=faults,
               jobs=workers, backend=backend.value, scheduler=scheduler, resume=resume, model=model,
               keep_chunks=keep_chunks, figures=figures)
 
-    _execute(_session("sweep-alpha", quiet, verbose, as_json), body)
+    execute(open_session("sweep-alpha", quiet, verbose, as_json), body)
 
 
 # ---------------------------------------------------------------- calibrate, sweep (plant helper)
@@ -493,10 +338,10 @@ def calibrate(
         _check_file(measurements, "measurement file")
         from .commands.calibrate import run_calibrate
 
-        _call(run_calibrate, s, config=cfg, out=s.folder(out, force), measurements=measurements, units=parsed_units,
+        call_command(run_calibrate, s, config=cfg, out=s.folder(out, force), measurements=measurements, units=parsed_units,
               run=run)
 
-    _execute(_session("calibrate", quiet, verbose, as_json), body)
+    execute(open_session("calibrate", quiet, verbose, as_json), body)
 
 
 @app.command()
@@ -535,11 +380,11 @@ def sweep(
             cfg = _config(s, config, set_)
             faults = _sweep_faults(cfg, fault)
             n_seeds, with_cal, with_matched = seeds or cfg.sweep.seeds, calibrate, matched
-        _call(run_general_sweep, s, config=cfg, out=s.folder(out, force, resume), params=params,
+        call_command(run_general_sweep, s, config=cfg, out=s.folder(out, force, resume), params=params,
               seeds=n_seeds, faults=faults, calibrate=with_cal, matched=with_matched, jobs=workers,
               backend=backend.value, scheduler=scheduler, resume=resume, keep_chunks=keep_chunks)
 
-    _execute(_session("sweep", quiet, verbose, as_json), body)
+    execute(open_session("sweep", quiet, verbose, as_json), body)
 
 
 @app.command()
@@ -577,10 +422,10 @@ def compare(
             n_seeds = seeds or cfg.compare.seeds
         from .commands.compare import run_compare
 
-        _call(run_compare, s, config=cfg, out=s.folder(out, force, resume), seeds=n_seeds, faults=faults, jobs=workers,
+        call_command(run_compare, s, config=cfg, out=s.folder(out, force, resume), seeds=n_seeds, faults=faults, jobs=workers,
               backend=backend.value, scheduler=scheduler, resume=resume, model=model, keep_chunks=keep_chunks)
 
-    _execute(_session("compare", quiet, verbose, as_json), body)
+    execute(open_session("compare", quiet, verbose, as_json), body)
 
 
 @app.command()
@@ -599,9 +444,9 @@ def reproduce(
         _check_size(cfg, cfg.sweep.seeds, "sweep.seeds", sweep_alphas=len(_config_alphas(cfg)))
         from .commands.reproduce import run_reproduce
 
-        _call(run_reproduce, s, config=cfg, out=s.folder(out, force=force))
+        call_command(run_reproduce, s, config=cfg, out=s.folder(out, force=force))
 
-    _execute(_session("reproduce", quiet, verbose, as_json), body)
+    execute(open_session("reproduce", quiet, verbose, as_json), body)
 
 
 def _config_alphas(cfg) -> list[float]:

@@ -167,7 +167,7 @@ def test_json_prints_a_machine_readable_summary(tmp_path):
 
 
 def test_json_prints_the_summary_json_a_command_wrote(tmp_path, capsys):
-    from pumpdiag_cli.cli import Session
+    from pumpdiag_cli.session import Session
 
     out = tmp_path / "run"
     out.mkdir()
