@@ -950,13 +950,20 @@ def write_config(folder: Path, config: Config) -> Path:
 
 # ---------------------------------------------------------------- model files
 
-def config_fingerprint(config: Config) -> str:
+def training_inputs(config: Config) -> dict[str, Any]:
     """What an SVM depends on: pump, faults (in catalogue order: class i of an SVM is
-    state i), noise, filter and SVM settings, the base seed, and the single set's states."""
+    state i), noise, filter and SVM settings, the base seed, and the single set's states.
+    Nothing else of the config (seeds, schedule, plant, diagnosis, outputs) enters training."""
     relevant = config.model_dump(mode="json", include={"pump", "faults", "noise", "filter", "svm"})
     relevant["base_seed"] = config.monte_carlo.base_seed
     relevant["states"] = list(config.states)
-    return hashlib.sha256(json.dumps(relevant).encode()).hexdigest()[:16]
+    return relevant
+
+
+def config_fingerprint(config: Config) -> str:
+    """A short digest of :func:`training_inputs`, written into a model file and checked
+    when it is loaded."""
+    return hashlib.sha256(json.dumps(training_inputs(config)).encode()).hexdigest()[:16]
 
 
 #: Largest uncompressed size and member count of a model file (a real one is a few MB).

@@ -1,14 +1,18 @@
-"""The trained-SVM cache: a sweep of a config whose SVM was trained before reuses it.
+"""The trained-SVM cache: a run whose SVMs were trained before for the same training inputs reuses them.
 
-Training is a function of the config and the code only (its noise streams are keyed), so
-a model trained once can stand for every later run of the same config. An entry holds the
+Training is a function of part of the config and of the code only (its noise streams are
+keyed), so a model trained once can stand for every later run with the same training
+inputs: ``sweep-alpha``, ``compare``, ``diagnose`` and ``reproduce`` look their models up
+here, and they, ``train-svm`` included, keep what they train. An entry holds the
 run folder's ``svm.skops`` and ``svm_report.md`` as they were written, and the models'
 plain arrays (:class:`svm.PosteriorModel`, an ``.npz`` read without pickle), so a hit
 needs neither scikit-learn nor skops: their files are copied into the new run folder and
 the arrays go to the workers. A model file given with ``--model`` is remembered the same
 way (keyed by its bytes too), so loading it again skips skops and scikit-learn.
 
-The key is the SHA-256 of the whole resolved config, the model sets' states, the versions
+The key is the SHA-256 of what training reads of the config (:func:`io.training_inputs`:
+pump, faults, noise, filter, SVM settings and base seed; not the seeds, schedule, plant or
+diagnosis settings), the model sets' states, whether the compiled loops run, the versions
 of Python, pumpdiag and its dependencies (:func:`io.versions`, as the manifest lists them),
 and the bytes of pumpdiag's own source files,
 so any change to what training depends on, code included, is a miss. Entries live in
@@ -36,7 +40,7 @@ from . import __version__, io
 from .config import Config
 
 if TYPE_CHECKING:
-    from .svm import PosteriorModel
+    from .svm import Evaluation, PosteriorModel
 
 #: Entries kept; storing one more removes the least recently used (each is 30–200 kB).
 MAX_ENTRIES = 64
@@ -69,15 +73,20 @@ def _code() -> str:
 
 
 def key(config: Config, states: dict[str, list[str]]) -> str:
-    """What a set of trained models depends on, as a hex digest."""
+    """What a set of trained models depends on, as a hex digest: the config's training
+    inputs (:func:`io.training_inputs`), the sets' states, which loops train (compiled or
+    numpy: they agree to 1e-12, not bit for bit), the versions and the code."""
+    from . import kernels
+
     what = {"pumpdiag": __version__, "versions": io.versions(), "code": _code(),
-            "config": config.model_dump(mode="json"), "sets": states}
+            "training": io.training_inputs(config), "compiled": kernels.enabled(), "sets": states}
     return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 
 class Entry(NamedTuple):
     folder: Path
     models: dict[str, PosteriorModel]   # {model-set key: arrays}
+    evaluations: dict[str, Evaluation] | None = None   # their held-out evaluation, if the entry keeps it
 
     def copy_into(self, out: Path) -> None:
         """The entry's run-folder files into ``out``, each atomically."""
@@ -96,24 +105,40 @@ def _usable(model: PosteriorModel) -> bool:
 
 def _read(folder: Path, states: dict[str, list[str]], files: tuple[str, ...]) -> dict[str, PosteriorModel] | None:
     """An entry's arrays, or None (missing, unreadable or failing the checks)."""
-    from .svm import PosteriorModel
+    entry = _read_entry(folder, states, files)
+    return None if entry is None else entry[0]
+
+
+def _read_entry(folder: Path, states: dict[str, list[str]], files: tuple[str, ...]
+                ) -> tuple[dict[str, PosteriorModel], dict[str, Evaluation] | None] | None:
+    """An entry's arrays and, if it keeps them (whole and of the right shapes), the
+    models' evaluations; None if the models are missing, unreadable or fail the checks."""
+    from .svm import Evaluation, PosteriorModel
 
     if not all((folder / name).is_file() for name in (*files, _ARRAYS)):
         return None
     try:
         with np.load(folder / _ARRAYS, allow_pickle=False) as arrays:
             models = {k: PosteriorModel(**{f: arrays[f"{k}.{f}"] for f in PosteriorModel._fields}) for k in states}
-    except (OSError, ValueError, KeyError):
+            evaluations: dict[str, Evaluation] | None = None
+            if all(f"{k}.evaluation.{f}" in arrays for k in states for f in Evaluation._fields):
+                evaluations = {k: Evaluation(arrays[f"{k}.evaluation.confusion"].astype(int),
+                                             float(arrays[f"{k}.evaluation.accuracy"]),
+                                             float(arrays[f"{k}.evaluation.brier"])) for k in states}
+                if not all(e.confusion.shape == (len(states[k]),) * 2 for k, e in evaluations.items()):
+                    evaluations = None
+    except (OSError, ValueError, KeyError, TypeError):
         return None
     models = {k: m._replace(gamma=float(m.gamma), classes=m.classes.astype(int)) for k, m in models.items()}
     if not all(_usable(m) and len(m.classes) <= len(states[k]) for k, m in models.items()):
         return None
     with contextlib.suppress(OSError):
         os.utime(folder)          # recently used: the last to be removed
-    return models
+    return models, evaluations
 
 
-def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel]) -> None:
+def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel],
+           evaluations: dict[str, Evaluation] | None = None) -> None:
     """An entry, renamed into place whole. Best effort: a cache that cannot be written
     (read-only home, full disk) costs only the next run's time."""
     try:
@@ -122,8 +147,10 @@ def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel
         try:
             for name, source in files.items():
                 shutil.copyfile(source, tmp / name)
-            np.savez(tmp / _ARRAYS, **{f"{k}.{f}": np.asarray(getattr(m, f)) for k, m in models.items()
-                                       for f in m._fields})
+            arrays = {f"{k}.{f}": np.asarray(getattr(m, f)) for k, m in models.items() for f in m._fields}
+            for k, e in (evaluations or {}).items():
+                arrays.update({f"{k}.evaluation.{f}": np.asarray(getattr(e, f)) for f in e._fields})
+            np.savez(tmp / _ARRAYS, **arrays)
             if final.exists():
                 shutil.rmtree(final)
             os.replace(tmp, final)
@@ -145,15 +172,17 @@ def find(config: Config, states: dict[str, list[str]]) -> Entry | None:
     if where is None:
         return None
     folder = where / f"svm-{key(config, states)}"
-    models = _read(folder, states, FILES)
-    return None if models is None else Entry(folder, models)
+    entry = _read_entry(folder, states, FILES)
+    return None if entry is None else Entry(folder, *entry)
 
 
-def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel]) -> None:
-    """Keep ``out``'s model files and the models' arrays for later runs of ``config``."""
+def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel],
+          evaluations: dict[str, Evaluation] | None = None) -> None:
+    """Keep ``out``'s model files, the models' arrays and their evaluations for later runs
+    with ``config``'s training inputs."""
     where = root()
     if where is not None:
-        _write(where / f"svm-{key(config, states)}", {name: out / name for name in FILES}, models)
+        _write(where / f"svm-{key(config, states)}", {name: out / name for name in FILES}, models, evaluations)
 
 
 def _file_key(path: Path, config: Config, states: dict[str, list[str]]) -> str:

@@ -388,6 +388,45 @@ def test_a_sweep_of_a_config_trained_before_reuses_its_svm(tmp_path, monkeypatch
     assert len(trained) == 4
 
 
+def test_models_train_svm_trained_serve_later_sweeps_and_diagnoses_of_the_same_training_inputs(tmp_path, monkeypatch):
+    """train-svm keeps its models in the cache; a sweep-alpha and a diagnose with the same
+    training inputs (other seeds, schedule or diagnosis settings) then train nothing and
+    write what they write when they train (PUMPDIAG_CACHE=0); another SVM setting trains."""
+    from pumpdiag_cli import experiment
+
+    monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
+    trained = []
+    real = experiment.train_svm
+    monkeypatch.setattr(experiment, "train_svm", lambda *a, **k: trained.append(1) or real(*a, **k))
+
+    def run(*args):
+        result = runner.invoke(app, [str(a) for a in args])
+        assert result.exit_code == 0, result.output
+        return result.output
+
+    run("train-svm", *FAST, "--out", tmp_path / "model")
+    assert len(trained) == 3                                           # the single set and the sets after S1 and S3
+    other = ["--set", "monte_carlo.seeds=2", "--set", "diagnosis.threshold=0.9", "--set", "schedule.ramp_steps=120"]
+    output = run(*SWEEP, *other, "--fault", "S2", "--out", tmp_path / "sweep", "-v")
+    assert len(trained) == 3 and "from the cache" in output
+    output = run("diagnose", *FAST, *other, "--no-figures", "--out", tmp_path / "diagnose", "-v")
+    assert len(trained) == 3 and "from the cache" in output
+    monkeypatch.setenv("PUMPDIAG_CACHE", "0")
+    run(*SWEEP, *other, "--fault", "S2", "--out", tmp_path / "sweep-trained")
+    run("diagnose", *FAST, *other, "--no-figures", "--out", tmp_path / "diagnose-trained")
+    assert len(trained) == 3 + 1 + 3
+    for name in ("sweep.csv", "sweep_summary.csv", "svm_report.md"):
+        assert (tmp_path / "sweep" / name).read_bytes() == (tmp_path / "sweep-trained" / name).read_bytes(), name
+    written = sorted(p.name for p in (tmp_path / "diagnose-trained").iterdir() if p.suffix in (".csv", ".md"))
+    assert "metrics.csv" in written and "svm_report.md" in written
+    for name in written:
+        if name != "REPORT.md":   # it names the run's folder
+            assert (tmp_path / "diagnose" / name).read_bytes() == (tmp_path / "diagnose-trained" / name).read_bytes(), name
+    monkeypatch.delenv("PUMPDIAG_CACHE")
+    run(*SWEEP, "--set", "svm.C=20", "--fault", "S2", "--out", tmp_path / "other-svm")
+    assert len(trained) == 3 + 1 + 3 + 1
+
+
 def test_sweep_without_figures_writes_the_same_tables_and_no_figure(serial, tmp_path):
     assert sweep(tmp_path, "--no-figures") == serial[1]
     assert (tmp_path / "sweep_summary.csv").read_bytes() == (serial[0] / "sweep_summary.csv").read_bytes()

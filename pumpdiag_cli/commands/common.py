@@ -92,12 +92,54 @@ def load_models(path: Path, config: Config) -> dict[str, Any]:
 
 
 def load_or_train(config: Config, model: Path | None, out: Path, log: Log) -> dict[str, Any]:
-    """Models from ``--model``, or freshly trained and saved beside the results."""
+    """Models from ``--model``, or :func:`trained_models` saved beside the results."""
     if model is not None:
         return load_models(model, config)
+    return trained_models(config, out, log)[0]
+
+
+def trained_models(config: Config, out: Path, log: Log = quiet) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Every SVM the configured scenarios need and its held-out evaluation, with svm.skops
+    and svm_report.md written into ``out``: the models trained before for this config's
+    training inputs, from the cache (:mod:`pumpdiag_cli.model_cache`; plain arrays, neither
+    scikit-learn nor skops imported), else trained now and kept there (:func:`remember_models`)."""
+    from .. import model_cache
+    from ..experiment import model_sets_needed
+
+    states = {s.key: list(s.states) for s in model_sets_needed(config)}
+    cached = model_cache.find(config, states)
+    if cached is not None and cached.evaluations is not None:
+        log(f"the SVMs trained for this config before, from the cache ({cached.folder})")
+        cached.copy_into(out)
+        return dict(cached.models), dict(cached.evaluations)
     models, sets, evaluations = train_models(config, log)
     write_models(out, config, models, sets, evaluations)
-    return models
+    remember_models(config, out, models, sets, evaluations)
+    return models, evaluations
+
+
+def remember_models(config: Config, out: Path, models: dict[str, Any], sets: dict[str, ModelSet],
+                    evaluations: dict[str, Any]) -> None:
+    """Keep models just trained and written into ``out`` in the cache, as one entry for all
+    their sets and, when there are several, one for the single set alone: the entry a sweep
+    of the same training inputs looks up (its model file written apart, into a temporary
+    folder, as a sweep would write it)."""
+    import tempfile
+
+    from .. import model_cache, svm
+    from ..experiment import single_model_set
+
+    arrays = {k: svm.posterior_model(m) for k, m in models.items()}
+    if model_cache.root() is None or not all(isinstance(a, svm.PosteriorModel) for a in arrays.values()):
+        return
+    model_cache.store(config, {k: list(s.states) for k, s in sets.items()}, out, arrays, evaluations)
+    single = single_model_set(config).key
+    if len(sets) > 1 and single in sets:
+        with tempfile.TemporaryDirectory(prefix="pumpdiag-svm-") as tmp:
+            write_models(Path(tmp), config, {single: models[single]}, {single: sets[single]},
+                         {single: evaluations[single]})
+            model_cache.store(config, {single: list(sets[single].states)}, Path(tmp), {single: arrays[single]},
+                              {single: evaluations[single]})
 
 
 
@@ -134,6 +176,6 @@ def sweep_svm(config: Config, model_set: ModelSet, out: Path, model: Path | None
     def save() -> None:
         write_models(out, config, {model_set.key: fitted}, {model_set.key: model_set}, {model_set.key: evaluation})
         if all(isinstance(a, svm.PosteriorModel) for a in arrays.values()):
-            model_cache.store(config, states, out, arrays)
+            model_cache.store(config, states, out, arrays, {model_set.key: evaluation})
 
     return SweepSvm(arrays[model_set.key], save, "trained")

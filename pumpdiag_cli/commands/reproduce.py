@@ -12,7 +12,7 @@ from .. import io, tables
 from ..config import Config
 from ..report import (NO, YES, Cell, Check, build_report, checks_table, definitions, earlier, held_steps,
                       single_fault_checks, tally, verdict)
-from .common import Log, quiet, start, train_models, write_models
+from .common import Log, quiet, start, trained_models
 from .compare import report_section as compare_section
 from .diagnose import alarm_section, diagnose_scenarios, write_diagnosis
 from .severity import report_section
@@ -223,8 +223,8 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
     at the top, and the bottom line counts them. ``echo`` gets the bottom line (stdout).
     """
     started = start(out, config)
-    models, sets, evaluations = train_models(config, log)
-    model_path = write_models(out, config, models, sets, evaluations)
+    models, evaluations = trained_models(config, out, log)
+    model_path = out / "svm.skops"
     seeds = config.monte_carlo.seeds
     diagnoses: list = []
     probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log,

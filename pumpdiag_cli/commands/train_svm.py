@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .. import io
 from ..config import Config
-from .common import Log, quiet, start, train_models, write_models
+from .common import Log, quiet, remember_models, start, train_models, write_models
 
 
 def run_train_svm(*, config: Config, out: Path, log: Log = quiet) -> Path:
@@ -15,6 +15,7 @@ def run_train_svm(*, config: Config, out: Path, log: Log = quiet) -> Path:
     started = start(out, config)
     models, sets, evaluations = train_models(config, log)
     path = write_models(out, config, models, sets, evaluations)
+    remember_models(config, out, models, sets, evaluations)   # later runs of these training inputs reuse them
     io.write_manifest(out, config, started, {
         "model_sets": {k: list(s.states) for k, s in sets.items()},
         "holdout_accuracy": {k: ev.accuracy for k, ev in evaluations.items()},
