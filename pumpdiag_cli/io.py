@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable, Iterable, Iterator
+from glob import escape as glob_escape
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -371,7 +372,15 @@ def figure_paths(folder: Path, stem: str) -> list[Path]:
 
 
 def save_figure(fig: Any, folder: Path, stem: str) -> list[Path]:
-    """Save a matplotlib figure as PNG and PDF, each atomically."""
+    """Save a matplotlib figure as PNG and PDF, each atomically: here, or, inside
+    :func:`figures_in_background`, in a forked process while the caller goes on (the
+    caller may close ``fig`` at once; the files are the same bytes either way)."""
+    if _FIGURE_WRITERS and can_fork():
+        return _FIGURE_WRITERS[-1].submit(fig, folder, stem)
+    return _save_figure_now(fig, folder, stem)
+
+
+def _save_figure_now(fig: Any, folder: Path, stem: str) -> list[Path]:
     out = figure_paths(folder, stem)
     for path in out:
         ext = path.suffix[1:]
@@ -413,6 +422,63 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
     for child in children:
         out += child.wait()
     return out
+
+
+class FigureWriters:
+    """Figures drawn and saved by forked processes (:class:`ForkedJob`), at most ``limit``
+    at a time, while the command goes on with its numbers: drawing is Python through and
+    through, and most of ``reproduce``'s time. Made by :func:`figures_in_background`."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.pending: list[ForkedJob] = []
+
+    def submit(self, fig: Any, folder: Path, stem: str) -> list[Path]:
+        while len(self.pending) >= self.limit:   # the oldest first: a core for this one
+            self._finish(self.pending.pop(0))
+        paths = figure_paths(folder, stem)
+        self.pending.append(ForkedJob(lambda: _save_figure_now(fig, folder, stem), paths,
+                                      f"drawing the figure {stem}"))
+        return paths
+
+    def _finish(self, job: ForkedJob) -> None:
+        try:
+            job.wait()
+        except BaseException:
+            self.cancel()
+            raise
+
+    def wait(self) -> None:
+        """Every figure saved (its files this run's), or the first failure's error."""
+        while self.pending:
+            self._finish(self.pending.pop(0))
+
+    def cancel(self) -> None:
+        for job in self.pending:
+            job.cancel()
+        self.pending.clear()
+
+
+#: The figure writers of the block of :func:`figures_in_background` running, if any.
+_FIGURE_WRITERS: list[FigureWriters] = []
+
+
+@contextlib.contextmanager
+def figures_in_background(limit: int = 2) -> Iterator[None]:
+    """Inside the block, :func:`save_figure` draws in forked processes (where
+    :func:`can_fork`; else here, as without the block). The block ends once every figure
+    is saved; a figure that failed is an error naming it, and a block left by an error
+    stops the figures still drawing. A forked process draws its own figures itself."""
+    writers = FigureWriters(limit)
+    _FIGURE_WRITERS.append(writers)
+    try:
+        yield
+        writers.wait()
+    except BaseException:
+        writers.cancel()
+        raise
+    finally:
+        _FIGURE_WRITERS.remove(writers)
 
 
 def can_fork() -> bool:
@@ -498,11 +564,15 @@ class ForkedJob:
 
     def cancel(self) -> None:
         """Stop the child, whatever it is doing, and reap it (once: a child already reaped
-        is left alone)."""
+        is left alone); the temporary files it was writing go with it."""
         if self._ended is None:
             with contextlib.suppress(OSError):
                 os.kill(self.pid, 9)
             self._reap()
+            for path in self.files:
+                for tmp in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+                    if _TMP_NAME.match(tmp.name):
+                        tmp.unlink(missing_ok=True)
 
 
 def claim(path: Path) -> None:
@@ -608,6 +678,7 @@ def forked_child() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _RUNS.clear()
     _OWN_LOCKS.clear()
+    _FIGURE_WRITERS.clear()   # the parent's: this process saves its figures itself
 
 
 def close_runs() -> None:
@@ -805,6 +876,13 @@ class _Run:
         """What this run wrote and is still there (a sweep deletes its chunks), and the manifest."""
         return sorted({*(f for f in self.written if (self.folder / f).is_file()), MANIFEST_FILE})
 
+    def files_under(self, folder: Path) -> list[str]:
+        """:meth:`files` inside ``folder`` (a section's folder of this run, such as
+        reproduce's ``mismatch/``), relative to it, with its own manifest."""
+        prefix = self.rel(Path(folder) / MANIFEST_FILE).rpartition("/")[0] + "/"
+        return sorted({*(f.removeprefix(prefix) for f in self.written
+                         if f.startswith(prefix) and (self.folder / f).is_file()), MANIFEST_FILE})
+
     # -- the end
     def finish(self) -> None:
         (self.folder / INCOMPLETE_FILE).unlink(missing_ok=True)
@@ -922,9 +1000,14 @@ def now() -> str:
 def write_manifest(folder: Path, config: Config, started: str, extra: dict[str, Any]) -> Path:
     """``config.yaml`` (the resolved config) and ``manifest.json``: versions, command line,
     seeds, times, what the run counted, and every file it wrote. Written last, when the run
-    has succeeded; it ends the run folder (its ``INCOMPLETE`` mark and lock go)."""
+    has succeeded; it ends the run folder (its ``INCOMPLETE`` mark and lock go). The
+    manifest of a section's folder inside a running run (``reproduce``'s ``mismatch/``)
+    lists that folder's files and leaves the run going: its own manifest ends it."""
+    for writers in _FIGURE_WRITERS:   # a manifest lists whole files: the figures still drawing first
+        writers.wait()
     write_config(folder, config)
     run = _run_of(Path(folder) / MANIFEST_FILE)
+    inner = run is not None and Path(os.path.abspath(folder)) != run.folder   # a section's folder inside a run
     manifest = {
         "pumpdiag": __version__,
         "versions": versions(),
@@ -936,9 +1019,9 @@ def write_manifest(folder: Path, config: Config, started: str, extra: dict[str, 
         **extra,
     }
     if run is not None:
-        manifest["files"] = run.files()
+        manifest["files"] = run.files_under(Path(folder)) if inner else run.files()
     path = write_text(Path(folder) / MANIFEST_FILE, json.dumps(manifest, indent=2, default=str) + "\n")
-    if run is not None:
+    if run is not None and not inner:   # the run ends with its own manifest, not with a section's
         run.finish()
         _RUNS.remove(run)
     return path

@@ -188,6 +188,13 @@ def test_reproduce_writes_the_report_and_leaves_a_git_tree_clean(tmp_path, monke
     assert f"pumpdiag {__import__('pumpdiag_cli').__version__}, commit " in head and "generated 20" in head
     assert "**Bottom line**" in head and "ε > 1 means after the ramp" in head
     assert "| MM holds S3 wrongly during S4" in head and "steps, " in head
+    # the manifest lists every file the run wrote (run.log is written after it), the sections'
+    # folders included; the mismatch section's own manifest lists its folder's, and does not end the run
+    on_disk = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
+    assert sorted({*json.loads((folder / "manifest.json").read_text())["files"], "run.log"}) == on_disk
+    inner = folder / "mismatch"
+    assert json.loads((inner / "manifest.json").read_text())["files"] == sorted(
+        p.relative_to(inner).as_posix() for p in inner.rglob("*") if p.is_file())
 
 
 def test_diagnose_two_fault_writes_table4_and_figures(tmp_path):

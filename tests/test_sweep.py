@@ -106,6 +106,50 @@ def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_pa
     assert not list(tmp_path.glob("sweep_tradeoff*")) and not list(tmp_path.glob("*.tmp*"))
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="figures are drawn in forked processes on Linux")
+def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_failure_names_its_figure(tmp_path):
+    """io.figures_in_background (reproduce, diagnose): the files equal those saved in this
+    process; a figure that fails is an error naming it, and no temporary file is left."""
+    script = (
+        "import matplotlib.pyplot as plt\n"
+        "from pathlib import Path\n"
+        "from pumpdiag_cli import io\n"
+        "from pumpdiag_cli.errors import PumpdiagError\n"
+        "def fig(k):\n"
+        "    f, ax = plt.subplots()\n"
+        "    ax.plot([0, 1, 2], [k, 0, k * k])\n"
+        "    ax.set_title(f'figure {k}')\n"
+        "    return f\n"
+        "def save(folder):\n"
+        "    for k in range(4):\n"
+        "        f = fig(k)\n"
+        "        io.save_figure(f, Path(folder), f'f{k}')\n"
+        "        plt.close(f)\n"
+        "save('here')\n"
+        "with io.figures_in_background():\n"
+        "    save('background')\n"
+        "real = io._save_figure_now\n"
+        "def broken(fig, folder, stem):\n"
+        "    if stem == 'f1':\n"
+        "        raise ValueError('no data to draw')\n"
+        "    return real(fig, folder, stem)\n"
+        "io._save_figure_now = broken\n"
+        "try:\n"
+        "    with io.figures_in_background():\n"
+        "        save('broken')\n"
+        "except PumpdiagError as exc:\n"
+        "    print('error:', exc)\n")
+    done = _fresh_python(script, tmp_path)
+    assert done.returncode == 0, done.stderr
+    for k in range(4):
+        for ext in ("png", "pdf"):
+            assert (tmp_path / "background" / f"f{k}.{ext}").stat().st_size > 1000
+        assert (tmp_path / "background" / f"f{k}.png").read_bytes() == (tmp_path / "here" / f"f{k}.png").read_bytes()
+    assert "error: drawing the figure f1 failed: ValueError: no data to draw" in done.stdout
+    assert (tmp_path / "broken" / "f0.png").read_bytes() == (tmp_path / "here" / "f0.png").read_bytes()
+    assert not list((tmp_path / "broken").glob("f1*")) and not list(tmp_path.rglob("*.tmp"))
+
+
 def test_sweep_is_identical_on_a_dask_cluster(serial, tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
