@@ -165,15 +165,24 @@ def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel
         pass
 
 
-def find(config: Config, states: dict[str, list[str]]) -> Entry | None:
+def find(config: Config, states: dict[str, list[str]], files: tuple[str, ...] = FILES) -> Entry | None:
     """The models trained before for ``config``'s sets, or None (no cache, no entry, or a
-    damaged one)."""
+    damaged one). With ``files=()`` the arrays alone will do (an entry of
+    :func:`store_arrays`, or one that keeps the model files too)."""
     where = root()
     if where is None:
         return None
     folder = where / f"svm-{key(config, states)}"
-    entry = _read_entry(folder, states, FILES)
+    entry = _read_entry(folder, states, files)
     return None if entry is None else Entry(folder, *entry)
+
+
+def store_arrays(config: Config, states: dict[str, list[str]], models: dict[str, PosteriorModel]) -> None:
+    """Keep models' arrays alone, for a run that writes no model file (the points of the
+    general ``sweep``); an entry already there, which may keep the files too, is left as it is."""
+    where = root()
+    if where is not None and _read_entry(where / f"svm-{key(config, states)}", states, ()) is None:
+        _write(where / f"svm-{key(config, states)}", {}, models)
 
 
 def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel],

@@ -171,13 +171,22 @@ def test_calibrate_refuses_a_recorded_fault(tmp_path):
     _refused(tmp_path, frame, message=["true_state shows S2 from step 300"])
 
 
-def test_sweep_is_the_same_at_one_and_two_jobs(tmp_path):
+def test_sweep_is_the_same_at_one_and_two_jobs(tmp_path, monkeypatch):
+    """... and a second sweep takes each point's SVM from the trained-SVM cache."""
+    from pumpdiag_cli import experiment
+
+    monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
+    trained = []
+    real = experiment.train_svm
+    monkeypatch.setattr(experiment, "train_svm", lambda *a, **k: trained.append(1) or real(*a, **k))
     args = ["sweep", "--param", "plant.pump.swash_angle_deg=15.3", "--fault", "S4", "--seeds", "4",
             "--calibrate", "--set", "sweep.chunk_seeds=2", "--set", "svm.train_steps_per_state=60",
             "--set", "calibration.healthy_steps=300"]
     one = runner.invoke(app, [*args, "--out", str(tmp_path / "one"), "--keep-chunks"])
+    assert len(trained) == 2                                     # the point's config, and calibrated
     two = runner.invoke(app, [*args, "--jobs", "2", "--out", str(tmp_path / "two")])
     assert one.exit_code == 0 and two.exit_code == 0, one.output + two.output
+    assert len(trained) == 2 and "from the cache" in two.output
     assert (tmp_path / "one" / "sweep.csv").read_bytes() == (tmp_path / "two" / "sweep.csv").read_bytes()
     sweep = pd.read_csv(tmp_path / "one" / "sweep.csv")
     assert set(sweep["variant"]) == {"uncalibrated", "calibrated"}

@@ -246,14 +246,32 @@ def sweep_figure(summary: pd.DataFrame, key: str, methods: Sequence[str] = ("MM"
     return fig
 
 
+def _point_svm(config: Config, what: str, log: Log) -> Any:
+    """The SVM of one point's config as plain arrays: trained before for its training
+    inputs (the trained-SVM cache, :mod:`pumpdiag_cli.model_cache`), or trained now and kept."""
+    from .. import model_cache
+    from ..experiment import single_model_set, train_svm
+    from ..svm import PosteriorModel, posterior_model
+
+    model_set = single_model_set(config)
+    states = {model_set.key: list(model_set.states)}
+    cached = model_cache.find(config, states, files=())
+    if cached is not None:
+        log(f"the SVM for {what}, from the cache")
+        return cached.models[model_set.key]
+    log(f"training the SVM for {what}")
+    arrays = posterior_model(train_svm(config, model_set)[0])
+    if isinstance(arrays, PosteriorModel):
+        model_cache.store_arrays(config, states, {model_set.key: arrays})
+    return arrays
+
+
 def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], seeds: int, faults: Sequence[str],
                       calibrate: bool = False, matched: bool = False, jobs: int = 1, backend: str = "joblib",
                       scheduler: str | None = None, resume: bool = False, keep_chunks: bool = False,
                       log: Log = quiet, manifest: bool = True) -> pd.DataFrame:
     """ε_d, ε_i, false alarms and wrong isolations for every point × variant × fault × method
     × seed, through the sweep engine (same chunks, --jobs, Dask, --resume, bytes)."""
-    from ..experiment import single_model_set, train_svm
-    from ..svm import posterior_model
     from .. import plots
 
     started = io.now()
@@ -282,8 +300,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
         for vi, variant, use, values in configs:
             svm_key = io.config_fingerprint(use)
             if svm_key not in models:
-                log(f"training the SVM for point {vi + 1} ({variant})")
-                models[svm_key] = posterior_model(train_svm(use, single_model_set(use))[0])   # plain arrays
+                models[svm_key] = _point_svm(use, f"point {vi + 1} ({variant})", log)
             for fault in faults:
                 name = f"v{vi:03d}-{variant[:3]}-{fault}"
                 for start in range(0, seeds, config.sweep.chunk_seeds):
