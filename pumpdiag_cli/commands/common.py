@@ -124,6 +124,7 @@ def remember_models(config: Config, out: Path, models: dict[str, Any], sets: dic
     their sets and, when there are several, one for the single set alone: the entry a sweep
     of the same training inputs looks up (its model file written apart, into a temporary
     folder, as a sweep would write it)."""
+    import contextlib
     import tempfile
 
     from .. import model_cache, svm
@@ -135,9 +136,9 @@ def remember_models(config: Config, out: Path, models: dict[str, Any], sets: dic
     model_cache.store(config, {k: list(s.states) for k, s in sets.items()}, out, arrays, evaluations)
     single = single_model_set(config).key
     if len(sets) > 1 and single in sets:
-        with tempfile.TemporaryDirectory(prefix="pumpdiag-svm-") as tmp:
+        with contextlib.suppress(OSError), tempfile.TemporaryDirectory(prefix="pumpdiag-svm-") as tmp:
             write_models(Path(tmp), config, {single: models[single]}, {single: sets[single]},
-                         {single: evaluations[single]})
+                         {single: evaluations[single]})   # best effort, as the cache: no room costs a later run's time
             model_cache.store(config, {single: list(sets[single].states)}, Path(tmp), {single: arrays[single]},
                               {single: evaluations[single]})
 
