@@ -467,14 +467,21 @@ _FIGURE_WRITERS: list[FigureWriters] = []
 def figures_in_background(limit: int = 2) -> Iterator[None]:
     """Inside the block, :func:`save_figure` draws in forked processes (where
     :func:`can_fork`; else here, as without the block). The block ends once every figure
-    is saved; a figure that failed is an error naming it, and a block left by an error
-    stops the figures still drawing. A forked process draws its own figures itself."""
+    is saved; a figure that failed is an error naming it. A block left by an error lets
+    the figures still drawing finish (what the run wrote stays recorded, as when they are
+    drawn in place) before the error goes on; one left by Ctrl-C or SIGTERM stops them. A
+    forked process draws its own figures itself."""
     writers = FigureWriters(limit)
     _FIGURE_WRITERS.append(writers)
     try:
         yield
         writers.wait()
+    except (KeyboardInterrupt, SystemExit):
+        writers.cancel()
+        raise
     except BaseException:
+        with contextlib.suppress(BaseException):   # the run's own error is the one to report
+            writers.wait()
         writers.cancel()
         raise
     finally:

@@ -166,7 +166,16 @@ def open_session(command: str, quiet: bool, verbose: bool, as_json: bool) -> Ses
 
 
 def call_command(func: Callable[..., Any], session: Session, **kwargs: Any) -> Any:
-    """Call a command function with the session's ``log``, and its ``echo`` where it takes one."""
+    """Call a command function with the session's ``log``, and its ``echo`` where it takes
+    one. A command without ``--jobs`` (reproduce, diagnose, simulate, calibrate) has its
+    figures drawn in forked processes while it goes on with its numbers
+    (:func:`io.figures_in_background`; its manifest waits for them); one with ``--jobs``
+    uses the processes it is given."""
+    import contextlib
+
+    from . import io
+
     if "echo" in inspect.signature(func).parameters:
         kwargs["echo"] = session.echo
-    return func(log=session.log, **kwargs)
+    with io.figures_in_background() if "jobs" not in kwargs else contextlib.nullcontext():
+        return func(log=session.log, **kwargs)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import collections
 import json
+import time
 import zipfile
 from pathlib import Path
 
@@ -960,13 +961,18 @@ def test_D15_sigterm_exits_143_and_removes_temporary_files(tmp_path, monkeypatch
 
     from matplotlib.figure import Figure
 
-    def killed(self, *args, **kwargs):
-        os.kill(os.getpid(), signal.SIGTERM)
+    run = os.getpid()
+
+    def killed(self, *args, **kwargs):   # SIGTERM to the run while a figure is saved, here or in a forked process
+        os.kill(run, signal.SIGTERM)
+        time.sleep(30)                   # (a forked one: the run stops it)
 
     monkeypatch.setattr(Figure, "savefig", killed)
     out = tmp_path / "run"
+    started = time.monotonic()
     result = invoke(*SIM, "--fault", "S1", "--out", out)
     assert result.exit_code == 143 and "terminated (SIGTERM)" in result.stderr
+    assert time.monotonic() - started < 20                          # the figure's process was stopped, not waited for
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")] and not (out / io.LOCK_FILE).exists()
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL       # the handler is not left behind
 

@@ -333,55 +333,54 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     if measurements is not None:   # check every input before anything is written
         runs = io.read_measurements(measurements, {**config.input_units, **(units or {})}, config=config, warn=log)
     models = load_or_train(config, model, out, log)
-    with io.figures_in_background():   # figures drawn by forked processes beside the numbers
-        seeds = config.monte_carlo.seeds
-        extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
-        diagnoses: list = []   # (scenario, Diagnosis) of the simulated single faults, for the severity
-        diagnosed: list = []   # (run ids, Diagnosis) of a file's batches, for the severity
-        filters = None         # their severity filters, started early
-        options = {"fmt": fmt, "probabilities": probabilities, "residuals": residuals, "figures": figures,
-                   "log": log, "echo": echo}
-        if runs is not None:
-            batches = diagnose_runs(config, models, runs, log, innovations=residuals)
-            diagnosed = [(b.run, b.d) for b in batches]
-            filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
-            unit = time_unit(runs)
-            try:
-                results = write_verdicts(config, out, batches, time_unit=unit, **options)
-                write_tables(config, out, [r.metrics for r in results], unit="runs")
-                if figures:
-                    _run_figures(config, batches, [r.summary for r in results], out, log, unit)
-            except BaseException:   # a failed write (or Ctrl-C): the filters' thread stops too
-                if filters is not None:
-                    filters.close()
-                raise
-            extra.pop("seeds")
-            extra.update(runs=[str(r) for b in batches for r in b.run], measurements=str(measurements),
-                         cholesky_jitter=sum(b.d.jitter for b in batches),
-                         missing_steps=sum(b.d.missing_steps for b in batches))
-        else:
-            if scenario in ("single", "all"):
-                _, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log,
-                                                     diagnoses=diagnoses, figures=figures, probabilities=False)
-                batches = []
-                for sc, d in diagnoses:
-                    if residuals:   # the bank again (same keyed noise), keeping the innovations
-                        d = diagnose(config, simulate(config, sc, range(seeds)), single_model_set(config),
-                                     models["S0"], config.diagnosis.alpha_p, innovations=True)
-                    batches.append(scenario_batch(config, sc, d, seeds))
-                write_verdicts(config, out, batches, **options)
-                write_tables(config, out, mets)
-                extra["cholesky_jitter"] += counts["jitter"]
-            if scenario in ("two-fault", "all"):
-                from .two_fault import diagnose_pairs
+    seeds = config.monte_carlo.seeds
+    extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
+    diagnoses: list = []   # (scenario, Diagnosis) of the simulated single faults, for the severity
+    diagnosed: list = []   # (run ids, Diagnosis) of a file's batches, for the severity
+    filters = None         # their severity filters, started early
+    options = {"fmt": fmt, "probabilities": probabilities, "residuals": residuals, "figures": figures,
+               "log": log, "echo": echo}
+    if runs is not None:
+        batches = diagnose_runs(config, models, runs, log, innovations=residuals)
+        diagnosed = [(b.run, b.d) for b in batches]
+        filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
+        unit = time_unit(runs)
+        try:
+            results = write_verdicts(config, out, batches, time_unit=unit, **options)
+            write_tables(config, out, [r.metrics for r in results], unit="runs")
+            if figures:
+                _run_figures(config, batches, [r.summary for r in results], out, log, unit)
+        except BaseException:   # a failed write (or Ctrl-C): the filters' thread stops too
+            if filters is not None:
+                filters.close()
+            raise
+        extra.pop("seeds")
+        extra.update(runs=[str(r) for b in batches for r in b.run], measurements=str(measurements),
+                     cholesky_jitter=sum(b.d.jitter for b in batches),
+                     missing_steps=sum(b.d.missing_steps for b in batches))
+    else:
+        if scenario in ("single", "all"):
+            _, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log,
+                                                 diagnoses=diagnoses, figures=figures, probabilities=False)
+            batches = []
+            for sc, d in diagnoses:
+                if residuals:   # the bank again (same keyed noise), keeping the innovations
+                    d = diagnose(config, simulate(config, sc, range(seeds)), single_model_set(config),
+                                 models["S0"], config.diagnosis.alpha_p, innovations=True)
+                batches.append(scenario_batch(config, sc, d, seeds))
+            write_verdicts(config, out, batches, **options)
+            write_tables(config, out, mets)
+            extra["cholesky_jitter"] += counts["jitter"]
+        if scenario in ("two-fault", "all"):
+            from .two_fault import diagnose_pairs
 
-                diagnose_pairs(config, models, seeds, out, log, figures=figures)
-            if scenario in ("unknown", "all"):
-                from .unknown import diagnose_unknown
+            diagnose_pairs(config, models, seeds, out, log, figures=figures)
+        if scenario in ("unknown", "all"):
+            from .unknown import diagnose_unknown
 
-                diagnose_unknown(config, models, seeds, out, log, figures=figures)
-        run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, runs=runs, figures=figures, fmt=fmt,
-                     diagnosed=diagnosed, filters=filters)
+            diagnose_unknown(config, models, seeds, out, log, figures=figures)
+    run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, runs=runs, figures=figures, fmt=fmt,
+                 diagnosed=diagnosed, filters=filters)
     io.write_manifest(out, config, started, extra)
     log(f"wrote results to {out}")
     return out

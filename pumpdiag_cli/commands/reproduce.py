@@ -223,60 +223,59 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
     at the top, and the bottom line counts them. ``echo`` gets the bottom line (stdout).
     """
     started = start(out, config)
-    with io.figures_in_background():   # figures drawn by forked processes beside the numbers
-        models, evaluations = trained_models(config, out, log)
-        model_path = out / "svm.skops"
-        seeds = config.monte_carlo.seeds
-        diagnoses: list = []
-        probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log,
-                                                 diagnoses=diagnoses)
-        t3 = write_diagnosis(config, out, probs, mets)
-        checks = single_fault_checks(t3, config.scenarios.single, config.diagnosis.alpha_p,
-                                     s4_held_as_s3(config, diagnoses))
-        del probs
-        t3_md = (out / "table3.md").read_text(encoding="utf-8").split("\n", 2)[2]
-        figures5 = "\n".join(f"![Figure 5, {s}](figure5_{s}.png)" for s in config.scenarios.single)
-        claims = [checks_table(checks, config.scenarios.single)]
-        pair_rows: list[Check] = []
-        sections = [
-            ("Table 3: single faults, ours beside the paper's", t3_md),
-            ("Reading of Table 3", _reading_single(config, t3, checks)),
-            ("Figure 5: probabilities over steps (seed 0; PDFs beside the PNGs)", figures5),
-        ]
-        if config.scenarios.pairs:
-            t4, t4_md = diagnose_pairs(config, models, seeds, out, log)
-            pair_rows, cases = pair_checks(t4)
-            claims.append("Two faults in sequence (Table 4), after each method's own model-set update:\n\n"
-                          + checks_table(pair_rows, cases))
-            figures = "\n".join(f"![Figure {7 + i}, {a}+{b}](figure{7 + i}_{a}+{b}.png)"
-                                for i, (a, b) in enumerate(config.scenarios.pairs))
-            sections += [("Table 4: two faults in sequence, ours beside the paper's", t4_md),
-                         ("Figures 7–8: two faults, model-set switch marked (seed 0)", figures)]
-        if config.scenarios.unknown:
-            unknown, unknown_md = diagnose_unknown(config, models, seeds, out, log)
-            figures = "\n".join(f"![Unknown fault {n}](figure_unknown_{n}.png)" for n in config.scenarios.unknown)
-            sections += [("Faults outside the catalogue", unknown_md + "\n" + _reading_unknown(config, unknown) + "\n\n" + figures)]
-        sections.append(alarm_section(config, models, log, diagnoses))
-        summary = run_sweep(config=config, out=out, alphas=parse_alphas(None, config), seeds=config.sweep.seeds,
-                            faults=config.scenarios.single, model=model_path, log=log, manifest=False)
-        sections += [("α_p sweep", _reading_sweep(summary, config.sweep.seeds)
-                      + "\n\n![ε against α_p](sweep_eps.png)\n![trade-off](sweep_tradeoff.png)\n\n"
-                      + "Full table: [sweep_summary.md](sweep_summary.md).")]
-        sections.append(report_section(config, models, out, log, diagnoses))
-        sections.append(("Which method wins", compare_section(config, out, model_path, log)))
-        from .sweep import mismatch_section  # the plant helper's section (issue 8)
+    models, evaluations = trained_models(config, out, log)
+    model_path = out / "svm.skops"
+    seeds = config.monte_carlo.seeds
+    diagnoses: list = []
+    probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log,
+                                             diagnoses=diagnoses)
+    t3 = write_diagnosis(config, out, probs, mets)
+    checks = single_fault_checks(t3, config.scenarios.single, config.diagnosis.alpha_p,
+                                 s4_held_as_s3(config, diagnoses))
+    del probs
+    t3_md = (out / "table3.md").read_text(encoding="utf-8").split("\n", 2)[2]
+    figures5 = "\n".join(f"![Figure 5, {s}](figure5_{s}.png)" for s in config.scenarios.single)
+    claims = [checks_table(checks, config.scenarios.single)]
+    pair_rows: list[Check] = []
+    sections = [
+        ("Table 3: single faults, ours beside the paper's", t3_md),
+        ("Reading of Table 3", _reading_single(config, t3, checks)),
+        ("Figure 5: probabilities over steps (seed 0; PDFs beside the PNGs)", figures5),
+    ]
+    if config.scenarios.pairs:
+        t4, t4_md = diagnose_pairs(config, models, seeds, out, log)
+        pair_rows, cases = pair_checks(t4)
+        claims.append("Two faults in sequence (Table 4), after each method's own model-set update:\n\n"
+                      + checks_table(pair_rows, cases))
+        figures = "\n".join(f"![Figure {7 + i}, {a}+{b}](figure{7 + i}_{a}+{b}.png)"
+                            for i, (a, b) in enumerate(config.scenarios.pairs))
+        sections += [("Table 4: two faults in sequence, ours beside the paper's", t4_md),
+                     ("Figures 7–8: two faults, model-set switch marked (seed 0)", figures)]
+    if config.scenarios.unknown:
+        unknown, unknown_md = diagnose_unknown(config, models, seeds, out, log)
+        figures = "\n".join(f"![Unknown fault {n}](figure_unknown_{n}.png)" for n in config.scenarios.unknown)
+        sections += [("Faults outside the catalogue", unknown_md + "\n" + _reading_unknown(config, unknown) + "\n\n" + figures)]
+    sections.append(alarm_section(config, models, log, diagnoses))
+    summary = run_sweep(config=config, out=out, alphas=parse_alphas(None, config), seeds=config.sweep.seeds,
+                        faults=config.scenarios.single, model=model_path, log=log, manifest=False)
+    sections += [("α_p sweep", _reading_sweep(summary, config.sweep.seeds)
+                  + "\n\n![ε against α_p](sweep_eps.png)\n![trade-off](sweep_tradeoff.png)\n\n"
+                  + "Full table: [sweep_summary.md](sweep_summary.md).")]
+    sections.append(report_section(config, models, out, log, diagnoses))
+    sections.append(("Which method wins", compare_section(config, out, model_path, log)))
+    from .sweep import mismatch_section  # the plant helper's section (issue 8)
 
-        sections.append(("When the pump differs from the model", mismatch_section(config, out / "mismatch", log=log)))
-        sections.append(("SVM", f"Held-out accuracy {evaluations['S0'].accuracy:.3f}, Brier {evaluations['S0'].brier:.3f} "
-                         "for the single-fault set; all sets in [svm_report.md](svm_report.md)."))
-        sections[:0] = [("How to read ε", definitions(config)),
-                        ("The paper's claims, checked (SPEC §9)",
-                         "Each cell compares medians over seeds: \"<\" earlier (or more), \"=\" a tie, which is not "
-                         "counted as support. \"verdict\" holds only where every case is strictly better.\n\n"
-                         + "\n".join(claims))]
-        bottom = bottom_line(t3, checks + pair_rows, config)
-        preface = provenance() + "\n\n**Bottom line**\n\n" + bottom
-        io.write_text(out / "REPORT.md", build_report(config, sections, preface))
+    sections.append(("When the pump differs from the model", mismatch_section(config, out / "mismatch", log=log)))
+    sections.append(("SVM", f"Held-out accuracy {evaluations['S0'].accuracy:.3f}, Brier {evaluations['S0'].brier:.3f} "
+                     "for the single-fault set; all sets in [svm_report.md](svm_report.md)."))
+    sections[:0] = [("How to read ε", definitions(config)),
+                    ("The paper's claims, checked (SPEC §9)",
+                     "Each cell compares medians over seeds: \"<\" earlier (or more), \"=\" a tie, which is not "
+                     "counted as support. \"verdict\" holds only where every case is strictly better.\n\n"
+                     + "\n".join(claims))]
+    bottom = bottom_line(t3, checks + pair_rows, config)
+    preface = provenance() + "\n\n**Bottom line**\n\n" + bottom
+    io.write_text(out / "REPORT.md", build_report(config, sections, preface))
     io.write_manifest(out, config, started, {"seeds": list(range(seeds)), "sweep_seeds": config.sweep.seeds,
                                              "cholesky_jitter": counts["jitter"]})
     log(f"wrote {out / 'REPORT.md'}")
