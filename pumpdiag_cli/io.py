@@ -393,35 +393,29 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
     """Draw and save figures (:func:`save_figure`): ``figures`` are (builder, stem) pairs,
     a builder returning a matplotlib figure, which is closed once saved.
 
-    With ``parallel`` (and where :func:`can_fork`), every figure but the first is drawn in
-    a :class:`ForkedJob` while this process draws the first: drawing is Python through
-    and through (threads would take turns), ~0.3 s a figure. The files are the same bytes
-    either way; a child that fails is an error naming the figure.
+    With ``parallel`` (and where :func:`can_fork`), every figure but the first is built and
+    drawn in a forked process of :func:`figures_in_background` while this process draws the
+    first: drawing is Python through and through (threads would take turns), ~0.3 s a
+    figure. The files are the same bytes either way; a child that fails is an error naming
+    the figure.
     """
     import matplotlib.pyplot as plt
 
-    figures = list(figures)
-    children: list[ForkedJob] = []
-    if parallel and len(figures) > 1 and can_fork():
-        for builder, stem in figures[1:]:
-            def draw(builder: Callable[[], Any] = builder, stem: str = stem) -> None:
-                save_figure(builder(), folder, stem)
-
-            children.append(ForkedJob(draw, figure_paths(folder, stem), f"drawing the figure {stem}"))
-        figures = figures[:1]
-    out: list[Path] = []
-    try:
-        for builder, stem in figures:
-            fig = builder()
-            out += save_figure(fig, folder, stem)
+    def here(builder: Callable[[], Any], stem: str, save: Callable[..., list[Path]] = save_figure) -> list[Path]:
+        fig = builder()
+        try:
+            return save(fig, folder, stem)
+        finally:
             plt.close(fig)
-    except BaseException:
-        for child in children:
-            child.cancel()
-        raise
-    for child in children:
-        out += child.wait()
-    return out
+
+    figures = list(figures)
+    if not (parallel and len(figures) > 1 and can_fork()):
+        return [path for builder, stem in figures for path in here(builder, stem)]
+    with figures_in_background(limit=len(figures) - 1):
+        others = [path for builder, stem in figures[1:] for path in _FIGURE_WRITERS[-1].start(
+            lambda builder=builder, stem=stem: _save_figure_now(builder(), folder, stem), folder, stem)]
+        first = here(*figures[0], save=_save_figure_now)
+    return first + others
 
 
 class FigureWriters:
@@ -434,11 +428,16 @@ class FigureWriters:
         self.pending: list[ForkedJob] = []
 
     def submit(self, fig: Any, folder: Path, stem: str) -> list[Path]:
+        """Save ``fig`` (built here) in a forked process."""
+        return self.start(lambda: _save_figure_now(fig, folder, stem), folder, stem)
+
+    def start(self, draw: Callable[[], Any], folder: Path, stem: str) -> list[Path]:
+        """``draw()`` (which writes the figure ``stem``'s files) in a forked process, once
+        fewer than ``limit`` are drawing; the files it will write."""
         while len(self.pending) >= self.limit:   # the oldest first: a core for this one
             self._finish(self.pending.pop(0))
         paths = figure_paths(folder, stem)
-        self.pending.append(ForkedJob(lambda: _save_figure_now(fig, folder, stem), paths,
-                                      f"drawing the figure {stem}"))
+        self.pending.append(ForkedJob(draw, paths, f"drawing the figure {stem}"))
         return paths
 
     def _finish(self, job: ForkedJob) -> None:

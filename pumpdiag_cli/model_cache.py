@@ -181,8 +181,11 @@ def store_arrays(config: Config, states: dict[str, list[str]], models: dict[str,
     """Keep models' arrays alone, for a run that writes no model file (the points of the
     general ``sweep``); an entry already there, which may keep the files too, is left as it is."""
     where = root()
-    if where is not None and _read_entry(where / f"svm-{key(config, states)}", states, ()) is None:
-        _write(where / f"svm-{key(config, states)}", {}, models)
+    if where is None:
+        return
+    folder = where / f"svm-{key(config, states)}"
+    if _read_entry(folder, states, ()) is None:
+        _write(folder, {}, models)
 
 
 def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[str, PosteriorModel],
