@@ -149,7 +149,8 @@ def prognosis_metrics(config: Config, est: dict[str, np.ndarray], fc: Forecast, 
     which the method reports this fault (from its isolation on); ``true_severity`` (steps,).
     Returns arrays of shape (rows,), NaN where not available:
 
-    * ``severity_rmse``, ``coverage``: over the valid steps;
+    * ``severity_rmse``, ``coverage``: over the valid steps (``covered_steps`` of the
+      ``valid_steps`` lie inside the interval: what a pooled coverage sums);
     * ``rul_error_25`` … : |RUL̂ − RUL|/RUL at 25/50/75 % of the ramp (the step where the
       linear ramp has that severity), if the method reports the fault then;
     * ``horizon``: prognostic horizon in steps (EoL − first step from which the median RUL
@@ -165,10 +166,12 @@ def prognosis_metrics(config: Config, est: dict[str, np.ndarray], fc: Forecast, 
     with np.errstate(invalid="ignore", divide="ignore"):
         rmse = np.sqrt(np.nansum(err * err, axis=1) / n_valid)
         inside = (est["s_lo"] <= true_severity) & (true_severity <= est["s_hi"])
-        coverage = (inside & valid).sum(axis=1) / n_valid
+        covered = (inside & valid).sum(axis=1)
+        coverage = covered / n_valid
     rmse = np.where(n_valid > 0, rmse, np.nan)
     coverage = np.where(n_valid > 0, coverage, np.nan)
-    out = {"valid_steps": n_valid.astype(float), "severity_rmse": rmse, "coverage": coverage}
+    out = {"valid_steps": n_valid.astype(float), "covered_steps": covered.astype(float), "severity_rmse": rmse,
+           "coverage": coverage}
     eol = true_end_of_life(true_severity, limit, onset)
     k = np.arange(steps)
     true_rul = np.where((eol >= 0) & (k <= eol), eol - k, np.nan).astype(float)
@@ -203,6 +206,21 @@ def prognosis_metrics(config: Config, est: dict[str, np.ndarray], fc: Forecast, 
     out["cone_mass"] = np.where(ok, mass, np.nan)
     out["alpha_lambda"] = np.where(ok, hit.astype(float), np.nan)
     return out
+
+
+def pooled_coverage(valid_steps: np.ndarray, covered_steps: np.ndarray) -> float:
+    """The coverage of an interval: the share of all seeds × steps (those each seed is
+    scored on) whose interval holds the truth, NaN if there are none.
+
+    This estimates P(truth inside the interval), the coverage an interval is calibrated
+    for. The median of the per-seed shares does not: over a window of a few dozen steps
+    the estimation error varies slowly, so a seed's share is near 0 or 1 far more often
+    than a binomial one, and its median leans to the side of the mass at 1 (for an
+    exactly calibrated 90 % interval on an AR(1) error with lag-1 correlation 0.95 and 70
+    steps, the per-seed median is about 0.94; a test shows it).
+    """
+    total = float(np.sum(valid_steps))
+    return float(np.sum(covered_steps)) / total if total > 0 else float("nan")
 
 
 def current_fault(index: np.ndarray) -> np.ndarray:

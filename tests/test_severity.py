@@ -42,6 +42,27 @@ def test_constant_severity_converges_and_its_interval_covers(fault):
     assert 0.85 <= covered.mean() <= 0.95
 
 
+def test_pooled_coverage_estimates_the_coverage_where_the_per_seed_median_does_not():
+    """An exactly calibrated 90 % interval on a slowly varying error (AR(1), lag-1
+    correlation 0.95, stationary σ 1, 70 steps a seed, 4,000 seeds): the pooled coverage
+    is 0.90 within its sampling error, while the median of the seeds' own shares sits
+    well above it, with a quarter of the seeds at 1 (why prognosis.csv leads with the
+    pooled coverage)."""
+    from pumpdiag_cli.prognosis import pooled_coverage
+
+    rng = np.random.default_rng(20221968)
+    rho, steps, seeds = 0.95, 70, 4000
+    e = np.empty((seeds, steps))
+    e[:, 0] = rng.standard_normal(seeds)
+    for k in range(1, steps):
+        e[:, k] = rho * e[:, k - 1] + math.sqrt(1 - rho**2) * rng.standard_normal(seeds)
+    inside = np.abs(e) <= 1.6448536269514722            # the central 90 % of N(0, 1)
+    share = inside.mean(axis=1)
+    assert abs(pooled_coverage(np.full(seeds, steps), inside.sum(axis=1)) - 0.90) < 0.01
+    assert np.median(share) > 0.93 and np.mean(share == 1.0) > 0.2
+    assert math.isnan(pooled_coverage(np.zeros(3), np.zeros(3)))     # no scored step: no coverage
+
+
 def test_batched_filter_equals_the_reference_ukf_step():
     """The structure-of-arrays step is the reference ukf_step filter, missing data and
     per-row starts included."""
@@ -346,3 +367,15 @@ def test_severity_of_a_file_in_blocks_of_runs_is_the_one_block_result(tmp_path, 
     sev = pd.read_csv(tmp_path / "one" / "severity.csv")
     assert sev["run"].nunique() == 12 and set(sev["fault"]) == {"S1", "S2", "S3", "S4"}
     assert len(outputs[0].per_run) == 12 and outputs[0].per_run == outputs[1].per_run
+    # the pooled coverage is the share of the written rows (each method's reports of the
+    # run's true fault) whose interval holds the true severity
+    # (prognosis.csv has a row per fault's runs of one length: F_0 and F_1, and the shorter F_2)
+    prog = pd.read_csv(tmp_path / "one" / "prognosis.csv")
+    fault, seed = sev["run"].str.split("_").str[0], sev["run"].str.split("_").str[1]
+    scored = sev[sev["fault"] == fault]
+    inside = (scored["s_lo"] <= scored["true_severity"]) & (scored["true_severity"] <= scored["s_hi"])
+    group = (fault + "_" + seed.where(seed == "2", "0"))[scored.index]
+    expected = inside.groupby([group, scored["method"], scored["alpha_p"]]).mean()
+    got = prog.set_index(["scenario", "method", "alpha_p"])["coverage_pooled"]
+    assert len(expected) >= 20 and got.drop(expected.index).isna().all()    # NaN: no report of the true fault
+    np.testing.assert_allclose(got.loc[expected.index], expected.to_numpy(), rtol=1e-9)   # written with %.10g

@@ -23,6 +23,7 @@ from ..prognosis import (
     current_fault,
     forecast,
     limit_severity,
+    pooled_coverage,
     prognosis_metrics,
     true_end_of_life,
 )
@@ -228,7 +229,7 @@ def stage_metrics(config: Config, stage: Stage, probs: dict[str, np.ndarray], fa
                               config.schedule.ramp_steps, limit)
         part = pd.DataFrame({"scenario": scenario, "fault": fault, "order": order, "seed": np.asarray(seeds),
                              "method": method, "alpha_p": alpha, "isolation_step": iso})
-        for key in ("valid_steps", *METRICS):
+        for key in ("valid_steps", "covered_steps", *METRICS):
             part[key] = m[key]
         rows.append(part)
     return pd.concat(rows, ignore_index=True)
@@ -245,7 +246,8 @@ def _quantiles(v: np.ndarray) -> tuple[float, float, float]:
 
 
 def summarise(metrics: pd.DataFrame) -> pd.DataFrame:
-    """Median and central 90 % interval over seeds of each metric, per fault × method."""
+    """Median and central 90 % interval over seeds of each metric, per fault × method;
+    for the coverage also the pooled coverage over seeds × steps (:func:`~pumpdiag_cli.prognosis.pooled_coverage`)."""
     out = []
     keys = ["scenario", "fault", "order", "method", "alpha_p"]
     for key, part in metrics.groupby(keys, sort=False, dropna=False):
@@ -256,6 +258,8 @@ def summarise(metrics: pd.DataFrame) -> pd.DataFrame:
             v = v[~np.isnan(v)]
             row[f"{m}_n"] = len(v)
             row[f"{m}_median"], row[f"{m}_lo"], row[f"{m}_hi"] = _quantiles(v)
+            if m == "coverage":
+                row["coverage_pooled"] = pooled_coverage(part["valid_steps"].to_numpy(), part["covered_steps"].to_numpy())
         row["alpha_lambda_share"] = row.pop("alpha_lambda_median")
         row["alpha_lambda_share"] = (part["alpha_lambda"].mean() if part["alpha_lambda"].notna().any() else np.nan)
         del row["alpha_lambda_lo"], row["alpha_lambda_hi"]
@@ -277,17 +281,23 @@ def _cell(r: pd.Series, m: str) -> str:
     return text + (f" ({missing}/{int(r['seeds'])} n/a)" if missing else "")
 
 
+def _coverage_cell(r: pd.Series) -> str:
+    """The pooled coverage, then the per-seed median and interval (:func:`_cell`)."""
+    per_seed = _cell(r, "coverage")
+    return per_seed if per_seed == "n/a" else f"{r['coverage_pooled']:.3f} (per seed {per_seed})"
+
+
 def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
     p = config.prognosis
     rows = []
     for _, r in summary.iterrows():
         label = r["method"] if r["method"] == KNOWN else tables.method_label(r["method"], r["alpha_p"])
         fault = r["fault"] if r["order"] == 1 else f"{r['fault']} (second)"
-        rows.append([r["scenario"], fault, label, _cell(r, "severity_rmse"), _cell(r, "coverage"),
+        rows.append([r["scenario"], fault, label, _cell(r, "severity_rmse"), _coverage_cell(r),
                      *(_cell(r, f"rul_error_{int(f * 100)}") for f in RUL_FRACTIONS), _cell(r, "horizon"),
                      "n/a" if np.isnan(r["alpha_lambda_share"]) else f"{r['alpha_lambda_share']:.2f}",
                      _cell(r, "cone_mass")])
-    header = ["run", "fault", "method", "severity RMSE", f"{p.interval:.0%} coverage",
+    header = ["run", "fault", "method", "severity RMSE", f"{p.interval:.0%} coverage (per seed: median [90 %])",
               *(f"RUL rel. error at {int(f * 100)} %" for f in RUL_FRACTIONS), "prognostic horizon [steps]",
               f"α–λ pass share (α={p.alpha:g}, λ={p.lam:g})", "probability in the α cone at t_λ"]
     profile = config.schedule.profile
@@ -297,7 +307,9 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
             "interval; \"n/a\" counts seeds on which the method had not isolated the fault (or did not hold it) at that "
             "step: forecasts start at each method's own isolation step, so a method that isolates after 50 % of the ramp "
             "has no forecast there (the diagnosis's delay, not the estimator's). RMSE and coverage over the "
-            "steps from the method's isolation step on while it reports the true fault. RUL relative error "
+            "steps from the method's isolation step on while it reports the true fault; the coverage is the share "
+            "of all those seeds × steps inside the interval (what the interval is calibrated for), then the median "
+            "and interval of each seed's share. RUL relative error "
             "|RUL̂ − RUL|/RUL at 25/50/75 % of the ramp. Prognostic horizon: steps before end of life from which "
             f"the median RUL stays within ±{p.alpha:g}·(EoL − onset) of the truth. α–λ: share of seeds whose "
             f"median forecast at λ = {p.lam:g} lies within (1 ± {p.alpha:g})·RUL, and the forecast's probability "
@@ -577,7 +589,7 @@ def report_section(config: Config, models: dict[str, Any], out: Path, log: Log =
     known = summary[summary["method"] == KNOWN].set_index("fault")
     lines = [prognosis_markdown(config, summary), ""]
     worst = known["severity_rmse_median"].max()
-    cov = known["coverage_median"]
+    cov = known["coverage_pooled"]
     rul = known["rul_error_50_median"]
     lines.append(
         f"Beyond the paper. Once a method isolates a fault, an interacting multiple model of unscented Kalman "
