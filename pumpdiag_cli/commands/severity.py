@@ -297,7 +297,7 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
                      *(_cell(r, f"rul_error_{int(f * 100)}") for f in RUL_FRACTIONS), _cell(r, "horizon"),
                      "n/a" if np.isnan(r["alpha_lambda_share"]) else f"{r['alpha_lambda_share']:.2f}",
                      _cell(r, "cone_mass")])
-    header = ["run", "fault", "method", "severity RMSE", f"{p.interval:.0%} coverage (per seed: median [90 %])",
+    header = ["run", "fault", "method", "severity RMSE", f"{p.interval:.0%} coverage: pooled (per seed: median [90 %])",
               *(f"RUL rel. error at {int(f * 100)} %" for f in RUL_FRACTIONS), "prognostic horizon [steps]",
               f"α–λ pass share (α={p.alpha:g}, λ={p.lam:g})", "probability in the α cone at t_λ"]
     profile = config.schedule.profile
