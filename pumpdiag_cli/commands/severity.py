@@ -259,7 +259,8 @@ def summarise(metrics: pd.DataFrame) -> pd.DataFrame:
             row[f"{m}_n"] = len(v)
             row[f"{m}_median"], row[f"{m}_lo"], row[f"{m}_hi"] = _quantiles(v)
             if m == "coverage":
-                row["coverage_pooled"] = pooled_coverage(part["valid_steps"].to_numpy(), part["covered_steps"].to_numpy())
+                row["coverage_pooled"] = pooled_coverage(part["valid_steps"].to_numpy(),
+                                                         part["covered_steps"].to_numpy())
         row["alpha_lambda_share"] = row.pop("alpha_lambda_median")
         row["alpha_lambda_share"] = (part["alpha_lambda"].mean() if part["alpha_lambda"].notna().any() else np.nan)
         del row["alpha_lambda_lo"], row["alpha_lambda_hi"]
@@ -297,7 +298,8 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
                      *(_cell(r, f"rul_error_{int(f * 100)}") for f in RUL_FRACTIONS), _cell(r, "horizon"),
                      "n/a" if np.isnan(r["alpha_lambda_share"]) else f"{r['alpha_lambda_share']:.2f}",
                      _cell(r, "cone_mass")])
-    header = ["run", "fault", "method", "severity RMSE", f"{p.interval:.0%} coverage: pooled (per seed: median [90 %])",
+    header = ["run", "fault", "method", "severity RMSE",
+              f"{p.interval:.0%} coverage: pooled (per seed: median [90 %])",
               *(f"RUL rel. error at {int(f * 100)} %" for f in RUL_FRACTIONS), "prognostic horizon [steps]",
               f"α–λ pass share (α={p.alpha:g}, λ={p.lam:g})", "probability in the α cone at t_λ"]
     profile = config.schedule.profile
