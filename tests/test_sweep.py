@@ -74,6 +74,18 @@ def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
     assert not list(tmp_path.glob("*.tmp*")) and not (tmp_path / "INCOMPLETE").exists()
 
 
+#: What the figure scripts below start with.
+_FIGURE_PRELUDE = ("import matplotlib.pyplot as plt\n"
+                   "from pathlib import Path\n"
+                   "from pumpdiag_cli import io\n"
+                   "from pumpdiag_cli.errors import PumpdiagError\n")
+
+
+def _reported(statement):
+    """Script lines running ``statement`` and printing the PumpdiagError it raises as 'error: …'."""
+    return f"try:\n    {statement}\nexcept PumpdiagError as exc:\n    print('error:', exc)\n"
+
+
 def _fresh_python(script, tmp_path):
     """Run ``script`` in a fresh interpreter (one thread: the forked paths run there,
     whatever threads earlier tests left in this process)."""
@@ -84,21 +96,14 @@ def _fresh_python(script, tmp_path):
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="figures are drawn in forked processes on Linux")
 def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_path):
-    script = (
-        "import matplotlib.pyplot as plt\n"
-        "from pathlib import Path\n"
-        "from pumpdiag_cli import io\n"
-        "from pumpdiag_cli.errors import PumpdiagError\n"
+    script = _FIGURE_PRELUDE + (
         "def good():\n"
         "    fig, ax = plt.subplots()\n"
         "    ax.plot([0, 1], [1, 0])\n"
         "    return fig\n"
         "def bad():\n"
         "    raise ValueError('no data to draw')\n"
-        "try:\n"
-        "    io.save_figures(Path('.'), [(good, 'sweep_eps'), (bad, 'sweep_tradeoff')], parallel=True)\n"
-        "except PumpdiagError as exc:\n"
-        "    print('error:', exc)\n")
+        + _reported("io.save_figures(Path('.'), [(good, 'sweep_eps'), (bad, 'sweep_tradeoff')], parallel=True)"))
     done = _fresh_python(script, tmp_path)
     assert done.returncode == 0, done.stderr
     assert "error: drawing the figure sweep_tradeoff failed: ValueError: no data to draw" in done.stdout
@@ -110,11 +115,7 @@ def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_pa
 def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_failure_names_its_figure(tmp_path):
     """io.figures_in_background (reproduce, diagnose): the files equal those saved in this
     process; a figure that fails is an error naming it, and no temporary file is left."""
-    script = (
-        "import matplotlib.pyplot as plt\n"
-        "from pathlib import Path\n"
-        "from pumpdiag_cli import io\n"
-        "from pumpdiag_cli.errors import PumpdiagError\n"
+    script = _FIGURE_PRELUDE + (
         "def fig(k):\n"
         "    f, ax = plt.subplots()\n"
         "    ax.plot([0, 1, 2], [k, 0, k * k])\n"
@@ -134,11 +135,7 @@ def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_fail
         "        raise ValueError('no data to draw')\n"
         "    return real(fig, folder, stem)\n"
         "io._save_figure_now = broken\n"
-        "try:\n"
-        "    with io.figures_in_background():\n"
-        "        save('broken')\n"
-        "except PumpdiagError as exc:\n"
-        "    print('error:', exc)\n")
+        + _reported("with io.figures_in_background():\n        save('broken')"))
     done = _fresh_python(script, tmp_path)
     assert done.returncode == 0, done.stderr
     for k in range(4):
