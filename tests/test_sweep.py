@@ -78,7 +78,12 @@ def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
 _FIGURE_PRELUDE = ("import matplotlib.pyplot as plt\n"
                    "from pathlib import Path\n"
                    "from pumpdiag_cli import io\n"
-                   "from pumpdiag_cli.errors import PumpdiagError\n")
+                   "from pumpdiag_cli.errors import PumpdiagError\n"
+                   "def line_figure(k):\n"
+                   "    f, ax = plt.subplots()\n"
+                   "    ax.plot([0, 1, 2], [k, 0, k * k])\n"
+                   "    ax.set_title(f'figure {k}')\n"
+                   "    return f\n")
 
 
 def _reported(statement):
@@ -98,9 +103,7 @@ def _fresh_python(script, tmp_path):
 def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_path):
     script = _FIGURE_PRELUDE + (
         "def good():\n"
-        "    fig, ax = plt.subplots()\n"
-        "    ax.plot([0, 1], [1, 0])\n"
-        "    return fig\n"
+        "    return line_figure(1)\n"
         "def bad():\n"
         "    raise ValueError('no data to draw')\n"
         + _reported("io.save_figures(Path('.'), [(good, 'sweep_eps'), (bad, 'sweep_tradeoff')], parallel=True)"))
@@ -116,14 +119,9 @@ def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_fail
     """io.figures_in_background (reproduce, diagnose): the files equal those saved in this
     process; a figure that fails is an error naming it, and no temporary file is left."""
     script = _FIGURE_PRELUDE + (
-        "def fig(k):\n"
-        "    f, ax = plt.subplots()\n"
-        "    ax.plot([0, 1, 2], [k, 0, k * k])\n"
-        "    ax.set_title(f'figure {k}')\n"
-        "    return f\n"
         "def save(folder):\n"
         "    for k in range(4):\n"
-        "        f = fig(k)\n"
+        "        f = line_figure(k)\n"
         "        io.save_figure(f, Path(folder), f'f{k}')\n"
         "        plt.close(f)\n"
         "save('here')\n"
