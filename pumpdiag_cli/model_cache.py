@@ -165,26 +165,27 @@ def _write(final: Path, files: dict[str, Path], models: dict[str, PosteriorModel
         pass
 
 
+def _trained_folder(config: Config, states: dict[str, list[str]]) -> Path | None:
+    """The entry of models trained for ``config``'s training inputs and these sets, or None
+    without a cache."""
+    where = root()
+    return None if where is None else where / f"svm-{key(config, states)}"
+
+
 def find(config: Config, states: dict[str, list[str]], files: tuple[str, ...] = FILES) -> Entry | None:
     """The models trained before for ``config``'s sets, or None (no cache, no entry, or a
     damaged one). With ``files=()`` the arrays alone will do (an entry of
     :func:`store_arrays`, or one that keeps the model files too)."""
-    where = root()
-    if where is None:
-        return None
-    folder = where / f"svm-{key(config, states)}"
-    entry = _read_entry(folder, states, files)
+    folder = _trained_folder(config, states)
+    entry = None if folder is None else _read_entry(folder, states, files)
     return None if entry is None else Entry(folder, *entry)
 
 
 def store_arrays(config: Config, states: dict[str, list[str]], models: dict[str, PosteriorModel]) -> None:
     """Keep models' arrays alone, for a run that writes no model file (the points of the
     general ``sweep``); an entry already there, which may keep the files too, is left as it is."""
-    where = root()
-    if where is None:
-        return
-    folder = where / f"svm-{key(config, states)}"
-    if _read_entry(folder, states, ()) is None:
+    folder = _trained_folder(config, states)
+    if folder is not None and _read_entry(folder, states, ()) is None:
         _write(folder, {}, models)
 
 
@@ -192,9 +193,9 @@ def store(config: Config, states: dict[str, list[str]], out: Path, models: dict[
           evaluations: dict[str, Evaluation] | None = None) -> None:
     """Keep ``out``'s model files, the models' arrays and their evaluations for later runs
     with ``config``'s training inputs."""
-    where = root()
-    if where is not None:
-        _write(where / f"svm-{key(config, states)}", {name: out / name for name in FILES}, models, evaluations)
+    folder = _trained_folder(config, states)
+    if folder is not None:
+        _write(folder, {name: out / name for name in FILES}, models, evaluations)
 
 
 def _file_key(path: Path, config: Config, states: dict[str, list[str]]) -> str:
