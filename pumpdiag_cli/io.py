@@ -497,13 +497,13 @@ class ForkedJob:
     """``job()`` in a child process forked now: files of the run written beside this
     process's work, in parallel.
 
-    The child starts as :func:`forked_child` says, runs ``prepare()`` (imports, say) at once, and then ``job()``: at once, or with
-    ``gated`` once :meth:`go` says so (a child forked at the start of a run imports on a
-    core the parent leaves idle, and makes the run's last outputs when they can be made).
-    The ``files`` it writes are claimed here before it may write them and adopted by
-    :meth:`wait`, which raises a PumpdiagError with the child's message if it failed. A
-    child whose parent dies, or that is cancelled, before its go exits without running
-    ``job``. Needs :func:`can_fork`.
+    The child starts as :func:`forked_child` says, runs ``prepare()`` (imports, say) at
+    once, and then ``job()``: at once, or with ``gated`` once :meth:`go` says so (a child
+    forked at the start of a run imports on a core the parent leaves idle, and makes the
+    run's last outputs when they can be made). The ``files`` it writes are claimed here
+    before it may write them and adopted by :meth:`wait`, which raises a PumpdiagError
+    with the child's message if it failed. A child whose parent dies, or that is
+    cancelled, before its go exits without running ``job``. Needs :func:`can_fork`.
     """
 
     def __init__(self, job: Callable[[], Any], files: Iterable[Path], what: str,
