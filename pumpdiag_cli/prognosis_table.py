@@ -43,9 +43,8 @@ def summarise(metrics: pd.DataFrame) -> pd.DataFrame:
             if m == "coverage":
                 row["coverage_pooled"] = pooled_coverage(part["valid_steps"].to_numpy(),
                                                          part["covered_steps"].to_numpy())
-        row["alpha_lambda_share"] = row.pop("alpha_lambda_median")
+        del row["alpha_lambda_median"], row["alpha_lambda_lo"], row["alpha_lambda_hi"]   # a share, not quantiles
         row["alpha_lambda_share"] = (part["alpha_lambda"].mean() if part["alpha_lambda"].notna().any() else np.nan)
-        del row["alpha_lambda_lo"], row["alpha_lambda_hi"]
         out.append(row)
     return pd.DataFrame(out)
 
