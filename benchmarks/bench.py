@@ -71,13 +71,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pumpdiag_cli.bank import Tuning, filter_tuning
+from pumpdiag_cli import compiled as compiled_loops
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import ModelSet, single_model_set, train_svm
-from pumpdiag_cli.fastbank import FastBankRun, run_fast_bank
-from pumpdiag_cli.pump import measure, measurement_model
-from pumpdiag_cli.simulate import simulate, single_fault
-from pumpdiag_cli.svm import posterior
+from pumpdiag_cli.diagnosis.svm import posterior
+from pumpdiag_cli.experiments.pipeline import ModelSet, single_model_set, train_svm
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.filters.bank import Tuning, filter_tuning
+from pumpdiag_cli.filters.fastbank import FastBankRun, run_fast_bank
+from pumpdiag_cli.pump.model import measure, measurement_model
 
 SCENARIO = "S1"                  # the simulated batch: 100 normal, 200 ramp, 100 full fault
 TOLERANCE = 1e-8                 # agreement of filterpy and the fast bank (relative)
@@ -242,8 +243,8 @@ def load_before(tree: Path | None):
 
 def numpy_batched_ukf(setup: Setup, y: np.ndarray) -> np.ndarray:
     """The reference UKF step (:func:`ukf.ukf_step`) over the whole (seeds, models) batch."""
-    from pumpdiag_cli.pump import measure
-    from pumpdiag_cli.ukf import ukf_step
+    from pumpdiag_cli.filters.ukf import ukf_step
+    from pumpdiag_cli.pump.model import measure
 
     n_seeds, steps, _ = y.shape
     thetas = setup.model_set.thetas
@@ -272,13 +273,13 @@ class BankFigures(NamedTuple):
 def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: Path | None) -> list[BankFigures]:
     """The shared bank at each B, side by side with its numpy path, a numpy batched UKF
     and (optionally) an older checkout."""
-    from pumpdiag_cli import fastbank, kernels
+    from pumpdiag_cli.filters import fastbank
 
     models = measurement_model(setup.model_set.thetas, setup.cfg.pump)
     before = load_before(before_tree)
     n_models = setup.model_set.size
     heading(f"1. shared bank (what the sweeps run), per filter step, whole call, best of {repeats}")
-    line("compiled loops available (numba)", "yes" if kernels.enabled() else "NO: numpy path only")
+    line("compiled loops available (numba)", "yes" if compiled_loops.enabled() else "NO: numpy path only")
     fastbank._COVARIANCE_CACHE.clear()
     small = simulate_batch(setup.cfg, 20)
     start = time.perf_counter()
@@ -487,9 +488,8 @@ def bench_recursion(setup: Setup, loglik: np.ndarray, p_svm: np.ndarray, repeats
     """ns per (seed × α_p × step) of the recursion: compiled, numpy and (with --before)
     the older checkout's compiled loop, storing the probabilities and with the metrics
     folded in, at the sweep's 21 α_p."""
-    from pumpdiag_cli import kernels
-    from pumpdiag_cli.experiment import sweep_metrics
-    from pumpdiag_cli.probability import initial_prior, mm_recursion
+    from pumpdiag_cli.diagnosis.probability import initial_prior, mm_recursion
+    from pumpdiag_cli.experiments.pipeline import sweep_metrics
 
     alphas = sweep_alphas()
     n_seeds, steps, m = loglik.shape
@@ -509,7 +509,7 @@ def bench_recursion(setup: Setup, loglik: np.ndarray, p_svm: np.ndarray, repeats
                                                          d.threshold))),
     }
     heading(f"5. the alpha_p recursion ({n_seeds} seeds x {len(alphas)} alpha_p x {steps} steps, best of {repeats})")
-    line("compiled loops available (numba)", "yes" if kernels.enabled() else "NO: numpy path only")
+    line("compiled loops available (numba)", "yes" if compiled_loops.enabled() else "NO: numpy path only")
     out = {}
     for name, (job, old_job) in jobs.items():
         job()   # compile or load first
@@ -545,8 +545,7 @@ def bench_svm(setup: Setup, model, residuals: np.ndarray, n_samples: int, repeat
               before_tree: Path | None) -> SvmFigures:
     """Seconds per sample of the SVM posterior on ``n_samples`` residuals (..., 5):
     compiled, numpy and (with --before) the older checkout's ``posterior``."""
-    from pumpdiag_cli import kernels
-    from pumpdiag_cli.svm import posterior_model
+    from pumpdiag_cli.diagnosis.svm import posterior_model
 
     flat = residuals.reshape(-1, residuals.shape[-1])
     if len(flat) < n_samples:
@@ -567,7 +566,7 @@ def bench_svm(setup: Setup, model, residuals: np.ndarray, n_samples: int, repeat
         old_model = before.posterior_model(model) if hasattr(before, "posterior_model") else model
         old = best_time(lambda: before.posterior(old_model, flat, n_states), repeats)[0]
     heading(f"6. SVM posterior ({n_samples:,} residuals of the normal model, best of {repeats})")
-    line("compiled loops available (numba)", "yes" if kernels.enabled() else "NO: numpy path only")
+    line("compiled loops available (numba)", "yes" if compiled_loops.enabled() else "NO: numpy path only")
     line("support vectors", f"{len(arrays.support):,}")
     per = seconds / n_samples
     line("posterior() call, compiled", f"{seconds:.3f} s")
@@ -588,8 +587,8 @@ def bench_chunk(setup: Setup, model, repeats: int, before_tree: Path | None) -> 
     """The stages of one sweep-alpha chunk (250 seeds × 400 steps, the sweep's 21 α_p) in
     this process: simulation, filter bank, SVM posterior, recursion with the metrics; the
     last two also with --before TREE's modules. Returns {stage: (seconds, before)}."""
-    from pumpdiag_cli.experiment import filter_model_set, svm_features, sweep_metrics
-    from pumpdiag_cli.svm import posterior_model
+    from pumpdiag_cli.diagnosis.svm import posterior_model
+    from pumpdiag_cli.experiments.pipeline import filter_model_set, svm_features, sweep_metrics
 
     cfg = setup.cfg
     alphas = sweep_alphas()
@@ -704,9 +703,9 @@ def long_run_probe(steps: int, block: int, before_tree: str | None) -> dict[str,
     (clean g(x₀, θ) × (1 + σ ε), noise from a keyed generator). With ``before_tree`` the
     older checkout's bank and the numpy recursion run in one pass instead of in blocks.
     """
-    from pumpdiag_cli.experiment import diagnose_blocks
-    from pumpdiag_cli.pump import measure, operating_state
-    from pumpdiag_cli.simulate import generator
+    from pumpdiag_cli.experiments.pipeline import diagnose_blocks
+    from pumpdiag_cli.experiments.simulate import generator
+    from pumpdiag_cli.pump.model import measure, operating_state
 
     setup = make_setup()
     cfg, ms = setup.cfg, setup.model_set
@@ -732,8 +731,8 @@ def long_run_probe(steps: int, block: int, before_tree: str | None) -> dict[str,
     else:
         y = measurements(0, steps)
         y_bytes = y.nbytes
-        from pumpdiag_cli.probability import fused_recursion
-        from pumpdiag_cli.svm import posterior
+        from pumpdiag_cli.diagnosis.probability import fused_recursion
+        from pumpdiag_cli.diagnosis.svm import posterior
 
         os.environ["PUMPDIAG_NUMBA"] = "0"
         bank = load_before(Path(before_tree))(y, measurement_model(ms.thetas, cfg.pump), setup.tuning)
@@ -778,7 +777,7 @@ def pumpdiag_command() -> list[str]:
     if script.exists():
         return [str(script)]
     found = shutil.which("pumpdiag")
-    return [found] if found else [sys.executable, "-m", "pumpdiag_cli.cli"]
+    return [found] if found else [sys.executable, "-m", "pumpdiag_cli.cli.app"]
 
 
 def bench_sweep(n_seeds: int) -> dict[str, float] | None:

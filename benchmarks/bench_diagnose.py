@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def pumpdiag(tree: Path, *args: str) -> list[str]:
     return [sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv.pop(1)); "
-            "from pumpdiag_cli.cli import main; sys.argv[0] = 'pumpdiag'; main()", str(tree), *args]
+            "from pumpdiag_cli.cli.app import main; sys.argv[0] = 'pumpdiag'; main()", str(tree), *args]
 
 
 def run(cmd: list[str]) -> tuple[float, float, float, int]:

@@ -24,13 +24,13 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=1000)
     args = parser.parse_args()
 
-    from pumpdiag_cli import tables
     from pumpdiag_cli.commands import diagnose as dg
     from pumpdiag_cli.commands import run_tables
     from pumpdiag_cli.config import load_config
-    from pumpdiag_cli.experiment import single_model_set, train_svm
-    from pumpdiag_cli.ingest import Run
-    from pumpdiag_cli.simulate import scenario_by_name, simulate
+    from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm
+    from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+    from pumpdiag_cli.io.ingest import Run
+    from pumpdiag_cli.report import tables
 
     print(f"{platform.system()} {platform.machine()}, Python {platform.python_version()}, "
           f"numpy {np.__version__}; {args.runs} runs × 400 steps (S4)")

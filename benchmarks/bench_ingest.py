@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pandas as pd
 
-from pumpdiag_cli.ingest import validate_measurements
+from pumpdiag_cli.io.ingest import validate_measurements
 from pumpdiag_cli.units import CHANNELS
 
 

@@ -5,7 +5,7 @@ for 100 seeds). What is timed, side by side in one run, each followed by the RUL
 of every row and step, on measurements of each fault's own linear ramp:
 
 1. **Compiled IMM** (the default with numba): the interacting multiple model of
-   :func:`pumpdiag_cli.severity.estimate_severity` (two augmented UKFs on x = N, M, p_i, s, ṡ
+   :func:`pumpdiag_cli.prognosis.severity.estimate_severity` (two augmented UKFs on x = N, M, p_i, s, ṡ
    per seed × fault, 400 steps) as one numba loop over rows and steps.
 2. **numpy IMM**: the same filter as whole-array operations over every row × model (the
    reference path; the loop is over steps only).
@@ -32,11 +32,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pumpdiag_cli import kernels
+from pumpdiag_cli import compiled
 from pumpdiag_cli.config import Config, load_config
-from pumpdiag_cli.prognosis import forecast
-from pumpdiag_cli.severity import estimate_severity, rows_for_faults
-from pumpdiag_cli.simulate import simulate, single_fault
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.prognosis.rul import forecast
+from pumpdiag_cli.prognosis.severity import estimate_severity, rows_for_faults
 
 
 def best_of(fn, repeats: int) -> float:
@@ -70,7 +70,7 @@ def main() -> int:
         return time.perf_counter() - wall, time.process_time() - cpu
 
     single = load_config(None, ["prognosis.rate_change=1.0"])
-    if kernels.enabled():
+    if compiled.enabled():
         estimate_severity(config, y[:1], base[:1], delta[:1], compiled=True)     # compile (or load the cache)
         t_fast, cpu_fast = timed(config, True)
     else:
@@ -90,7 +90,7 @@ def main() -> int:
     print(f"compiled / numpy IMM: {cpu_numpy / cpu_fast:.1f}× less CPU")
     print(f"one filter at a time (numpy IMM, measured on {single_rows} rows, scaled): {t_single * rows:.1f} s "
           f"({1e6 * t_single / steps:.0f} µs per filter step)")
-    t_batch = t_fast if kernels.enabled() else t_numpy
+    t_batch = t_fast if compiled.enabled() else t_numpy
     print(f"speed-up of the batch: {t_single * rows / t_batch:.0f}×")
     return 0 if t_batch <= 10.0 or seeds != 1000 else 1
 

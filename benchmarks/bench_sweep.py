@@ -33,7 +33,7 @@ def run(folder: Path, seeds: int, *extra: str) -> tuple[float, float]:
     """Wall seconds and CPU seconds (user + system of the command and its reaped workers)."""
     import resource
 
-    cmd = [sys.executable, "-m", "pumpdiag_cli.cli", "sweep", "--param", PARAM, "--seeds", str(seeds),
+    cmd = [sys.executable, "-m", "pumpdiag_cli.cli.app", "sweep", "--param", PARAM, "--seeds", str(seeds),
            "--out", str(folder), *extra]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()

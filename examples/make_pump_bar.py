@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.simulate import scenario_by_name, simulate
+from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
 from pumpdiag_cli.units import CHANNELS, UNIT_FACTORS
 
 FAULT = "S3"

@@ -1,5 +1,5 @@
 """``python -m pumpdiag_cli``: the same command line as ``pumpdiag``."""
 
-from .cli import main
+from pumpdiag_cli.cli.app import main
 
 main()

@@ -1,7 +1,7 @@
 """Units: the one place where pumpdiag converts between the units it reports and SI.
 
 pumpdiag reports and stores speed in r/min, torque in N·m, pressures in MPa and flow in
-L/min (SPEC §1). The pump equations are evaluated in SI inside :mod:`pumpdiag_cli.pump`
+L/min (SPEC §1). The pump equations are evaluated in SI inside :mod:`pumpdiag_cli.pump.model`
 with the factors below; measurement files in other units are converted with
 :func:`to_internal`.
 """

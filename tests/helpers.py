@@ -3,7 +3,7 @@
 from functools import lru_cache
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import single_model_set, train_svm
+from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm
 
 
 @lru_cache(maxsize=None)

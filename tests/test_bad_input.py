@@ -19,11 +19,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from pumpdiag_cli import io, tables
-from pumpdiag_cli.cli import app
-from pumpdiag_cli.config import Config, ConfigError, load_config, parse_yaml, validate
-from pumpdiag_cli.experiment import diagnose, single_model_set
-from pumpdiag_cli.simulate import simulate, single_fault
+from pumpdiag_cli.cli.app import app
+from pumpdiag_cli.config import Config, load_config, parse_yaml, validate
+from pumpdiag_cli.errors import ConfigError
+from pumpdiag_cli.experiments import limits
+from pumpdiag_cli.experiments.pipeline import diagnose, single_model_set
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.io import measurementfiles, modelfiles, runfolder, tablefiles
+from pumpdiag_cli.report import tables
 from pumpdiag_cli.units import CHANNELS, from_internal
 
 #: Keeps SVM training cheap; a model file stores a config fingerprint, so every diagnose
@@ -448,7 +451,7 @@ def test_units_round_trip_matches_direct_diagnosis(tmp_path, model_path, s1_y):
                     "--units", "q=m3/s", "--model", model_path, *FAST, "--out", out)
     assert result.exit_code == 0, result.output
 
-    models = io.load_models(model_path, FAST_CONFIG)
+    models = modelfiles.load_models(model_path, FAST_CONFIG)
     model_set = single_model_set(FAST_CONFIG)
     d = diagnose(FAST_CONFIG, s1_y, model_set, models[model_set.key]["model"], FAST_CONFIG.diagnosis.alpha_p)
     expected = tables.probabilities_frame("S1", seeds, d, FAST_CONFIG.diagnosis.threshold)
@@ -497,10 +500,10 @@ def test_model_with_untrusted_type_is_refused(tmp_path, model_path, s1_y):
     assert "collections.Counter" in sio.get_untrusted_types(file=counter)  # skops does not trust it
 
     # a real pumpdiag model file with one foreign object slipped in
-    sets = io.load_models(model_path, FAST_CONFIG)
+    sets = modelfiles.load_models(model_path, FAST_CONFIG)
     tampered = tmp_path / "bad.skops"
-    sio.dump({"format": io.MODEL_FORMAT, "format_version": io.MODEL_FORMAT_VERSION,
-              "fingerprint": io.config_fingerprint(FAST_CONFIG), "sets": sets,
+    sio.dump({"format": modelfiles.MODEL_FORMAT, "format_version": modelfiles.MODEL_FORMAT_VERSION,
+              "fingerprint": modelfiles.config_fingerprint(FAST_CONFIG), "sets": sets,
               "extra": collections.Counter(a=1)}, tampered)
     measurements = tmp_path / "m.csv"
     base_frame(s1_y).to_csv(measurements, index=False)
@@ -536,12 +539,12 @@ BAD_MODELS = {
     "zip-schema-a-list": (lambda p: _zip(p, {"schema.json": "[1, 2]"}), ["is not a skops model file"]),
     "zip-schema-no-protocol": (lambda p: _zip(p, {"schema.json": '{"__class__": "dict"}'}), ["is not a skops model file"]),
     "not-pumpdiag": (lambda p: _skops(p, [1, 2, 3]), ["is not a pumpdiag model file"]),
-    "wrong-version": (lambda p: _skops(p, {"format": io.MODEL_FORMAT, "format_version": 99}), ["format version 99"]),
-    "no-sets": (lambda p: _skops(p, {"format": io.MODEL_FORMAT, "format_version": io.MODEL_FORMAT_VERSION,
-                                     "fingerprint": io.config_fingerprint(FAST_CONFIG)}),
+    "wrong-version": (lambda p: _skops(p, {"format": modelfiles.MODEL_FORMAT, "format_version": 99}), ["format version 99"]),
+    "no-sets": (lambda p: _skops(p, {"format": modelfiles.MODEL_FORMAT, "format_version": modelfiles.MODEL_FORMAT_VERSION,
+                                     "fingerprint": modelfiles.config_fingerprint(FAST_CONFIG)}),
                 ["is not a pumpdiag model file", "model sets"]),
-    "sets-without-models": (lambda p: _skops(p, {"format": io.MODEL_FORMAT, "format_version": io.MODEL_FORMAT_VERSION,
-                                                 "fingerprint": io.config_fingerprint(FAST_CONFIG),
+    "sets-without-models": (lambda p: _skops(p, {"format": modelfiles.MODEL_FORMAT, "format_version": modelfiles.MODEL_FORMAT_VERSION,
+                                                 "fingerprint": modelfiles.config_fingerprint(FAST_CONFIG),
                                                  "sets": {"S0": {"states": ["S0"], "model": 3}}}),
                             ["is not a pumpdiag model file", "model sets"]),
 }
@@ -603,7 +606,7 @@ def test_missing_cells_are_diagnosed_and_marked(tmp_path, model_path, s1_y):
 def test_refused_measurements_leave_no_run_folder(tmp_path):
     from typer.testing import CliRunner
 
-    from pumpdiag_cli.cli import app
+    from pumpdiag_cli.cli.app import app
 
     bad = tmp_path / "bad.csv"
     bad.write_text("N,M,p_i,p_o\n" + "5000,3.5,0.28,16\n" * 40)
@@ -615,7 +618,7 @@ def test_refused_measurements_leave_no_run_folder(tmp_path):
 
 def test_channel_with_a_single_value_is_refused(tmp_path):
     from pumpdiag_cli.errors import InputError
-    from pumpdiag_cli.io import read_measurements
+    from pumpdiag_cli.io.measurementfiles import read_measurements
 
     rows = ["N,M,p_i,p_o,q"] + [f"{5000 + i},{3.5 + 0.01 * i},{'' if i else 0.28},{16 + 0.01 * i},{7 + 0.01 * i}"
                                 for i in range(40)]
@@ -667,7 +670,7 @@ def _reordered_config(tmp_path: Path) -> Path:
 
 def test_D2_a_model_for_another_fault_order_is_refused(tmp_path, model_path, s1_y):
     config = _reordered_config(tmp_path)
-    assert io.config_fingerprint(load_config(config)) != io.config_fingerprint(FAST_CONFIG)   # order counts
+    assert modelfiles.config_fingerprint(load_config(config)) != modelfiles.config_fingerprint(FAST_CONFIG)   # order counts
     measurements = tmp_path / "m.csv"
     base_frame(s1_y).to_csv(measurements, index=False)
     result = invoke("diagnose", "--model", model_path, "--measurements", measurements, "--config", config,
@@ -690,7 +693,7 @@ def _lock(folder: Path, pid: int) -> Path:
     import platform
 
     folder.mkdir(parents=True, exist_ok=True)
-    lock = folder / io.LOCK_FILE
+    lock = folder / runfolder.LOCK_FILE
     lock.write_text(json.dumps({"pid": pid, "host": platform.node(), "command": "sweep-alpha", "started": "t"}))
     return lock
 
@@ -705,7 +708,7 @@ def test_D3_a_locked_run_folder_is_refused_and_a_dead_runs_lock_cleared(tmp_path
     _lock(live, os.getppid())   # a process that is alive while the test runs
     result = invoke(*SIM, "--fault", "S1", "--out", live)
     assert_error(result, 2, f"--out {live} is locked by a running pumpdiag", f"pid {os.getppid()}")
-    assert sorted(p.name for p in live.iterdir()) == [io.LOCK_FILE]
+    assert sorted(p.name for p in live.iterdir()) == [runfolder.LOCK_FILE]
     stale = tmp_path / "stale"
     lock = _lock(stale, _dead_pid())
     result = invoke(*SIM, "--fault", "S1", "--out", stale)
@@ -759,12 +762,12 @@ def test_D4_a_failed_run_leaves_its_folder_marked_incomplete(tmp_path, monkeypat
     def broken(path, frame):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(io, "write_csv", broken)
+    monkeypatch.setattr(tablefiles, "write_csv", broken)
     result = invoke(*SIM, "--fault", "S1", "--out", out)
     assert result.exit_code == 1 and "disk full" in result.output
     names = sorted(p.name for p in out.iterdir())
-    assert "manifest.json" not in names and io.INCOMPLETE_FILE in names and io.LOCK_FILE not in names
-    assert "measurements_S1.png" in (out / io.INCOMPLETE_FILE).read_text()   # what it wrote is recorded
+    assert "manifest.json" not in names and runfolder.INCOMPLETE_FILE in names and runfolder.LOCK_FILE not in names
+    assert "measurements_S1.png" in (out / runfolder.INCOMPLETE_FILE).read_text()   # what it wrote is recorded
     monkeypatch.undo()
     result = invoke(*SIM, "--fault", "S1", "--out", out)
     assert_error(result, 2, "(an incomplete run)")
@@ -793,15 +796,15 @@ def test_D6_implausible_magnitudes_and_dtypes_are_refused(tmp_path, s1_y):
     tiny = tmp_path / "tiny.csv"
     _frame_with(s1_y, M=frame["M"] * 1e-300).to_csv(tiny, index=False)
     with pytest.raises(InputError, match=r"M: median 3\.\d+e-300 is .*× the configured 3\.51\d* N·m"):
-        io.read_measurements(tiny, config=FAST_CONFIG)
+        measurementfiles.read_measurements(tiny, config=FAST_CONFIG)
     stamps = tmp_path / "stamps.parquet"
     _frame_with(s1_y, N=pd.date_range("2026-01-01", periods=len(frame), freq="s")).to_parquet(stamps)
     with pytest.raises(InputError, match="column N holds date/time values"):
-        io.read_measurements(stamps, config=FAST_CONFIG)
+        measurementfiles.read_measurements(stamps, config=FAST_CONFIG)
     flags = tmp_path / "flags.parquet"
     _frame_with(s1_y, p_o=np.arange(len(frame)) % 2 == 0).to_parquet(flags)
     with pytest.raises(InputError, match="column p_o holds boolean values"):
-        io.read_measurements(flags, config=FAST_CONFIG)
+        measurementfiles.read_measurements(flags, config=FAST_CONFIG)
 
 
 def test_D6_a_mild_mismatch_warns_and_suggests_calibrate(tmp_path, model_path, s1_y):
@@ -812,7 +815,7 @@ def test_D6_a_mild_mismatch_warns_and_suggests_calibrate(tmp_path, model_path, s
     assert "warning:" in result.stderr and "q: median" in result.stderr and "+20 %" in result.stderr
     assert "pumpdiag calibrate" in result.stderr
     warnings: list[str] = []
-    io.read_measurements(path, config=FAST_CONFIG, warn=warnings.append)
+    measurementfiles.read_measurements(path, config=FAST_CONFIG, warn=warnings.append)
     assert len(warnings) == 1 and "q: median" in warnings[0]
 
 
@@ -820,7 +823,7 @@ def test_D7_bounds_are_checked_before_anything_is_allocated(tmp_path, monkeypatc
     out = tmp_path / "out"
     result = invoke("simulate", "--seeds", 10**12, "--out", out)
     assert_error(result, 2, "--seeds 1,000,000,000,000: at most 10,000,000 seeds")
-    monkeypatch.setattr(io, "available_memory", lambda: 8 << 30)
+    monkeypatch.setattr(limits, "available_memory", lambda: 8 << 30)
     result = invoke("diagnose", "--set", "monte_carlo.seeds=1000000", "--out", out)
     assert_error(result, 2, "monte_carlo.seeds 1,000,000 needs about", "GB of memory", "8.0 GB available", "sweep-alpha")
     for grid in ("0:1:1e-9", "0:1:1e-300"):
@@ -832,7 +835,7 @@ def test_D7_bounds_are_checked_before_anything_is_allocated(tmp_path, monkeypatc
 
 
 def test_D7_a_zip_bomb_model_is_refused_before_it_inflates(tmp_path, monkeypatch):
-    monkeypatch.setattr(io, "MAX_MODEL_BYTES", 1 << 20)
+    monkeypatch.setattr(modelfiles, "MAX_MODEL_BYTES", 1 << 20)
     bomb = tmp_path / "bomb.skops"
     with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as z:
         z.writestr("schema.json", b" " * (3 << 20))
@@ -842,7 +845,7 @@ def test_D7_a_zip_bomb_model_is_refused_before_it_inflates(tmp_path, monkeypatch
 
 
 def test_D7_many_interleaved_runs_split_in_one_pass_keeping_row_order(s1_y):
-    from pumpdiag_cli.ingest import validate_measurements
+    from pumpdiag_cli.io.ingest import validate_measurements
 
     runs, steps = 2000, 30
     ids = np.array([f"r{i:04d}" for i in range(runs)])
@@ -870,28 +873,28 @@ def test_D9_run_ids_are_text(tmp_path, s1_y):
     frame = pd.concat([base_frame(s1_y, 40).assign(run=r) for r in ("007", "7")], ignore_index=True)
     path = tmp_path / "ids.csv"
     frame.to_csv(path, index=False)
-    runs = io.read_measurements(path)
+    runs = measurementfiles.read_measurements(path)
     assert [r.run for r in runs] == ["007", "7"] and all(len(r.y) == 40 for r in runs)
     big = pd.concat([base_frame(s1_y, 40).assign(scenario="S1", seed=s) for s in ("100000000000000000000",
                                                                                    "200000000000000000000")])
     big.to_csv(path, index=False)
-    runs = io.read_measurements(path)
+    runs = measurementfiles.read_measurements(path)
     assert [(r.scenario, r.seed) for r in runs] == [("S1", "100000000000000000000"), ("S1", "200000000000000000000")]
     big.assign(seed="1e20").to_csv(path, index=False)
     from pumpdiag_cli.errors import InputError
 
     with pytest.raises(InputError, match="row 1, column seed: '1e20' is not a whole number"):
-        io.read_measurements(path)
+        measurementfiles.read_measurements(path)
 
 
 def _tampered_model(tmp_path: Path, model_path: Path, change) -> Path:
     import skops.io as sio
 
-    sets = io.load_models(model_path, FAST_CONFIG)
+    sets = modelfiles.load_models(model_path, FAST_CONFIG)
     change(sets["S0"]["model"])
     path = tmp_path / "tampered.skops"
-    sio.dump({"format": io.MODEL_FORMAT, "format_version": io.MODEL_FORMAT_VERSION,
-              "fingerprint": io.config_fingerprint(FAST_CONFIG), "sets": sets}, path)
+    sio.dump({"format": modelfiles.MODEL_FORMAT, "format_version": modelfiles.MODEL_FORMAT_VERSION,
+              "fingerprint": modelfiles.config_fingerprint(FAST_CONFIG), "sets": sets}, path)
     return path
 
 
@@ -915,7 +918,7 @@ def test_D11_model_contents_are_validated_on_load(tmp_path, model_path, change, 
 
 
 def test_D11_the_plain_mm_never_depends_on_the_svm():
-    from pumpdiag_cli.probability import mm_recursion
+    from pumpdiag_cli.diagnosis.probability import mm_recursion
 
     rng = np.random.default_rng(1)
     loglik = rng.normal(size=(3, 50, 5))
@@ -973,7 +976,7 @@ def test_D15_sigterm_exits_143_and_removes_temporary_files(tmp_path, monkeypatch
     result = invoke(*SIM, "--fault", "S1", "--out", out)
     assert result.exit_code == 143 and "terminated (SIGTERM)" in result.stderr
     assert time.monotonic() - started < 20                          # the figure's process was stopped, not waited for
-    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")] and not (out / io.LOCK_FILE).exists()
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")] and not (out / runfolder.LOCK_FILE).exists()
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL       # the handler is not left behind
 
 
@@ -981,7 +984,7 @@ def test_D15_a_killed_runs_stale_files_are_cleaned(tmp_path):
     out = tmp_path / "run"
     _lock(out, _dead_pid())
     (out / ".measurements.csv.a1b2c3d4.tmp").write_text("half")
-    (out / io.INCOMPLETE_FILE).write_text("# killed\nmeasurements_S1.png\n")
+    (out / runfolder.INCOMPLETE_FILE).write_text("# killed\nmeasurements_S1.png\n")
     (out / "measurements_S1.png").write_bytes(b"old")
     result = invoke(*SIM, "--fault", "S2", "--out", out)
     assert_error(result, 2, "(an incomplete run)")
@@ -1010,24 +1013,24 @@ def test_D18_time_and_ramp_columns(tmp_path, s1_y):
     frame["time"] = [f"2026-03-01T08:00:{k // 10:02d}.{k % 10}00+01:00" for k in range(len(frame))]
     path = tmp_path / "iso.csv"
     frame.to_csv(path, index=False)
-    (run,) = io.read_measurements(path)
+    (run,) = measurementfiles.read_measurements(path)
     np.testing.assert_allclose(np.diff(run.time), 0.1, atol=1e-6)
     assert run.time[0] == pd.Timestamp("2026-03-01T07:00:00Z").timestamp() and run.time_labels[0] == frame["time"][0]
 
     indexed = tmp_path / "indexed.parquet"
     base_frame(s1_y).assign(time=lambda f: f["time"].where(f.index != 10, 0.9)).set_index("time").to_parquet(indexed)
     with pytest.raises(InputError, match="row 11, column time: duplicate time 0.9"):
-        io.read_measurements(indexed)
+        measurementfiles.read_measurements(indexed)
 
     paper = np.concatenate([np.zeros(100), np.arange(1, 201) / 200, np.ones(100)])
     shifted = np.concatenate([np.zeros(101), np.arange(1, 201) / 200, np.ones(99)])   # 0 on the first fault step
     for ramp in (paper, shifted):
         path = tmp_path / "truth.csv"
         _truth_frame(s1_y, ramp).to_csv(path, index=False)
-        (run,) = io.read_measurements(path)
+        (run,) = measurementfiles.read_measurements(path)
         assert (run.onset, run.ramp_steps) == (100, 200)
     for ramp, message in ((np.where(paper == 1, 1.5, paper), "row 300, column ramp: 1.5 is outside 0…1"),
                           (np.where(np.arange(400) == 50, 0.2, paper), "row 51, column ramp: 0.2 before the onset")):
         _truth_frame(s1_y, ramp).to_csv(path, index=False)
         with pytest.raises(InputError, match=message):
-            io.read_measurements(path)
+            measurementfiles.read_measurements(path)

@@ -5,13 +5,13 @@ covariances of the shared path change nothing."""
 import numpy as np
 import pytest
 
-from pumpdiag_cli.bank import filter_tuning
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import single_model_set
-from pumpdiag_cli.fastbank import covariances, run_fast_bank
-from pumpdiag_cli.probability import fused_recursion, mm_recursion
-from pumpdiag_cli.pump import measurement_model
-from pumpdiag_cli.simulate import simulate, single_fault
+from pumpdiag_cli.diagnosis.probability import fused_recursion, mm_recursion
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.filters.bank import filter_tuning
+from pumpdiag_cli.filters.fastbank import covariances, run_fast_bank
+from pumpdiag_cli.pump.model import measurement_model
 
 # 800 steps: past the step (~720) where the default tuning's covariances become steady
 CONFIG = Config.model_validate({"schedule": {"normal_steps": 100, "ramp_steps": 200, "fault_steps": 500}})
@@ -111,7 +111,7 @@ def test_fused_recursion_with_a_late_start_carries_the_initial_prior():
 def test_long_run_diagnosed_in_blocks_equals_one_diagnosis():
     from helpers import default_svm
 
-    from pumpdiag_cli.experiment import diagnose, diagnose_blocks
+    from pumpdiag_cli.experiments.pipeline import diagnose, diagnose_blocks
 
     config = Config()
     ms = single_model_set(config)

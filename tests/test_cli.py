@@ -9,7 +9,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
 
 runner = CliRunner()
 FAST = ["--set", "svm.train_steps_per_state=100", "--set", "monte_carlo.seeds=2"]
@@ -216,7 +216,7 @@ def test_diagnose_two_fault_writes_table4_and_figures(tmp_path):
 def test_a_model_file_loaded_before_gives_the_same_diagnosis_without_skops(trained, tmp_path, monkeypatch):
     """The second ``--model`` load of the same file for the same config comes from the
     cache (no skops load at all); an edited file is loaded, and checked, again."""
-    from pumpdiag_cli import io
+    from pumpdiag_cli.io import modelfiles
 
     monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
     model = tmp_path / "svm.skops"
@@ -224,9 +224,9 @@ def test_a_model_file_loaded_before_gives_the_same_diagnosis_without_skops(train
     args = ["diagnose", *FAST, "--set", "prognosis.write=false", "--no-figures", "--model", model]
     first = invoke(*args, "--out", tmp_path / "a")
     assert first.exit_code == 0, first.output
-    real = io.load_models
+    real = modelfiles.load_models
     loads = []
-    monkeypatch.setattr(io, "load_models", lambda *a, **k: loads.append(1) or real(*a, **k))
+    monkeypatch.setattr(modelfiles, "load_models", lambda *a, **k: loads.append(1) or real(*a, **k))
     second = invoke(*args, "--out", tmp_path / "b")
     assert second.exit_code == 0, second.output
     assert loads == []

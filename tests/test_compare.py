@@ -7,15 +7,17 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from pumpdiag_cli import comparison, detectors as det
-from pumpdiag_cli.bank import filter_tuning
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
 from pumpdiag_cli.config import load_config
-from pumpdiag_cli.experiment import single_model_set
-from pumpdiag_cli.fastbank import run_fast_bank
-from pumpdiag_cli.probability import mm_recursion
-from pumpdiag_cli.pump import measurement_model
-from pumpdiag_cli.simulate import scenario_by_name, simulate
+from pumpdiag_cli.diagnosis import detectors as det
+from pumpdiag_cli.diagnosis.probability import mm_recursion
+from pumpdiag_cli.experiments import comparison
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+from pumpdiag_cli.filters.bank import filter_tuning
+from pumpdiag_cli.filters.fastbank import run_fast_bank
+from pumpdiag_cli.pump.model import measurement_model
+from pumpdiag_cli.report import comparison_table
 
 runner = CliRunner()
 
@@ -30,7 +32,7 @@ def test_chi2_false_alarm_rate_is_its_nominal_level_when_r_is_the_data_noise():
                                 "compare.chi2_window=4", "compare.chi2_levels=[0.001, 0.01, 0.05]",
                                 "compare.healthy_steps=1500", "compare.block_steps=500"])
     runs = comparison.healthy_chunk(config, None, list(range(200)))
-    summary = comparison.healthy_summary(runs)
+    summary = comparison_table.healthy_summary(runs)
     for r in summary.itertuples():
         assert r.false_alarms_per_1000_lo <= 1000 * r.threshold <= r.false_alarms_per_1000_hi, r
         assert abs(r.false_alarms_per_1000 / (1000 * r.threshold) - 1) < 0.1
@@ -139,9 +141,9 @@ def test_matched_arl0_interpolates_in_log_arl0_and_names_the_faster_method():
             rows.append({"scenario": "S1", "method": method, "threshold": threshold, "arl0": arl, "arl0_lo": arl,
                          "delay_mean": delay, "missed": 0.0, "isolation_delay_mean": 50.0})
     summary = pd.DataFrame(rows)
-    value, how = comparison.at_arl0(summary[summary["method"] == "A"], 1_000.0)
+    value, how = comparison_table.at_arl0(summary[summary["method"] == "A"], 1_000.0)
     assert how == "interpolated" and value == pytest.approx(20.0)
-    m = comparison.matched(summary, [1_000.0, 100_000.0])
+    m = comparison_table.matched(summary, [1_000.0, 100_000.0])
     assert set(m[m["arl0"] == 100_000.0]["how"]) == {"unreached"}
     best = m[m["arl0"] == 1_000.0].sort_values("delay_mean").iloc[0]
     assert best["method"] == "A" and best["delay_mean"] == pytest.approx(20.0)

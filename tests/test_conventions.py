@@ -18,8 +18,8 @@ import yaml
 from typer.testing import CliRunner
 
 import pumpdiag_cli
-from pumpdiag_cli import paper
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
+from pumpdiag_cli.report import paper
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
@@ -41,7 +41,7 @@ def run_module(*args, env=None, cwd=None):
 def run_in_fresh_interpreter(cases: list[list[str]]) -> tuple[list[tuple[int, str]], set[str]]:
     """Run each command line in one fresh interpreter: (exit code, stderr) per case, and the
     heavy modules imported by them all together."""
-    code = ("import contextlib, io, json, sys\nfrom pumpdiag_cli.cli import app\nresults = []\n"
+    code = ("import contextlib, io, json, sys\nfrom pumpdiag_cli.cli.app import app\nresults = []\n"
             "for args in json.loads(sys.argv[1]):\n    err = io.StringIO()\n"
             "    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):\n"
             "        try:\n            app(args, prog_name='pumpdiag')\n        except SystemExit as exc:\n"
@@ -167,7 +167,7 @@ def test_json_prints_a_machine_readable_summary(tmp_path):
 
 
 def test_json_prints_the_summary_json_a_command_wrote(tmp_path, capsys):
-    from pumpdiag_cli.session import Session
+    from pumpdiag_cli.cli.session import Session
 
     out = tmp_path / "run"
     out.mkdir()
@@ -196,7 +196,7 @@ def test_quick_start_reproduce_writes_where_git_ignores_it():
     committed reference report stays tracked (so the quick start leaves `git status` clean)."""
     if shutil.which("git") is None or not (ROOT / ".git").exists():
         pytest.skip("not a git checkout")
-    from pumpdiag_cli.io import run_folder
+    from pumpdiag_cli.io.runfolder import run_folder
 
     default = run_folder(None, "reproduce")
     assert not default.is_absolute() and default.parts[0] == "results"
@@ -247,7 +247,7 @@ def test_packaging_metadata_has_one_version_an_spdx_licence_and_the_paper():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     meta = project["project"]
     assert "version" not in meta and "version" in meta["dynamic"]
-    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "pumpdiag_cli.__version__"}
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "pumpdiag_cli.version.__version__"}
     assert meta["license"] == "MIT" and all((ROOT / f).is_file() for f in meta["license-files"])
     assert "MIT License" in (ROOT / "LICENSE").read_text()
     assert meta["authors"] and meta["classifiers"]

@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pumpdiag_cli import io
+from pumpdiag_cli.io import tablefiles
 
 pytest.importorskip("numba")
-from pumpdiag_cli import csvtext
+from pumpdiag_cli.io import csvtext
 
 
 def tricky_numbers(rng: np.random.Generator) -> np.ndarray:
@@ -32,10 +32,10 @@ def test_every_number_is_written_as_python_writes_it():
     values = tricky_numbers(np.random.default_rng(7))
     text, lengths = csvtext.format_floats(values)
     got = [bytes(text[i, :lengths[i]]).decode() for i in range(len(values))]
-    expected = [io.CSV_FLOAT_FORMAT % v for v in values.tolist()]
+    expected = [tablefiles.CSV_FLOAT_FORMAT % v for v in values.tolist()]
     wrong = [(v, g, e) for v, g, e in zip(values.tolist(), got, expected) if g != e]
     assert not wrong, wrong[:5]
-    assert io.CSV_FLOAT_FORMAT % np.nan == "nan" and bytes(csvtext.format_floats(np.array([np.nan]))[0][0, :3]) == b"nan"
+    assert tablefiles.CSV_FLOAT_FORMAT % np.nan == "nan" and bytes(csvtext.format_floats(np.array([np.nan]))[0][0, :3]) == b"nan"
 
 
 def table(rows: int, rng: np.random.Generator) -> pd.DataFrame:
@@ -51,10 +51,10 @@ def table(rows: int, rng: np.random.Generator) -> pd.DataFrame:
 
 def test_a_large_table_has_the_python_writers_bytes_and_pandas(tmp_path, monkeypatch):
     frame = table(12_000, np.random.default_rng(3))
-    assert len(frame) >= io._COMPILED_ROWS and isinstance(io._csv_columns(frame, True), csvtext.Table)
-    io.write_csv(tmp_path / "compiled.csv", frame)
+    assert len(frame) >= tablefiles._COMPILED_ROWS and isinstance(tablefiles._csv_columns(frame, True), csvtext.Table)
+    tablefiles.write_csv(tmp_path / "compiled.csv", frame)
     monkeypatch.setenv("PUMPDIAG_NUMBA", "0")
-    io.write_csv(tmp_path / "python.csv", frame)
+    tablefiles.write_csv(tmp_path / "python.csv", frame)
     frame.to_csv(tmp_path / "pandas.csv", index=False, float_format="%.10g", lineterminator="\n")
     compiled = (tmp_path / "compiled.csv").read_bytes()
     assert compiled == (tmp_path / "python.csv").read_bytes()
@@ -71,12 +71,12 @@ def test_a_table_written_block_by_block_is_the_file_of_the_whole_table(tmp_path,
     whole = pd.concat(blocks, ignore_index=True)
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    io.write_table(tmp_path / "a", "t", whole, fmt)
-    io.write_table_blocks(tmp_path / "b", "t", iter(blocks), fmt)
+    tablefiles.write_table(tmp_path / "a", "t", whole, fmt)
+    tablefiles.write_table_blocks(tmp_path / "b", "t", iter(blocks), fmt)
     assert (tmp_path / "a" / f"t.{fmt}").read_bytes() == (tmp_path / "b" / f"t.{fmt}").read_bytes()
     small = [b.iloc[:10] for b in blocks]                      # a small table: one frame, one write
-    io.write_table(tmp_path / "a", "u", pd.concat(small, ignore_index=True), fmt)
-    io.write_table_blocks(tmp_path / "b", "u", iter(small), fmt)
+    tablefiles.write_table(tmp_path / "a", "u", pd.concat(small, ignore_index=True), fmt)
+    tablefiles.write_table_blocks(tmp_path / "b", "u", iter(small), fmt)
     assert (tmp_path / "a" / f"u.{fmt}").read_bytes() == (tmp_path / "b" / f"u.{fmt}").read_bytes()
-    assert io.write_table_blocks(tmp_path / "b", "none", iter([]), fmt) is None
+    assert tablefiles.write_table_blocks(tmp_path / "b", "none", iter([]), fmt) is None
     assert not list((tmp_path / "b").glob("none.*"))

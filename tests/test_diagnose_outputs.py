@@ -9,14 +9,15 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
 from pumpdiag_cli.commands.common import load_models
 from pumpdiag_cli.commands.diagnose import scenario_batch
 from pumpdiag_cli.commands.run_tables import batch_verdicts
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import diagnose, single_model_set
-from pumpdiag_cli.ingest import Run
-from pumpdiag_cli.simulate import scenario_by_name, simulate
+from pumpdiag_cli.experiments.pipeline import diagnose, single_model_set
+from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+from pumpdiag_cli.io import tablefiles
+from pumpdiag_cli.io.ingest import Run
 
 runner = CliRunner()
 SVM = ["--set", "svm.train_steps_per_state=100"]
@@ -243,32 +244,31 @@ def _mixed_frame(n: int, seed: int = 0) -> pd.DataFrame:
 
 @pytest.mark.parametrize("text", ["plain", "comma"])
 def test_csv_files_are_what_pandas_writes(tmp_path, text, monkeypatch):
-    from pumpdiag_cli import io
+    from pumpdiag_cli.io import tablefiles
 
     frame = _mixed_frame(3000)
     if text == "comma":   # a field that needs quoting: the same bytes through pandas' own writer
         frame.loc[5, "run"] = 'a, "quoted" name'
     reference = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
-    io.write_csv(tmp_path / "one.csv", frame)
+    tablefiles.write_csv(tmp_path / "one.csv", frame)
     assert (tmp_path / "one.csv").read_text(encoding="utf-8") == reference
-    monkeypatch.setattr(io, "_CSV_CHUNK_ROWS", 1100)   # a large table, written a slice at a time
-    io.write_csv(tmp_path / "sliced.csv", frame)
+    monkeypatch.setattr(tablefiles, "_CSV_CHUNK_ROWS", 1100)   # a large table, written a slice at a time
+    tablefiles.write_csv(tmp_path / "sliced.csv", frame)
     assert (tmp_path / "sliced.csv").read_text(encoding="utf-8") == reference
     # streamed in pieces: the bytes of the whole
-    io.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 700] for lo in range(0, len(frame), 700)))
+    tablefiles.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 700] for lo in range(0, len(frame), 700)))
     assert (tmp_path / "pieces.csv").read_text(encoding="utf-8") == reference
 
 
 def test_parquet_in_pieces_holds_the_whole_table(tmp_path, monkeypatch):
     pytest.importorskip("pyarrow")
-    from pumpdiag_cli import io
 
     frame = _mixed_frame(2000, seed=1)
-    io.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 300] for lo in range(0, len(frame), 300)),
+    tablefiles.write_table_chunks(tmp_path, "pieces", (frame.iloc[lo:lo + 300] for lo in range(0, len(frame), 300)),
                           fmt="parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "pieces.parquet"), frame)
-    monkeypatch.setattr(io, "_CSV_CHUNK_ROWS", 700)   # a large table, a row group per slice
-    io.write_table(tmp_path, "sliced", frame, fmt="parquet")
+    monkeypatch.setattr(tablefiles, "_CSV_CHUNK_ROWS", 700)   # a large table, a row group per slice
+    tablefiles.write_table(tmp_path, "sliced", frame, fmt="parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "sliced.parquet"), frame)
 
 

@@ -6,17 +6,19 @@ test exercises it)."""
 import numpy as np
 import pytest
 
-from pumpdiag_cli import kernels
-from pumpdiag_cli.bank import filter_tuning
+from pumpdiag_cli import compiled as compiled_loops
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import single_model_set, sweep_metrics
-from pumpdiag_cli.fastbank import covariances, run_fast_bank
-from pumpdiag_cli.metrics import single_fault_metrics
-from pumpdiag_cli.probability import fused_recursion, mm_recursion
-from pumpdiag_cli.pump import affine_form, measurement_model
-from pumpdiag_cli.simulate import simulate, single_fault
+from pumpdiag_cli.diagnosis import recursion_kernels
+from pumpdiag_cli.diagnosis.metrics import single_fault_metrics
+from pumpdiag_cli.diagnosis.probability import fused_recursion, mm_recursion
+from pumpdiag_cli.experiments.pipeline import single_model_set, sweep_metrics
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.filters import bank_kernels
+from pumpdiag_cli.filters.bank import filter_tuning
+from pumpdiag_cli.filters.fastbank import covariances, run_fast_bank
+from pumpdiag_cli.pump.model import affine_form, measurement_model
 
-pytestmark = pytest.mark.skipif(not kernels.enabled(), reason="numba is not installed (or PUMPDIAG_NUMBA=0)")
+pytestmark = pytest.mark.skipif(not compiled_loops.enabled(), reason="numba is not installed (or PUMPDIAG_NUMBA=0)")
 CONFIG = Config()
 
 
@@ -37,7 +39,7 @@ def test_compiled_bank_loop_equals_the_numpy_loop(n_seeds, steps, n_models):
     outs = {}
     for compiled in (True, False):
         x = np.broadcast_to(tuning.x0, (n_seeds, n_models, 3)).copy()
-        *arrays, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, x, True,
+        *arrays, finite = bank_kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, x, True,
                                                compiled=compiled)
         assert finite
         outs[compiled] = (*arrays, x)
@@ -56,11 +58,11 @@ def test_compiled_bank_loop_flags_non_finite_log_likelihoods_and_only_those():
     row, rec = covariances(models, tuning).rows(0, y.shape[1])
     start = np.broadcast_to(tuning.x0, (20, 5, 3))
     huge = np.full_like(rec["logdet"], 1e306)    # each log-likelihood ≈ −5e305: finite, their sum is not
-    loglik, *_, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], huge, row, start.copy(), False)
+    loglik, *_, finite = bank_kernels.shared_means(y, H, b, rec["K"], rec["whiten"], huge, row, start.copy(), False)
     with np.errstate(over="ignore"):
         assert finite and np.isfinite(loglik).all() and not np.isfinite(loglik.sum())
     y[17, 33, 4] = np.nan
-    loglik, *_, finite = kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, start.copy(), False)
+    loglik, *_, finite = bank_kernels.shared_means(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, start.copy(), False)
     assert not finite and np.isnan(loglik[17, 33]).all()
 
 
@@ -70,7 +72,7 @@ def test_bank_is_the_same_with_and_without_numba(monkeypatch):
     y = simulate(CONFIG, single_fault(CONFIG, "S4"), range(3))
     fast = run_fast_bank(y, models, filter_tuning(CONFIG), innovations=True)
     monkeypatch.setenv("PUMPDIAG_NUMBA", "0")
-    assert not kernels.enabled()
+    assert not compiled_loops.enabled()
     ref = run_fast_bank(y, models, filter_tuning(CONFIG), innovations=True)
     for field in ("loglik", "residual_normal", "white_normal"):
         _assert_close(getattr(fast, field), getattr(ref, field))
@@ -106,7 +108,7 @@ def test_compiled_recursion_holds_a_growing_clamped_set_at_the_floor():
     p_svm = np.full((2, 3, 5), 0.2)
     alphas = np.array([1.0, 0.5, 0.0])
     flat = np.full(5, 0.2)                                # a uniform prior: p itself comes out
-    got = kernels.recursion(loglik, p_svm, np.broadcast_to(alphas, (2, 3)), floor, True,
+    got = recursion_kernels.recursion(loglik, p_svm, np.broadcast_to(alphas, (2, 3)), floor, True,
                             np.broadcast_to(flat, (2, 3, 5)))
     ref = fused_recursion(loglik[:, None], floor, p_svm[:, None], alphas, True, prior=flat)
     _assert_close(got[0], ref.p_mm)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pumpdiag_cli.metrics import single_fault_metrics, summarise
+from pumpdiag_cli.diagnosis.metrics import single_fault_metrics, summarise
 
 
 def sequence(steps, states, segments):
@@ -70,7 +70,7 @@ def test_summary_ignores_never_in_the_median_and_counts_it():
 
 
 def test_online_metrics_equal_the_batch_metrics():
-    from pumpdiag_cli.metrics import OnlineMetrics
+    from pumpdiag_cli.diagnosis.metrics import OnlineMetrics
 
     rng = np.random.default_rng(4)
     # sticky random sequences so that crossings, alarms and wrong isolations all occur
@@ -92,7 +92,7 @@ def test_summary_of_equal_groups_equals_the_per_group_summary():
     and numbers as the per-group pandas summary it replaced, never-reached seeds included."""
     import pandas as pd
 
-    from pumpdiag_cli.tables import summary_frame, summary_of_groups
+    from pumpdiag_cli.report.tables import summary_frame, summary_of_groups
 
     rng = np.random.default_rng(7)
     groups, seeds = 5, 37

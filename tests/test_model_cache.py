@@ -4,8 +4,8 @@ import time
 
 import numpy as np
 
-from pumpdiag_cli import model_cache
-from pumpdiag_cli.svm import PosteriorModel
+from pumpdiag_cli.diagnosis.svm import PosteriorModel
+from pumpdiag_cli.io import model_cache
 
 
 def arrays(n_sv=4, classes=3):

@@ -6,12 +6,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pumpdiag_cli.bank import Tuning, filter_tuning
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import single_model_set
-from pumpdiag_cli.fastbank import run_fast_bank
-from pumpdiag_cli.pump import measure, measurement_model
-from pumpdiag_cli.ukf import robust_cholesky, ukf_step, unscented_weights
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.filters.bank import Tuning, filter_tuning
+from pumpdiag_cli.filters.fastbank import run_fast_bank
+from pumpdiag_cli.filters.ukf import robust_cholesky, ukf_step, unscented_weights
+from pumpdiag_cli.pump.model import measure, measurement_model
 
 CONFIG = Config()
 THETAS = single_model_set(CONFIG).thetas

@@ -7,9 +7,9 @@ import pytest
 from helpers import default_svm
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import diagnose, single_model_set, sweep_chunk
-from pumpdiag_cli.metrics import single_fault_metrics
-from pumpdiag_cli.simulate import single_fault, simulate
+from pumpdiag_cli.diagnosis.metrics import single_fault_metrics
+from pumpdiag_cli.experiments.pipeline import diagnose, single_model_set, sweep_chunk
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
 
 SEEDS = 24
 

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from pumpdiag_cli.calibration import calibrate
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
 from pumpdiag_cli.config import Config, load_config
-from pumpdiag_cli.pump import effective_gains, measure, mean_torque, nominal_measurement, operating_state
-from pumpdiag_cli.simulate import generator, healthy, plant_measurements, simulate, single_fault
+from pumpdiag_cli.experiments.calibration import calibrate
+from pumpdiag_cli.experiments.simulate import generator, healthy, plant_measurements, simulate, single_fault
+from pumpdiag_cli.pump.model import effective_gains, mean_torque, measure, nominal_measurement, operating_state
 from pumpdiag_cli.units import CHANNELS
 
 runner = CliRunner()
@@ -173,7 +173,7 @@ def test_calibrate_refuses_a_recorded_fault(tmp_path):
 
 def test_sweep_is_the_same_at_one_and_two_jobs(tmp_path, monkeypatch):
     """... and a second sweep takes each point's SVM from the trained-SVM cache."""
-    from pumpdiag_cli import experiment
+    from pumpdiag_cli.experiments import pipeline as experiment
 
     monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
     trained = []

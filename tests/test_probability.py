@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pumpdiag_cli.probability import UNKNOWN, apply_floor, assess, bayes_update, initial_prior, mm_recursion
+from pumpdiag_cli.diagnosis.probability import UNKNOWN, apply_floor, assess, bayes_update, initial_prior, mm_recursion
 
 FLOOR = 0.01
 

@@ -7,7 +7,19 @@ import math
 import numpy as np
 import pandas as pd
 
-from pumpdiag_cli.report import NO, TIE, YES, Check, Cell, checks_table, earlier, held_steps, more, single_fault_checks, verdict
+from pumpdiag_cli.report.report_md import (
+    NO,
+    TIE,
+    YES,
+    Cell,
+    Check,
+    checks_table,
+    earlier,
+    held_steps,
+    more,
+    single_fault_checks,
+    verdict,
+)
 
 
 def test_earlier_orders_never_after_every_step_and_calls_equal_a_tie():

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
 from pumpdiag_cli.config import Config, load_config
 from pumpdiag_cli.errors import ConfigError
-from pumpdiag_cli.faults import combined_theta, profile_values, single_fault_ramp
-from pumpdiag_cli.prognosis import current_fault, forecast, limit_severity, rul_cdf
-from pumpdiag_cli.pump import measure, operating_state
-from pumpdiag_cli.severity import estimate_severity, rows_for_faults, severity_interval
-from pumpdiag_cli.simulate import relative_noise, simulate, single_fault
+from pumpdiag_cli.experiments.simulate import relative_noise, simulate, single_fault
+from pumpdiag_cli.prognosis.rul import current_fault, forecast, limit_severity, rul_cdf
+from pumpdiag_cli.prognosis.severity import estimate_severity, rows_for_faults, severity_interval
+from pumpdiag_cli.pump.faults import combined_theta, profile_values, single_fault_ramp
+from pumpdiag_cli.pump.model import measure, operating_state
 
 
 def _constant_severity_data(config, fault, level, seeds, steps):
@@ -48,7 +48,7 @@ def test_pooled_coverage_estimates_the_coverage_where_the_per_seed_median_does_n
     is 0.90 within its sampling error, while the median of the seeds' own shares sits
     well above it, with a quarter of the seeds at 1 (why prognosis.csv leads with the
     pooled coverage)."""
-    from pumpdiag_cli.prognosis import pooled_coverage
+    from pumpdiag_cli.prognosis.rul import pooled_coverage
 
     rng = np.random.default_rng(20221968)
     rho, steps, seeds = 0.95, 70, 4000
@@ -299,10 +299,10 @@ def test_diagnose_writes_severity_for_a_measurement_file_in_its_time_unit(tmp_pa
     summary = severity_summary(sev)
     assert summary["measurements/0"]["MM"]["step"] == 399
     assert summary["measurements/0"]["MM"]["s_hat"] == pytest.approx(late["s_hat"])
-    from pumpdiag_cli.commands.severity import run_severity
+    from pumpdiag_cli.commands.severity_files import file_severity
 
     off = load_config(None, ["prognosis.write=false"])
-    assert run_severity(off, {}, tmp_path / "b", runs=[]) is None and not (tmp_path / "b").exists()
+    assert file_severity(off, {}, tmp_path / "b", runs=[]) is None and not (tmp_path / "b").exists()
 
 
 def test_true_remaining_life_of_every_run_at_once_equals_the_per_run_one():

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from helpers import default_svm
 
-from pumpdiag_cli import kernels
+from pumpdiag_cli import compiled
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import filter_model_set, single_model_set, training_set
-from pumpdiag_cli.simulate import single_fault, simulate
-from pumpdiag_cli.svm import posterior, posterior_model
+from pumpdiag_cli.diagnosis.svm import posterior, posterior_model
+from pumpdiag_cli.experiments.pipeline import filter_model_set, single_model_set, training_set
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
 
 
 def test_fast_posterior_equals_predict_proba():
@@ -30,7 +30,7 @@ def test_fast_posterior_equals_predict_proba():
     np.testing.assert_allclose(p.sum(axis=-1), 1.0, rtol=1e-12)
 
 
-@pytest.mark.skipif(not kernels.enabled(), reason="numba is not installed (or PUMPDIAG_NUMBA=0)")
+@pytest.mark.skipif(not compiled.enabled(), reason="numba is not installed (or PUMPDIAG_NUMBA=0)")
 def test_compiled_posterior_equals_the_numpy_posterior(monkeypatch):
     config = Config()
     model, _ = default_svm()
@@ -50,7 +50,7 @@ def test_compiled_posterior_equals_the_numpy_posterior(monkeypatch):
 
 
 def test_evaluating_a_posterior_model_does_not_import_scikit_learn():
-    code = ("import sys, pickle, numpy as np; from pumpdiag_cli import svm; "
+    code = ("import sys, pickle, numpy as np; from pumpdiag_cli.diagnosis import svm; "
             "m = pickle.loads(sys.stdin.buffer.read()); p = svm.posterior(m, np.zeros((4, 5)), 5); "
             "assert abs(p.sum() - 4) < 1e-12; print(sorted(k for k in sys.modules if k.startswith('sklearn')))")
     import pickle

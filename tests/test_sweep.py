@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from pumpdiag_cli.cli import app
+from pumpdiag_cli.cli.app import app
 
 runner = CliRunner()
 FAST = ["--set", "svm.train_steps_per_state=100", "--set", "sweep.chunk_seeds=3"]
@@ -77,7 +77,7 @@ def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
 #: What the figure scripts below start with.
 _FIGURE_PRELUDE = ("import matplotlib.pyplot as plt\n"
                    "from pathlib import Path\n"
-                   "from pumpdiag_cli import io\n"
+                   "from pumpdiag_cli.io import figurefiles\n"
                    "from pumpdiag_cli.errors import PumpdiagError\n"
                    "def line_figure(k):\n"
                    "    f, ax = plt.subplots()\n"
@@ -106,7 +106,7 @@ def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_pa
         "    return line_figure(1)\n"
         "def bad():\n"
         "    raise ValueError('no data to draw')\n"
-        + _reported("io.save_figures(Path('.'), [(good, 'sweep_eps'), (bad, 'sweep_tradeoff')], parallel=True)"))
+        + _reported("figurefiles.save_figures(Path('.'), [(good, 'sweep_eps'), (bad, 'sweep_tradeoff')], parallel=True)"))
     done = _fresh_python(script, tmp_path)
     assert done.returncode == 0, done.stderr
     assert "error: drawing the figure sweep_tradeoff failed: ValueError: no data to draw" in done.stdout
@@ -116,24 +116,24 @@ def test_a_figure_that_fails_in_its_own_process_is_an_error_that_names_it(tmp_pa
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="figures are drawn in forked processes on Linux")
 def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_failure_names_its_figure(tmp_path):
-    """io.figures_in_background (reproduce, diagnose): the files equal those saved in this
+    """figurefiles.figures_in_background (reproduce, diagnose): the files equal those saved in this
     process; a figure that fails is an error naming it, and no temporary file is left."""
     script = _FIGURE_PRELUDE + (
         "def save(folder):\n"
         "    for k in range(4):\n"
         "        f = line_figure(k)\n"
-        "        io.save_figure(f, Path(folder), f'f{k}')\n"
+        "        figurefiles.save_figure(f, Path(folder), f'f{k}')\n"
         "        plt.close(f)\n"
         "save('here')\n"
-        "with io.figures_in_background():\n"
+        "with figurefiles.figures_in_background():\n"
         "    save('background')\n"
-        "real = io._save_figure_now\n"
+        "real = figurefiles._save_figure_now\n"
         "def broken(fig, folder, stem):\n"
         "    if stem == 'f1':\n"
         "        raise ValueError('no data to draw')\n"
         "    return real(fig, folder, stem)\n"
-        "io._save_figure_now = broken\n"
-        + _reported("with io.figures_in_background():\n        save('broken')"))
+        "figurefiles._save_figure_now = broken\n"
+        + _reported("with figurefiles.figures_in_background():\n        save('broken')"))
     done = _fresh_python(script, tmp_path)
     assert done.returncode == 0, done.stderr
     for k in range(4):
@@ -172,7 +172,7 @@ def test_killed_sweep_resumes_to_the_same_bytes(tmp_path):
     whole = tmp_path / "whole"
     assert runner.invoke(app, [*args, "--out", str(whole)]).exit_code == 0
     killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "pumpdiag_cli.cli", *args, "--out", str(killed)]
+    cmd = [sys.executable, "-m", "pumpdiag_cli.cli.app", *args, "--out", str(killed)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     chunks = killed / "chunks"
@@ -230,7 +230,7 @@ def test_resume_reruns_damaged_or_foreign_chunks_and_keeps_the_result(tmp_path):
 
 def test_unreachable_dask_scheduler_is_refused_before_anything_is_written(tmp_path, monkeypatch):
     pytest.importorskip("distributed")
-    from pumpdiag_cli import backends
+    from pumpdiag_cli.sweeps import backends
 
     monkeypatch.setattr(backends, "DASK_TIMEOUT", "0.5s")
     out = tmp_path / "run"
@@ -242,7 +242,7 @@ def test_unreachable_dask_scheduler_is_refused_before_anything_is_written(tmp_pa
 
 
 def test_progress_off_a_terminal_is_a_plain_line_with_rate_and_eta():
-    from pumpdiag_cli.chunks import Progress
+    from pumpdiag_cli.sweeps.engine import Progress
 
     lines = []
     progress = Progress(4, "sweep-alpha", lines.append, every=0.0)
@@ -254,7 +254,7 @@ def test_progress_off_a_terminal_is_a_plain_line_with_rate_and_eta():
 
 
 def test_jobs_are_capped_at_the_cpus_and_minus_one_means_all():
-    from pumpdiag_cli.backends import resolve_jobs
+    from pumpdiag_cli.sweeps.backends import resolve_jobs
 
     cpus = os.cpu_count()
     assert resolve_jobs(-1) == cpus and resolve_jobs(10_000) == cpus and resolve_jobs(1) == 1
@@ -305,7 +305,7 @@ def test_a_failure_in_the_sweeps_outputs_process_is_an_error_and_no_manifest(tmp
         "def broken(*args, **kwargs):\n"
         "    raise OSError('disk full')\n"
         "sweep_alpha.write_outputs = broken   # the forked process inherits it\n"
-        "from pumpdiag_cli.cli import app\n"
+        "from pumpdiag_cli.cli.app import app\n"
         f"app({args!r})\n")
     done = _fresh_python(script, tmp_path)
     out = tmp_path / "run"
@@ -331,7 +331,7 @@ def _children(pid):
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc")
 def test_workers_of_a_killed_sweep_exit_instead_of_lingering(tmp_path):
-    cmd = [sys.executable, "-m", "pumpdiag_cli.cli", "sweep-alpha", "--set", "svm.train_steps_per_state=100",
+    cmd = [sys.executable, "-m", "pumpdiag_cli.cli.app", "sweep-alpha", "--set", "svm.train_steps_per_state=100",
            "--set", "sweep.chunk_seeds=20", "--fault", "S1", "--seeds", "2000", "--alphas", "0.95,1",
            "--jobs", "2", "--out", str(tmp_path / "run")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -356,7 +356,7 @@ def test_workers_of_a_killed_sweep_exit_instead_of_lingering(tmp_path):
 def test_chunk_formatter_writes_the_bytes_of_pandas_to_csv():
     import numpy as np
 
-    from pumpdiag_cli.io import csv_text
+    from pumpdiag_cli.io.tablefiles import csv_text
 
     rng = np.random.default_rng(5)
     floats = np.concatenate([[np.nan, -0.0, 0.0, 1e-300, np.inf, -np.inf, 1e16, 2.5, 1 / 3], rng.normal(size=91)])
@@ -374,9 +374,9 @@ def test_chunk_formatter_writes_the_bytes_of_pandas_to_csv():
 def test_sweep_workers_import_neither_scikit_learn_nor_pandas_nor_matplotlib(tmp_path):
     import pickle
 
-    from pumpdiag_cli import svm
     from pumpdiag_cli.config import load_config
-    from pumpdiag_cli.experiment import single_model_set, train_svm
+    from pumpdiag_cli.diagnosis import svm
+    from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm
 
     config = load_config(None, ["svm.train_steps_per_state=100"])
     fitted, _ = train_svm(config, single_model_set(config))
@@ -385,10 +385,10 @@ def test_sweep_workers_import_neither_scikit_learn_nor_pandas_nor_matplotlib(tmp
     script = (
         "import pickle, sys\n"
         "from pathlib import Path\n"
-        "from pumpdiag_cli import backends, chunks\n"
+        "from pumpdiag_cli.sweeps import backends, chunkfiles\n"
         "from pumpdiag_cli.commands.sweep_alpha import alpha_worker\n"
         f"shared = pickle.loads(Path({str(shared)!r}).read_bytes())\n"
-        f"_, record = backends.run_task(alpha_worker, shared, chunks.Task('S1', (0, 1)), 0, {str(tmp_path)!r})\n"
+        f"_, record = backends.run_task(alpha_worker, shared, chunkfiles.Task('S1', (0, 1)), 0, {str(tmp_path)!r})\n"
         "print(record['rows'], sorted(m for m in ('sklearn', 'pandas', 'matplotlib', 'skops') if m in sys.modules))\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -399,7 +399,7 @@ def test_sweep_workers_import_neither_scikit_learn_nor_pandas_nor_matplotlib(tmp
 def test_a_sweep_of_a_config_trained_before_reuses_its_svm(tmp_path, monkeypatch):
     """The trained-SVM cache: a hit trains nothing and gives the same files; another
     config, a damaged entry or PUMPDIAG_CACHE=0 trains again."""
-    from pumpdiag_cli import experiment
+    from pumpdiag_cli.experiments import pipeline as experiment
 
     monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
     trained = []
@@ -431,7 +431,7 @@ def test_models_train_svm_trained_serve_later_sweeps_and_diagnoses_of_the_same_t
     """train-svm keeps its models in the cache; a sweep-alpha and a diagnose with the same
     training inputs (other seeds, schedule or diagnosis settings) then train nothing and
     write what they write when they train (PUMPDIAG_CACHE=0); another SVM setting trains."""
-    from pumpdiag_cli import experiment
+    from pumpdiag_cli.experiments import pipeline as experiment
 
     monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(tmp_path / "cache"))
     trained = []

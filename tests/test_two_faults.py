@@ -7,13 +7,19 @@ import numpy as np
 import pytest
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiment import (diagnose, diagnose_two_faults, model_sets_needed, single_model_set,
-                                     train_svm, updated_model_set)
-from pumpdiag_cli.faults import combined_theta
-from pumpdiag_cli.metrics import isolation_step, two_fault_metrics
-from pumpdiag_cli.pump import measure, operating_state
-from pumpdiag_cli.simulate import scenario_by_name, simulate, two_faults
-from pumpdiag_cli.tables import metrics_frame
+from pumpdiag_cli.diagnosis.metrics import isolation_step, two_fault_metrics
+from pumpdiag_cli.experiments.pipeline import (
+    diagnose,
+    diagnose_two_faults,
+    model_sets_needed,
+    single_model_set,
+    train_svm,
+    updated_model_set,
+)
+from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate, two_faults
+from pumpdiag_cli.pump.faults import combined_theta
+from pumpdiag_cli.pump.model import measure, operating_state
+from pumpdiag_cli.report.tables import metrics_frame
 
 SEEDS = 20
 

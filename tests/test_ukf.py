@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from pumpdiag_cli.bank import Tuning, filter_tuning, run_bank
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.errors import NumericalError
-from pumpdiag_cli.experiment import single_model_set
-from pumpdiag_cli.fastbank import run_fast_bank
-from pumpdiag_cli.pump import measurement_model
-from pumpdiag_cli.simulate import single_fault, simulate
-from pumpdiag_cli.ukf import sigma_points, ukf_step, unscented_weights
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.filters.bank import Tuning, filter_tuning, run_bank
+from pumpdiag_cli.filters.fastbank import run_fast_bank
+from pumpdiag_cli.filters.ukf import sigma_points, ukf_step, unscented_weights
+from pumpdiag_cli.pump.model import measurement_model
 
 
 def kalman_filter(x, P, ys, H, b, Q, R):
@@ -228,7 +228,7 @@ def test_shared_covariance_bank_equals_the_general_bank():
 
 
 def test_measurement_model_is_affine_in_the_state():
-    from pumpdiag_cli.pump import affine_form, measure
+    from pumpdiag_cli.pump.model import affine_form, measure
 
     config = Config()
     ms = single_model_set(config)

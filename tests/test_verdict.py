@@ -5,11 +5,18 @@ import numpy as np
 import pytest
 
 from pumpdiag_cli.config import Config, load_config
+from pumpdiag_cli.diagnosis.metrics import single_fault_metrics
+from pumpdiag_cli.diagnosis.probability import assess
+from pumpdiag_cli.diagnosis.verdict import (
+    UNKNOWN,
+    changes_after,
+    decision_p,
+    episodes,
+    held_states,
+    truth_metrics,
+    verdict,
+)
 from pumpdiag_cli.errors import ConfigError
-from pumpdiag_cli.metrics import single_fault_metrics
-from pumpdiag_cli.probability import assess
-from pumpdiag_cli.verdict import (UNKNOWN, changes_after, decision_p, episodes, held_states, truth_metrics,
-                                  verdict)
 
 U = UNKNOWN
 

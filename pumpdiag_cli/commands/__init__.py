@@ -1,5 +1,5 @@
 """The shell around the pure core: one module per command, each a plain function with
-keyword-only options that the CLI (:mod:`pumpdiag_cli.cli`) calls after parsing.
+keyword-only options that the CLI (:mod:`pumpdiag_cli.cli.app`) calls after parsing.
 
 - :mod:`.simulate`, :mod:`.train_svm`, :mod:`.diagnose`, :mod:`.sweep_alpha`,
   :mod:`.sweep`, :mod:`.calibrate`, :mod:`.compare`, :mod:`.reproduce`: the commands of the
@@ -10,5 +10,5 @@ keyword-only options that the CLI (:mod:`pumpdiag_cli.cli`) calls after parsing.
   reproduce's severity section;
 - :mod:`.common`: the log callback and the SVM models every diagnosing command needs.
 
-Files go through :mod:`pumpdiag_cli.io`; every chunked run through :mod:`pumpdiag_cli.chunks`.
+Files go through :mod:`pumpdiag_cli.io`; every chunked run through :mod:`pumpdiag_cli.sweeps.engine`.
 """

@@ -8,14 +8,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import io, plots
-from ..calibration import Calibration, calibrate, calibration_markdown
-from ..config import Config, dump_config
-from ..errors import InputError
-from ..faults import NORMAL
-from ..ingest import Run
-from ..units import CHANNELS
-from .common import Log, quiet
+from pumpdiag_cli.commands.common import Log, quiet
+from pumpdiag_cli.config import Config, dump_config
+from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.experiments.calibration import Calibration, calibrate
+from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder, tablefiles
+from pumpdiag_cli.io.ingest import Run
+from pumpdiag_cli.pump.faults import NORMAL
+from pumpdiag_cli.report import plots
+from pumpdiag_cli.report.calibration_md import calibration_markdown
+from pumpdiag_cli.units import CHANNELS
 
 
 def run_id(run: Run, runs: Sequence[Run]) -> str:
@@ -78,20 +80,20 @@ def run_calibrate(*, config: Config, out: Path, measurements: Path, units: dict[
     """Calibrate ``config`` on a healthy recording; write config.yaml (the calibrated config,
     for every command's --config), calibration.md/.csv, the residual figure and the manifest.
     Every refusal comes before anything is written."""
-    started = io.now()
-    runs = io.read_measurements(measurements, {**config.input_units, **(units or {})})
+    started = manifests.now()
+    runs = measurementfiles.read_measurements(measurements, {**config.input_units, **(units or {})})
     chosen = select_run(runs, run, str(measurements))
     label = f"{measurements}" + (f": run {run_id(chosen, runs)}" if len(runs) > 1 else "")
     check_truth(chosen, label)
     cal = calibrate(config, chosen.y, label)
     log(f"calibrated on {cal.steps} steps: k_q {cal.flow_gain.value:.5g}, k_p {cal.pressure_gain.value:.5g}")
-    io.write_text(out / "calibration.md", calibration_markdown(config, cal, label))
-    io.write_csv(out / "calibration.csv", estimates_frame(cal))
-    io.write_text(out / "base_config.yaml", dump_config(config))
+    runfolder.write_text(out / "calibration.md", calibration_markdown(config, cal, label))
+    tablefiles.write_csv(out / "calibration.csv", estimates_frame(cal))
+    runfolder.write_text(out / "base_config.yaml", dump_config(config))
     fig = residual_figure(cal, f"Healthy residuals of the calibrated normal filter ({label})")
-    io.save_figure(fig, out, "calibration_residuals")
+    figurefiles.save_figure(fig, out, "calibration_residuals")
     plots.close(fig)
-    io.write_manifest(out, cal.config, started, {"measurements": str(measurements), "run": run_id(chosen, runs),
+    manifests.write_manifest(out, cal.config, started, {"measurements": str(measurements), "run": run_id(chosen, runs),
                                                  "steps": cal.steps})
     echo(f"{out / 'config.yaml'}")
     log(f"wrote {out / 'config.yaml'} (use it with --config) and {out / 'calibration.md'}")

@@ -7,12 +7,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-from .. import io
-from ..config import Config
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.io import manifests, modelfiles, runfolder
 
 if TYPE_CHECKING:   # the numerical core and pandas are imported where used, not with the command
-    from ..experiment import ModelSet
-    from ..simulate import Scenario
+    from pumpdiag_cli.experiments.pipeline import ModelSet
+    from pumpdiag_cli.experiments.simulate import Scenario
 
 Log = Callable[[str], None]
 
@@ -27,11 +27,11 @@ def ramp_spans(scenario: Scenario) -> list[tuple[int, int]]:
 
 def start(folder: Path, config: Config) -> str:
     """The start time; nothing is written until the inputs have been checked."""
-    return io.now()
+    return manifests.now()
 
 
 def svm_report(config: Config, evaluations: dict[str, Any], sets: dict[str, ModelSet]) -> str:
-    from .. import tables
+    from pumpdiag_cli.report import tables
 
     lines = ["# SVM posterior models", "",
              f"RBF SVC (C = {config.svm.C:g}, γ = {config.svm.gamma}) with per-class Platt sigmoids "
@@ -50,7 +50,7 @@ def svm_report(config: Config, evaluations: dict[str, Any], sets: dict[str, Mode
 
 
 def train_models(config: Config, log: Log = quiet) -> tuple[dict[str, Any], dict[str, ModelSet], dict[str, Any]]:
-    from ..experiment import model_sets_needed, train_svm
+    from pumpdiag_cli.experiments.pipeline import model_sets_needed, train_svm
 
     models, sets, evaluations = {}, {}, {}
     for model_set in model_sets_needed(config):
@@ -63,9 +63,9 @@ def train_models(config: Config, log: Log = quiet) -> tuple[dict[str, Any], dict
 def write_models(out: Path, config: Config, models: dict[str, Any], sets: dict[str, ModelSet],
                  evaluations: dict[str, Any] | None = None) -> Path:
     """svm.skops (every set's SVM together) and, with evaluations, svm_report.md."""
-    path = io.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
+    path = modelfiles.save_models(out / "svm.skops", config, models, {k: list(s.states) for k, s in sets.items()})
     if evaluations is not None:
-        io.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
+        runfolder.write_text(out / "svm_report.md", svm_report(config, evaluations, sets))
     return path
 
 
@@ -73,17 +73,17 @@ def load_models(path: Path, config: Config) -> dict[str, Any]:
     """{model-set key: fitted SVM} from a model file.
 
     A file that loaded and passed its checks for this config before gives its models'
-    plain arrays from the cache (:mod:`pumpdiag_cli.model_cache`; everything downstream
+    plain arrays from the cache (:mod:`pumpdiag_cli.io.model_cache`; everything downstream
     evaluates a :class:`svm.PosteriorModel`), without importing skops or scikit-learn."""
-    from .. import model_cache
-    from ..experiment import model_sets_needed
+    from pumpdiag_cli.experiments.pipeline import model_sets_needed
+    from pumpdiag_cli.io import model_cache
 
     states = {s.key: list(s.states) for s in model_sets_needed(config)}
     cached = model_cache.find_loaded(path, config, states)
     if cached is not None:
         return cached
-    models = {k: v["model"] for k, v in io.load_models(path, config).items()}
-    from ..svm import PosteriorModel, posterior_model
+    models = {k: v["model"] for k, v in modelfiles.load_models(path, config).items()}
+    from pumpdiag_cli.diagnosis.svm import PosteriorModel, posterior_model
 
     arrays = {k: posterior_model(m) for k, m in models.items()}
     if set(arrays) == set(states) and all(isinstance(a, PosteriorModel) for a in arrays.values()):
@@ -101,10 +101,10 @@ def load_or_train(config: Config, model: Path | None, out: Path, log: Log) -> di
 def trained_models(config: Config, out: Path, log: Log = quiet) -> tuple[dict[str, Any], dict[str, Any]]:
     """Every SVM the configured scenarios need and its held-out evaluation, with svm.skops
     and svm_report.md written into ``out``: the models trained before for this config's
-    training inputs, from the cache (:mod:`pumpdiag_cli.model_cache`; plain arrays, neither
+    training inputs, from the cache (:mod:`pumpdiag_cli.io.model_cache`; plain arrays, neither
     scikit-learn nor skops imported), else trained now and kept there (:func:`remember_models`)."""
-    from .. import model_cache
-    from ..experiment import model_sets_needed
+    from pumpdiag_cli.experiments.pipeline import model_sets_needed
+    from pumpdiag_cli.io import model_cache
 
     states = {s.key: list(s.states) for s in model_sets_needed(config)}
     cached = model_cache.find(config, states)
@@ -127,8 +127,9 @@ def remember_models(config: Config, out: Path, models: dict[str, Any], sets: dic
     import contextlib
     import tempfile
 
-    from .. import model_cache, svm
-    from ..experiment import single_model_set
+    from pumpdiag_cli.diagnosis import svm
+    from pumpdiag_cli.experiments.pipeline import single_model_set
+    from pumpdiag_cli.io import model_cache
 
     arrays = {k: svm.posterior_model(m) for k, m in models.items()}
     if model_cache.root() is None or not all(isinstance(a, svm.PosteriorModel) for a in arrays.values()):
@@ -155,11 +156,12 @@ class SweepSvm(NamedTuple):
 def sweep_svm(config: Config, model_set: ModelSet, out: Path, model: Path | None, resume: bool,
               log: Log = quiet) -> SweepSvm:
     """``--model``, the folder's own model file on ``--resume``, the model trained for this
-    config before (:mod:`pumpdiag_cli.model_cache`), or one trained now. Nothing is
+    config before (:mod:`pumpdiag_cli.io.model_cache`), or one trained now. Nothing is
     written here: the caller runs ``save`` when the folder may be written (in a thread,
     while the chunks run, if it likes); a model trained now is then kept in the cache."""
-    from .. import model_cache, svm
-    from ..experiment import train_svm
+    from pumpdiag_cli.diagnosis import svm
+    from pumpdiag_cli.experiments.pipeline import train_svm
+    from pumpdiag_cli.io import model_cache
 
     model_path = out / "svm.skops"
     if model is not None or (resume and model_path.exists()):

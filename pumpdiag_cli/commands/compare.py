@@ -12,11 +12,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import backends, chunks, comparison, io, tables
-from ..config import Config
-from ..errors import ConfigError
-from ..experiment import single_model_set
-from .common import Log, quiet, sweep_svm
+from pumpdiag_cli.commands.common import Log, quiet, sweep_svm
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.errors import ConfigError
+from pumpdiag_cli.experiments import comparison
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.io import figurefiles, manifests, runfolder, tablefiles
+from pumpdiag_cli.report import comparison_table, tables
+from pumpdiag_cli.sweeps import backends
+from pumpdiag_cli.sweeps import engine as chunks
 
 RESULT = "compare_runs.csv"
 
@@ -148,14 +152,14 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     """Every method over ``seeds`` seeds of each fault and of the healthy runs; writes
     compare_runs.csv (per method × threshold × seed), compare.csv (the summary),
     compare.md (with "Which method wins") and compare_oc.{png,pdf}. Returns the summary."""
-    from ..plots import close
+    from pumpdiag_cli.report.plots import close
 
-    started = io.now()
+    started = manifests.now()
     if comparison.HEALTHY in faults:
         raise ConfigError(f"compare: {comparison.HEALTHY!r} names the healthy runs, not a fault")
     plan = compare_plan(config, faults, seeds)
     ms = single_model_set(config)
-    from ..experiment import warm_up
+    from pumpdiag_cli.experiments.pipeline import warm_up
 
     with backends.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
         if resume:
@@ -170,15 +174,15 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
                                   shared=(config, svm.posterior), resume=resume, keep_chunks=keep_chunks,
                                   result=RESULT, log=log, label="compare")
     runs = pd.read_csv(path, dtype={"scenario": str, "method": str})
-    summary = comparison.summarise(runs, config)
-    io.write_csv(out / "compare.csv", summary)
-    verdict = comparison.which_method_wins(summary, config)
-    io.write_text(out / "compare.md", compare_md(summary, config, verdict))
+    summary = comparison_table.summarise(runs, config)
+    tablefiles.write_csv(out / "compare.csv", summary)
+    verdict = comparison_table.which_method_wins(summary, config)
+    runfolder.write_text(out / "compare.md", compare_md(summary, config, verdict))
     fig = oc_figure(summary, config.compare.arl0_targets)
-    io.save_figure(fig, out, "compare_oc")
+    figurefiles.save_figure(fig, out, "compare_oc")
     close(fig)
     if manifest:
-        io.write_manifest(out, config, started, {"seeds": seeds, "scenarios": list(faults), "jobs": pool.jobs,
+        manifests.write_manifest(out, config, started, {"seeds": seeds, "scenarios": list(faults), "jobs": pool.jobs,
                                                  "backend": backend, "resumed": resume, "chunks": len(tasks),
                                                  "healthy_steps": config.compare.healthy_steps, "svm": svm.source})
     log(f"wrote {out / 'compare.csv'}")
@@ -197,7 +201,7 @@ def report_section(config: Config, out: Path, model: Path | None = None, log: Lo
     folder = out / "compare"
     summary = run_compare(config=small, out=folder, seeds=c.report_seeds, faults=list(config.scenarios.single),
                           model=model, log=log, manifest=False)
-    return (comparison.which_method_wins(summary, small)
+    return (comparison_table.which_method_wins(summary, small)
             + f"\n\nA small run ({c.report_seeds} seeds, {c.report_healthy_steps:,} healthy steps per seed) to keep "
             "`reproduce` quick; `pumpdiag compare --seeds 1000` gives the full figures (README, \"Comparing methods\"). "
             "Tables: [compare/compare.md](compare/compare.md).\n\n"

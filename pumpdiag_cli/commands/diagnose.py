@@ -12,22 +12,42 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import io, plots, tables, verdict
-from ..config import Config
-from ..experiment import Diagnosis, diagnose, single_model_set
-from ..ingest import Run
-from ..probability import assess
-from ..simulate import Scenario, scenario_by_name, simulate
-from .common import Log, load_or_train, quiet, ramp_spans, start
-from .run_tables import (CHUNK_ROWS, Batch, Verdicts, blocked_verdicts, fault_names, probability_frames,
-                         residual_frames, summary_json, verdict_lines, verdict_method)
-from .severity import run_severity
-from .severity_files import start_filters
+from pumpdiag_cli.commands.common import Log, load_or_train, quiet, start
+from pumpdiag_cli.commands.run_tables import (
+    CHUNK_ROWS,
+    Batch,
+    Verdicts,
+    blocked_verdicts,
+    fault_names,
+    probability_frames,
+    residual_frames,
+    summary_json,
+    verdict_lines,
+    verdict_method,
+)
+from pumpdiag_cli.commands.scenarios import (
+    FIGURE_TITLES,
+    MAX_RUN_FIGURES,
+    diagnose_scenarios,
+    panels,
+    percentile_words,
+    step_or_none,
+)
+from pumpdiag_cli.commands.severity import run_severity
+from pumpdiag_cli.commands.severity_files import file_severity, start_filters
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.diagnosis import verdict
+from pumpdiag_cli.diagnosis.probability import assess
+from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, single_model_set
+from pumpdiag_cli.experiments.simulate import Scenario, simulate
+from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder, tablefiles
+from pumpdiag_cli.io.ingest import Run
+from pumpdiag_cli.report import plots, tables
 
 
 def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
     """Table 3 as CSV rows and Markdown, ours beside the paper's."""
-    from ..paper import TABLE3
+    from pumpdiag_cli.report.paper import TABLE3
 
     summary = summary.copy()
     summary["method_label"] = [tables.method_label(m, a) for m, a in zip(summary["method"], summary["alpha_p"])]
@@ -57,84 +77,6 @@ def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
     return summary[cols], md
 
 
-FIGURE_TITLES = {"figure5": "Figure 5", "figure_unknown": "Unknown fault", "figure_run": "Measured run"}
-
-
-def _percentile(values: np.ndarray, index: int) -> str:
-    """Where run ``index``'s value sits among all (NaN = never), as words for a title."""
-    v = values[index]
-    if np.isnan(v):
-        return f"never ({int(np.isnan(values).sum())} of {len(values)} never)"
-    reached = values[~np.isnan(values)]
-    return f"{v:.2f} ({100 * np.mean(reached <= v):.0f}th percentile)"
-
-
-def _seed_place(config: Config, scenario: Scenario, d: Diagnosis, index: int) -> tuple[str, list[dict]]:
-    """The title words placing run ``index`` among the seeds (MM's ε_d, ε_i), and each
-    panel's detection and isolation steps."""
-    labels, p = tables.method_axis(d)
-    fault = scenario.faults[0]
-    true = d.states.index(fault) if fault in d.states else -1
-    n = len(p)
-    m = verdict.truth_metrics(p, None, np.full(n, true), np.full(n, scenario.onsets[0]),
-                              np.full(n, scenario.ramp_steps), config.diagnosis.threshold)
-    marks = [{"detection": _step(m["detection_step"][index, j]), "isolation": _step(m["isolation_step"][index, j])}
-             for j in range(len(labels))]
-    place = f"MM ε_d {_percentile(m['eps_d'][:, 0], index)}"
-    if true > 0:
-        place += f", ε_i {_percentile(m['eps_i'][:, 0], index)}"
-    return place, marks
-
-
-def _step(value: float) -> int | None:
-    return None if np.isnan(value) else int(value)
-
-
-def _panels(d: Diagnosis, index: int) -> list[tuple[str, np.ndarray]]:
-    panels = [("MM", d.p_mm[index]), ("SVM", d.p_svm[index])]
-    return panels + [(f"SVM-MM (α_p = {a:g})", d.p_fused[index, i]) for i, a in enumerate(d.alphas)]
-
-
-def _figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int, index: int, out: Path,
-             kind: str = "figure5") -> None:
-    """Figure 5's panels (MM, SVM, each SVM-MM) for seed ``index`` of a simulated batch, with
-    each method's detection and isolation marked and the seed's place among the seeds."""
-    place, marks = _seed_place(config, scenario, diagnosis, index)
-    spans = ramp_spans(scenario) if scenario.faults != ("S0",) else []
-    fig = plots.probability_figure(_panels(diagnosis, index), diagnosis.states, config.diagnosis.threshold,
-                                   f"{FIGURE_TITLES[kind]} ({scenario.name}), seed {seed} of {len(diagnosis.p_mm)}: "
-                                   f"{place}", spans,
-                                   names=fault_names(config), marks=marks)
-    io.save_figure(fig, out, io.safe_child(out, f"{kind}_{scenario.name}").name)
-    plots.close(fig)
-
-
-def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,
-                       out: Path, log: Log, kind: str = "figure5", diagnoses: list | None = None,
-                       figures: bool = True, probabilities: bool = True,
-                       ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, int]]:
-    """Simulate and diagnose each single-fault (or unknown-fault) scenario; ``diagnoses``,
-    if given, collects (scenario, Diagnosis) pairs for further use."""
-    model_set = single_model_set(config)
-    probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
-    for name in names:
-        scenario = scenario_by_name(config, name)
-        y = simulate(config, scenario, range(seeds))
-        log(f"diagnosing {name}: {seeds} seeds × {scenario.steps} steps")
-        d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
-        if probabilities:
-            probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
-        mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
-        counts["jitter"] += d.jitter
-        if figures:
-            _figure5(config, scenario, d, 0, 0, out, kind)
-        if diagnoses is not None:
-            diagnoses.append((scenario, d))
-    return probs, mets, counts
-
-
-#: At most this many probability figures for a measurement file (one per run).
-MAX_RUN_FIGURES = 20
 
 
 def _truth(config: Config, run: Run) -> Scenario:
@@ -231,7 +173,7 @@ def write_tables(config: Config, out: Path, mets: list[pd.DataFrame], unit: str 
     if not mets:
         return None
     metrics = pd.concat(mets, ignore_index=True)
-    io.write_csv(out / "metrics.csv", metrics.drop(columns=["unknown_steps"]))
+    tablefiles.write_csv(out / "metrics.csv", metrics.drop(columns=["unknown_steps"]))
     keys = ("scenario", "method", "alpha_p") if "scenario" in metrics else ("fault", "method", "alpha_p")
     summary = tables.summary_frame(metrics, keys)
     if "fault" in keys:
@@ -241,13 +183,13 @@ def write_tables(config: Config, out: Path, mets: list[pd.DataFrame], unit: str 
         t3 = t3.rename(columns={"scenario": "fault", "seeds": unit})
         md = md.replace(f"Medians over {int(summary['seeds'].max())} seeds", f"Medians over up to "
                         f"{int(summary['seeds'].max())} {unit} of each fault").replace("counts seeds", f"counts {unit}")
-    io.write_csv(out / "table3.csv", t3)
-    io.write_text(out / "table3.md", "# Table 3: single-fault diagnosis\n\n" + md)
+    tablefiles.write_csv(out / "table3.csv", t3)
+    runfolder.write_text(out / "table3.md", "# Table 3: single-fault diagnosis\n\n" + md)
     return t3
 
 
 def write_diagnosis(config: Config, out: Path, probs: list[pd.DataFrame], mets: list[pd.DataFrame]) -> pd.DataFrame | None:
-    io.write_csv(out / "probabilities.csv", pd.concat(probs, ignore_index=True))
+    tablefiles.write_csv(out / "probabilities.csv", pd.concat(probs, ignore_index=True))
     return write_tables(config, out, mets)
 
 
@@ -267,7 +209,7 @@ def _run_figures(config: Config, batches: Sequence[Batch], summaries: Sequence[p
             truth = bool(b.fault[i]) and "detection_delay_steps" in rows
             det = rows["detection_delay_steps"] + b.onset[i] if truth else rows["first_alarm_step"]
             iso = rows["isolation_delay_steps"] + b.onset[i] if truth else rows["isolated_step"]
-            marks = [{"detection": _step(dv), "isolation": _step(iv)} for dv, iv in zip(det, iso)]
+            marks = [{"detection": step_or_none(dv), "isolation": step_or_none(iv)} for dv, iv in zip(det, iso)]
             spans = [(int(b.onset[i]), int(b.onset[i] + b.ramp_steps[i]))] if b.fault[i] else []
             x, xlabel = None, "step"
             if b.time is not None and b.time_labels is not None:   # ISO-8601: seconds from the start
@@ -280,13 +222,13 @@ def _run_figures(config: Config, batches: Sequence[Batch], summaries: Sequence[p
                 values = same["eps_d"].to_numpy(dtype=float)
                 if len(values) > 1:
                     index = int(np.flatnonzero(same["run"].to_numpy() == b.run[i])[0])
-                    what += f"; among its {len(values)} runs, MM ε_d {_percentile(values, index)}"
-            fig = plots.probability_figure(_panels(b.d, i), b.d.states, config.diagnosis.threshold,
+                    what += f"; among its {len(values)} runs, MM ε_d {percentile_words(values, index)}"
+            fig = plots.probability_figure(panels(b.d, i), b.d.states, config.diagnosis.threshold,
                                            f"{FIGURE_TITLES['figure_run']} {b.run[i]} ({what}): probabilities of each state",
                                            spans, names=fault_names(config), marks=marks, x=x,
                                            xlabel=xlabel,
                                            missing=None if b.missing is None else b.missing[i])
-            io.save_figure(fig, out, io.safe_child(out, f"figure_run_{b.run[i]}").name)
+            figurefiles.save_figure(fig, out, runfolder.safe_child(out, f"figure_run_{b.run[i]}").name)
             plots.close(fig)
             done += 1
     if total > MAX_RUN_FIGURES:
@@ -300,13 +242,13 @@ def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: 
     :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``."""
     results = [blocked_verdicts(config, b) for b in batches]
     summary = pd.concat([r.summary for r in results], ignore_index=True)
-    io.write_text(out / "summary.json", summary_json(config, summary, time_unit))
-    io.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
+    runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit))
+    tablefiles.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
     if probabilities != "none":   # streamed, CHUNK_ROWS at a time
-        io.write_table_chunks(out, "probabilities", (f for b in batches for f in
+        tablefiles.write_table_chunks(out, "probabilities", (f for b in batches for f in
                                                      probability_frames(config, b, probabilities, CHUNK_ROWS)), fmt)
     if residuals:
-        io.write_table_chunks(out, "residuals", (f for b in batches for f in residual_frames(b, CHUNK_ROWS)), fmt)
+        tablefiles.write_table_chunks(out, "residuals", (f for b in batches for f in residual_frames(b, CHUNK_ROWS)), fmt)
     for line in verdict_lines(config, summary, time_unit):
         echo(line)
     return results
@@ -322,7 +264,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     Per run: summary.json, alarms.csv and a verdict line through ``echo``; ``fmt`` (csv or
     parquet) for the large tables, ``probabilities`` all, decisions (the steps where a state
     changes) or none, ``residuals`` the normal filter's residuals and every log-likelihood."""
-    from ..errors import InputError
+    from pumpdiag_cli.errors import InputError
 
     if fmt not in ("csv", "parquet"):
         raise InputError(f"--format {fmt!r}: choose csv or parquet")
@@ -331,7 +273,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     started = start(out, config)
     runs = None
     if measurements is not None:   # check every input before anything is written
-        runs = io.read_measurements(measurements, {**config.input_units, **(units or {})}, config=config, warn=log)
+        runs = measurementfiles.read_measurements(measurements, {**config.input_units, **(units or {})}, config=config, warn=log)
     models = load_or_train(config, model, out, log)
     seeds = config.monte_carlo.seeds
     extra: dict[str, Any] = {"seeds": list(range(seeds)), "cholesky_jitter": 0, "missing_steps": 0}
@@ -372,16 +314,19 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
             write_tables(config, out, mets)
             extra["cholesky_jitter"] += counts["jitter"]
         if scenario in ("two-fault", "all"):
-            from .two_fault import diagnose_pairs
+            from pumpdiag_cli.commands.two_fault import diagnose_pairs
 
             diagnose_pairs(config, models, seeds, out, log, figures=figures)
         if scenario in ("unknown", "all"):
-            from .unknown import diagnose_unknown
+            from pumpdiag_cli.commands.unknown import diagnose_unknown
 
             diagnose_unknown(config, models, seeds, out, log, figures=figures)
-    run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, runs=runs, figures=figures, fmt=fmt,
-                 diagnosed=diagnosed, filters=filters)
-    io.write_manifest(out, config, started, extra)
+    if runs is not None:
+        file_severity(config, models, out, log, runs=runs, figures=figures, fmt=fmt, diagnosed=diagnosed,
+                      filters=filters)
+    else:
+        run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, figures=figures, fmt=fmt)
+    manifests.write_manifest(out, config, started, extra)
     log(f"wrote results to {out}")
     return out
 

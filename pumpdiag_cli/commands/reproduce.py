@@ -8,23 +8,36 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import io, tables
-from ..config import Config
-from ..report import (NO, YES, Cell, Check, build_report, checks_table, definitions, earlier, held_steps,
-                      single_fault_checks, tally, verdict)
-from .common import Log, quiet, start, trained_models
-from .compare import report_section as compare_section
-from .diagnose import alarm_section, diagnose_scenarios, write_diagnosis
-from .severity import report_section
-from .sweep_alpha import parse_alphas, run_sweep
-from .two_fault import diagnose_pairs
-from .unknown import diagnose_unknown
+from pumpdiag_cli.commands.common import Log, quiet, start, trained_models
+from pumpdiag_cli.commands.compare import report_section as compare_section
+from pumpdiag_cli.commands.diagnose import alarm_section, diagnose_scenarios, write_diagnosis
+from pumpdiag_cli.commands.severity import report_section
+from pumpdiag_cli.commands.sweep_alpha import parse_alphas, run_sweep
+from pumpdiag_cli.commands.two_fault import diagnose_pairs
+from pumpdiag_cli.commands.unknown import diagnose_unknown
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.io import manifests, runfolder
+from pumpdiag_cli.report import tables
+from pumpdiag_cli.report.report_md import (
+    NO,
+    YES,
+    Cell,
+    Check,
+    build_report,
+    checks_table,
+    definitions,
+    earlier,
+    held_steps,
+    single_fault_checks,
+    tally,
+    verdict,
+)
 
 
 def fault_signatures(config: Config) -> dict[str, np.ndarray]:
     """Relative change of each measured channel at each catalogued fault's full size."""
-    from ..faults import combined_theta
-    from ..pump import measure, nominal_measurement, operating_state
+    from pumpdiag_cli.pump.faults import combined_theta
+    from pumpdiag_cli.pump.model import measure, nominal_measurement, operating_state
 
     y0 = nominal_measurement(config.pump)
     x0 = operating_state(config.pump)
@@ -33,8 +46,8 @@ def fault_signatures(config: Config) -> dict[str, np.ndarray]:
 
 def _reading_single(config: Config, t3: pd.DataFrame, checks: list[Check]) -> str:
     """The honest reading of Table 3, written from the numbers."""
-    from ..paper import TABLE3
-    from ..units import CHANNELS
+    from pumpdiag_cli.report.paper import TABLE3
+    from pumpdiag_cli.units import CHANNELS
 
     mm = t3[t3["method"] == "MM"].set_index("scenario")
     lo, hi = mm["eps_d_median"].min(), mm["eps_d_median"].max()
@@ -194,7 +207,7 @@ def provenance() -> str:
     import datetime as dt
     import subprocess
 
-    from .. import __version__
+    from pumpdiag_cli.version import __version__
 
     root = Path(__file__).resolve().parents[2]
     commit = "unknown"
@@ -263,7 +276,7 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
                   + "Full table: [sweep_summary.md](sweep_summary.md).")]
     sections.append(report_section(config, models, out, log, diagnoses))
     sections.append(("Which method wins", compare_section(config, out, model_path, log)))
-    from .sweep import mismatch_section  # the plant helper's section (issue 8)
+    from pumpdiag_cli.commands.sweep import mismatch_section  # the plant helper's section (issue 8)
 
     sections.append(("When the pump differs from the model", mismatch_section(config, out / "mismatch", log=log)))
     sections.append(("SVM", f"Held-out accuracy {evaluations['S0'].accuracy:.3f}, Brier {evaluations['S0'].brier:.3f} "
@@ -275,8 +288,8 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
                      + "\n".join(claims))]
     bottom = bottom_line(t3, checks + pair_rows, config)
     preface = provenance() + "\n\n**Bottom line**\n\n" + bottom
-    io.write_text(out / "REPORT.md", build_report(config, sections, preface))
-    io.write_manifest(out, config, started, {"seeds": list(range(seeds)), "sweep_seeds": config.sweep.seeds,
+    runfolder.write_text(out / "REPORT.md", build_report(config, sections, preface))
+    manifests.write_manifest(out, config, started, {"seeds": list(range(seeds)), "sweep_seeds": config.sweep.seeds,
                                              "cholesky_jitter": counts["jitter"]})
     log(f"wrote {out / 'REPORT.md'}")
     for line in bottom.splitlines():         # the bottom line is the result to show

@@ -16,10 +16,11 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
-from .. import tables, verdict
-from ..config import Config
-from ..experiment import Diagnosis
-from ..probability import assess
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.diagnosis import verdict
+from pumpdiag_cli.diagnosis.probability import assess
+from pumpdiag_cli.experiments.pipeline import Diagnosis
+from pumpdiag_cli.report import tables
 
 
 def fault_names(config: Config) -> dict[str, str]:

@@ -1,5 +1,5 @@
 """Severity, rate and remaining useful life after isolation (beyond the paper): severity.csv,
-prognosis.csv / prognosis.md (tabled by :mod:`pumpdiag_cli.prognosis_table`) and one figure
+prognosis.csv / prognosis.md (tabled by :mod:`pumpdiag_cli.report.prognosis_table`) and one figure
 per fault, for every scenario and measurement file `diagnose` runs (off with ``--set
 prognosis.write=false``), and the REPORT section."""
 
@@ -7,18 +7,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 
-from .. import io, plots, tables
-from ..config import Config
-from ..experiment import Diagnosis, diagnose, methods, single_model_set
-from ..faults import combined_theta, two_fault_ramps
-from ..metrics import isolation_step
-from ..probability import assess
-from ..prognosis import (
+from pumpdiag_cli.commands.common import Log, quiet
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.diagnosis.metrics import isolation_step
+from pumpdiag_cli.diagnosis.probability import assess
+from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
+from pumpdiag_cli.experiments.simulate import Scenario, profile_generator, scenario_by_name, simulate
+from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
+from pumpdiag_cli.prognosis.rul import (
     Forecast,
     current_fault,
     forecast,
@@ -26,14 +27,7 @@ from ..prognosis import (
     prognosis_metrics,
     true_end_of_life,
 )
-from ..prognosis_table import (
-    KNOWN,
-    METRICS,
-    estimator_text,
-    prognosis_markdown,
-    summarise,
-)
-from ..severity import (
+from pumpdiag_cli.prognosis.severity import (
     Reported,
     SeverityRun,
     estimate_severity,
@@ -41,11 +35,10 @@ from ..severity import (
     single_fault_rows,
     single_fault_severity,
 )
-from ..simulate import Scenario, profile_generator, scenario_by_name, simulate
-from .common import Log, quiet
+from pumpdiag_cli.pump.faults import combined_theta, two_fault_ramps
+from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report.prognosis_table import KNOWN, METRICS, estimator_text, prognosis_markdown, summarise
 
-if TYPE_CHECKING:
-    from .severity_files import RunFilters
 
 class Stage(NamedTuple):
     """One model set's severity reports for a batch of runs."""
@@ -304,7 +297,7 @@ def scenario_outputs(config: Config, scenario: Scenario, y: np.ndarray, d: Diagn
     if figure and out is not None:
         fig = severity_figure(config, stage, 0, scenario.ramp, fault,
                               f"Severity and RUL ({scenario.name}), seed {seeds[0]}", onset)
-        io.save_figure(fig, out, f"severity_{scenario.name}")
+        figurefiles.save_figure(fig, out, f"severity_{scenario.name}")
         plots.close(fig)
     return SeverityOutputs([frame], [metrics])
 
@@ -313,7 +306,7 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
                  out: Path | None) -> SeverityOutputs:
     """Both faults of a pair: the first on the single set until each method's switch, the
     second on the updated set {F, F+j} (θ = Δθ_F + s Δθ_G) from the switch on."""
-    from ..experiment import diagnose_two_faults
+    from pumpdiag_cli.experiments.pipeline import diagnose_two_faults
 
     scenario = scenario_by_name(config, f"{first}+{second}")
     y = simulate(config, scenario, range(seeds))
@@ -357,7 +350,7 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     if out is not None:
         fig = severity_figure(config, stage2, 0, r2, second,
                               f"Severity and RUL of the second fault ({scenario.name}), seed 0", scenario.onsets[1])
-        io.save_figure(fig, out, f"severity_{scenario.name}")
+        figurefiles.save_figure(fig, out, f"severity_{scenario.name}")
         plots.close(fig)
     return SeverityOutputs(frames, mets)
 
@@ -395,7 +388,7 @@ def write_outputs(config: Config, out: Path, result: SeverityOutputs, fmt: str =
     frames = [f for f in result.frames if len(f)]
     frame = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     if frames:
-        io.write_table(out, "severity", frame, fmt)
+        tablefiles.write_table(out, "severity", frame, fmt)
     return write_prognosis(config, out, result.metrics, severity_summary(frame))
 
 
@@ -405,28 +398,21 @@ def write_prognosis(config: Config, out: Path, metrics: list[pd.DataFrame],
     if not metrics:
         return SeverityResult(None, per_run)
     summary = summarise(pd.concat(metrics, ignore_index=True))
-    io.write_csv(out / "prognosis.csv", summary)
-    io.write_text(out / "prognosis.md", "# Severity and remaining useful life\n\n" + prognosis_markdown(config, summary))
+    tablefiles.write_csv(out / "prognosis.csv", summary)
+    runfolder.write_text(out / "prognosis.md", "# Severity and remaining useful life\n\n" + prognosis_markdown(config, summary))
     return SeverityResult(summary, per_run)
 
 
 def run_severity(config: Config, models: dict[str, Any], out: Path, log: Log = quiet, *, scenario: str = "single",
-                 diagnoses: Sequence[tuple[Scenario, Diagnosis]] | None = None, runs: Sequence | None = None,
-                 figures: bool = True, fmt: str = "csv",
-                 diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
-                 filters: RunFilters | None = None) -> SeverityResult | None:
-    """What ``diagnose`` calls once at its end: severity outputs for what it ran (the
-    single-fault ``diagnoses`` it collected, the configured pairs, or the measured ``runs``;
-    their ``filters`` if :func:`severity_files.start_filters` started them).
-    Returns the prognosis table and the per-run final estimates; None when turned off."""
+                 diagnoses: Sequence[tuple[Scenario, Diagnosis]] | None = None,
+                 figures: bool = True, fmt: str = "csv") -> SeverityResult | None:
+    """What ``diagnose`` of simulations calls once at its end: severity outputs for what it ran
+    (the single-fault ``diagnoses`` it collected, the configured pairs); a measurement file's
+    runs go to :func:`severity_files.file_severity`. Returns the prognosis table and the
+    per-run final estimates; None when turned off."""
     if not config.prognosis.write:
         return None
     result = SeverityOutputs([], [])
-    if runs is not None:
-        from . import severity_files
-
-        log(f"estimating severity and RUL on {len(runs)} measured run(s)")
-        return severity_files.run_outputs(config, models, runs, out, log, figures, diagnosed, fmt, filters)
     seeds = config.monte_carlo.seeds
     if scenario in ("single", "all"):
         for sc, d in diagnoses or []:

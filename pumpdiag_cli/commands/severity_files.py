@@ -13,24 +13,26 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import io, plots, tables
-from ..config import Config
-from ..experiment import Diagnosis, diagnose, methods, single_model_set
-from .common import Log
-from .severity import (
+from pumpdiag_cli.commands.common import Log, quiet
+from pumpdiag_cli.commands.severity import (
     SeverityResult,
     Stage,
-    run_truth,
-    subset_stage,
-    write_prognosis,
     block_diagnosis,
     filter_single,
     filtered_stage,
+    run_truth,
     severity_figure,
     severity_summary,
     stage_metrics,
     stage_parts,
+    subset_stage,
+    write_prognosis,
 )
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
+from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
+from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report.prognosis_table import summarise
 
 #: Runs of a measurement file whose severity is estimated, tabled and written at a time:
 #: bounds the memory (the filters' outputs, the reports and severity.csv's rows of a block).
@@ -91,26 +93,24 @@ class RunFilters:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
 
-def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Path, log: Log,
-                figures: bool = True, diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
-                fmt: str = "csv", filters: RunFilters | None = None) -> SeverityResult:
-    """Measurement files: each run's severity reports (severity.csv, written block by block
-    as :class:`RunFilters` delivers them), and metrics where the file gives ``true_state``
-    and ``ramp`` (prognosis.csv / .md). The metrics are those of each group of runs that
-    share fault, onset and severity path (usually all runs of one fault); each block
-    contributes its rows to its groups. ``diagnosed`` holds (run ids, Diagnosis) pairs that
-    ``diagnose`` already computed; a batch of the same runs is not filtered again."""
-    from .diagnose import MAX_RUN_FIGURES
+class SeverityBlocks:
+    """Each block of a measurement file's runs, as :class:`RunFilters` delivers it: iterating
+    yields (batch, [(method index, severity rows)]) in batch order, and meanwhile gathers the
+    metrics of each group of runs that share fault, onset and severity path (usually all runs
+    of one fault; each block contributes its rows to its groups) and each run's final
+    estimates. With ``out``, the first :data:`MAX_RUN_FIGURES` runs' severity figures are
+    saved there as their blocks pass."""
 
-    filters = filters if filters is not None else RunFilters(config, models, runs, diagnosed)
-    groups: dict[tuple, list] = {}     # (batch, fault, onset, path) → [scenario, fault, onset, path, parts]
-    per_run: dict[str, dict[str, Any]] = {}
-    faults = single_model_set(config).states[1:]
-    has_truth = any(run_truth(r, faults)[0] is not None for r in runs)   # the truth columns, in every block
-    drawn = 0
+    def __init__(self, config: Config, runs: Sequence, filters: RunFilters, out: Path | None = None):
+        self.config, self.runs, self.filters, self.out = config, runs, filters, out
+        self.groups: dict[tuple, list] = {}   # (batch, fault, onset, path) → [scenario, fault, onset, path, parts]
+        self.per_run: dict[str, dict[str, Any]] = {}
+        faults = single_model_set(config).states[1:]
+        self.has_truth = any(run_truth(r, faults)[0] is not None for r in runs)   # the truth columns, in every block
+        self.drawn = 0
 
-    def frames() -> Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]]:
-        nonlocal drawn
+    def __iter__(self) -> Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]]:
+        config, runs, filters = self.config, self.runs, self.filters
         for b, rows, stage in filters:
             members, y, d = filters.batches[b]
             block = [members[r] for r in rows]
@@ -123,40 +123,75 @@ def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Pat
             sev = np.stack([runs[i].ramp if f is not None else np.full(length, np.nan)
                             for i, (f, _) in zip(block, truths)])
             seeds = [runs[i].seed for i in block]
-            parts = stage_parts(stage, names, seeds, times, dts, sev if has_truth else None,
+            parts = stage_parts(stage, names, seeds, times, dts, sev if self.has_truth else None,
                                 [f for f, _ in truths], np.array([o for _, o in truths]))
             for _, part in parts:   # each run's last row (a method's rows come run by run, step by step)
                 run, seed = part["run"].to_numpy(), part["seed"].to_numpy()
                 last = np.flatnonzero(np.append((run[1:] != run[:-1]) | (seed[1:] != seed[:-1]), True))
                 for key, value in severity_summary(part.iloc[last]).items():
-                    per_run.setdefault(key, {}).update(value)
+                    self.per_run.setdefault(key, {}).update(value)
             mine: dict[tuple, list[int]] = {}
             for row, (fault, onset) in enumerate(truths):
                 if fault is not None:
                     mine.setdefault((b, fault, onset, sev[row].tobytes()), []).append(row)
             for key, part_rows in mine.items():
                 part_rows = np.asarray(part_rows)
-                group = groups.setdefault(key, [runs[block[part_rows[0]]].scenario, key[1], key[2],
-                                                sev[part_rows[0]], []])
+                group = self.groups.setdefault(key, [runs[block[part_rows[0]]].scenario, key[1], key[2],
+                                                     sev[part_rows[0]], []])
                 probs = {tables.method_label(m, a): p[rows[part_rows], :, d.states.index(key[1])]
                          for m, a, p in methods(d)}
                 group[4].append((stage_metrics(config, subset_stage(stage, part_rows), probs, key[1], group[3], key[2],
                                                group[0], [seeds[r] for r in part_rows]), len(part_rows)))
-            for row, i in enumerate(block):
-                if not figures or drawn >= MAX_RUN_FIGURES:
-                    break
-                fault, onset = truths[row]
-                fig = severity_figure(config, subset_stage(stage, np.array([row])), 0, sev[row] if fault else None, fault,
-                                      f"Severity and RUL, run {runs[i].run}", onset)
-                io.save_figure(fig, out, io.safe_child(out, f"severity_run_{runs[i].run}").name)
-                plots.close(fig)
-                drawn += 1
+            if self.out is not None:
+                self._figures(stage, block, truths, sev)
             yield b, parts
 
+    def _figures(self, stage: Stage, block: list[int], truths: list, sev: np.ndarray) -> None:
+        from pumpdiag_cli.commands.scenarios import MAX_RUN_FIGURES
+
+        for row, i in enumerate(block):
+            if self.drawn >= MAX_RUN_FIGURES:
+                break
+            fault, onset = truths[row]
+            run = self.runs[i].run
+            fig = severity_figure(self.config, subset_stage(stage, np.array([row])), 0, sev[row] if fault else None,
+                                  fault, f"Severity and RUL, run {run}", onset)
+            figurefiles.save_figure(fig, self.out, runfolder.safe_child(self.out, f"severity_run_{run}").name)
+            plots.close(fig)
+            self.drawn += 1
+
+    def metrics(self) -> list[pd.DataFrame]:
+        """The per-run prognostic metrics of each group (once every block has passed)."""
+        return [_method_major(g[4]) for g in self.groups.values()]
+
+
+def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Path, log: Log,
+                figures: bool = True, diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
+                fmt: str = "csv", filters: RunFilters | None = None) -> SeverityResult:
+    """Measurement files: each run's severity reports (severity.csv, written block by block
+    as :class:`RunFilters` delivers them), and metrics where the file gives ``true_state``
+    and ``ramp`` (prognosis.csv / .md). ``diagnosed`` holds (run ids, Diagnosis) pairs that
+    ``diagnose`` already computed; a batch of the same runs is not filtered again."""
+    filters = filters if filters is not None else RunFilters(config, models, runs, diagnosed)
+    blocks = SeverityBlocks(config, runs, filters, out if figures else None)
     # severity.csv is method-major, as one stage_frame of a batch's runs gives it
-    io.write_table_blocks(out, "severity", _method_major_rows(frames(), len(filters.plan), out), fmt)
-    metrics = [_method_major(g[4]) for g in groups.values()]
-    return write_prognosis(config, out, metrics, per_run)
+    tablefiles.write_table_blocks(out, "severity", _method_major_rows(iter(blocks), len(filters.plan), out), fmt)
+    return write_prognosis(config, out, blocks.metrics(), blocks.per_run)
+
+
+def severity_frames(config: Config, models: dict[str, Any], runs: Sequence,
+                    diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = ()
+                    ) -> tuple[pd.DataFrame, pd.DataFrame | None, dict[str, dict[str, Any]]]:
+    """What :func:`run_outputs` writes, in memory and without figures: severity.csv's rows
+    (method-major within each batch, as there), prognosis.csv's summary (None without true
+    severities) and each run's final estimates."""
+    filters = RunFilters(config, models, runs, diagnosed)
+    blocks = SeverityBlocks(config, runs, filters)
+    parts = [(b, mi, k, part) for k, (b, block) in enumerate(blocks) for mi, part in block]
+    ordered = [part for *_, part in sorted(parts, key=lambda t: t[:3])]
+    frame = pd.concat(ordered, ignore_index=True) if ordered else pd.DataFrame()
+    metrics = blocks.metrics()
+    return frame, summarise(pd.concat(metrics, ignore_index=True)) if metrics else None, blocks.per_run
 
 
 def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]], n_blocks: int,
@@ -216,3 +251,15 @@ def start_filters(config: Config, models: dict[str, Any], runs: Sequence,
     if not config.prognosis.write:
         return None
     return RunFilters(config, models, runs, diagnosed)
+
+
+def file_severity(config: Config, models: dict[str, Any], out: Path, log: Log = quiet, *, runs: Sequence,
+                  figures: bool = True, fmt: str = "csv", diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
+                  filters: RunFilters | None = None) -> SeverityResult | None:
+    """What ``diagnose --measurements`` calls once at its end: the severity outputs of the
+    measured ``runs`` (their ``filters`` if :func:`start_filters` started them). Returns the
+    prognosis table and the per-run final estimates; None when turned off."""
+    if not config.prognosis.write:
+        return None
+    log(f"estimating severity and RUL on {len(runs)} measured run(s)")
+    return run_outputs(config, models, runs, out, log, figures, diagnosed, fmt, filters)

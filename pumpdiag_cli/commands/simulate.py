@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import io, plots, tables
-from ..config import Config
-from ..simulate import scenario_by_name, simulate
-from .common import Log, quiet, ramp_spans, start
+from pumpdiag_cli.commands.common import Log, quiet, ramp_spans, start
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+from pumpdiag_cli.io import figurefiles, manifests, tablefiles
+from pumpdiag_cli.report import plots, tables
 
 
 def run_simulate(*, config: Config, out: Path, faults: Sequence[str], seeds: int, log: Log = quiet) -> Path:
@@ -24,10 +25,10 @@ def run_simulate(*, config: Config, out: Path, faults: Sequence[str], seeds: int
         frames.append(tables.measurements_frame(scenario, range(seeds), y))
         fig = plots.measurement_figure(np.arange(scenario.steps), y[0], f"Measurements, scenario {name}, seed 0",
                                        ramp_spans(scenario))
-        io.save_figure(fig, out, f"measurements_{name}")
+        figurefiles.save_figure(fig, out, f"measurements_{name}")
         plots.close(fig)
-    path = io.write_csv(out / "measurements.csv", pd.concat(frames, ignore_index=True))
-    io.write_manifest(out, config, started, {"scenarios": list(faults), "seeds": list(range(seeds))})
+    path = tablefiles.write_csv(out / "measurements.csv", pd.concat(frames, ignore_index=True))
+    manifests.write_manifest(out, config, started, {"scenarios": list(faults), "seeds": list(range(seeds))})
     log(f"wrote {path}")
     return path
 

@@ -12,10 +12,13 @@ from typing import Any, NamedTuple
 import numpy as np
 import pandas as pd
 
-from .. import backends, chunks, io, tables
-from ..config import Config, apply_overrides, dump_config, validate
-from ..errors import ConfigError, InputError
-from .common import Log, quiet
+from pumpdiag_cli.commands.common import Log, quiet
+from pumpdiag_cli.config import Config, apply_overrides, dump_config, validate
+from pumpdiag_cli.errors import ConfigError, InputError
+from pumpdiag_cli.io import figurefiles, manifests, modelfiles, runfolder, tablefiles
+from pumpdiag_cli.report import tables
+from pumpdiag_cli.sweeps import backends
+from pumpdiag_cli.sweeps import engine as chunks
 
 #: Variants of a sweep point: the config as given, calibrated on a healthy run of its plant,
 #: and matched (the filters told the plant's true pump and noise: the best calibration can do).
@@ -106,7 +109,7 @@ def _yaml(value: Any) -> str:
 def matched_config(config: Config) -> Config:
     """The filters told the truth: ``pump`` = the plant's pump at its operating point, the
     SVM's noise = the plant's, R = ``calibration.noise_inflation`` × the plant's noise."""
-    from ..calibration import svm_window
+    from pumpdiag_cli.experiments.calibration import svm_window
 
     sigma = np.asarray(config.plant_sigma, dtype=float) * np.ones(5)
     data = config.model_dump(mode="json")
@@ -123,8 +126,8 @@ def matched_config(config: Config) -> Config:
 def calibrated_on_plant(config: Config) -> Config:
     """Calibrate ``config`` on ``calibration.healthy_steps`` healthy steps of its own plant
     (noise stream ``calibration``, seed index 0: the same for every sweep point)."""
-    from ..calibration import calibrate
-    from ..simulate import healthy, simulate
+    from pumpdiag_cli.experiments.calibration import calibrate
+    from pumpdiag_cli.experiments.simulate import healthy, simulate
 
     y = simulate(config, healthy(config.calibration.healthy_steps, "calibration"), [0])[0]
     return calibrate(config, y, "the healthy simulated run", keep_plant=True).config
@@ -136,13 +139,13 @@ def method_alphas(config: Config) -> list[float]:
 
 
 #: What a worker imports as it starts (while the parent trains the SVMs).
-WORKER_MODULES = ("numba", "pandas", "pumpdiag_cli.experiment", "pumpdiag_cli.svm")
+WORKER_MODULES = ("numba", "pandas", "pumpdiag_cli.experiments.pipeline", "pumpdiag_cli.diagnosis.svm")
 
 
 def sweep_worker(shared: dict[str, Any], task: chunks.Task) -> pd.DataFrame:
     """One chunk of a general sweep (the engine's worker). ``task.args`` = (value index,
     variant, config, SVM key, the point's values); ``shared`` maps SVM keys to models."""
-    from ..experiment import sweep_chunk
+    from pumpdiag_cli.experiments.pipeline import sweep_chunk
 
     value, variant, config, svm_key, values, fault = task.args
     frame = sweep_chunk(config, shared[svm_key], fault, list(task.seeds), method_alphas(config))
@@ -248,10 +251,10 @@ def sweep_figure(summary: pd.DataFrame, key: str, methods: Sequence[str] = ("MM"
 
 def _point_svm(config: Config, what: str, log: Log) -> Any:
     """The SVM of one point's config as plain arrays: trained before for its training
-    inputs (the trained-SVM cache, :mod:`pumpdiag_cli.model_cache`), or trained now and kept."""
-    from .. import model_cache
-    from ..experiment import single_model_set, train_svm
-    from ..svm import PosteriorModel, posterior_model
+    inputs (the trained-SVM cache, :mod:`pumpdiag_cli.io.model_cache`), or trained now and kept."""
+    from pumpdiag_cli.diagnosis.svm import PosteriorModel, posterior_model
+    from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm
+    from pumpdiag_cli.io import model_cache
 
     model_set = single_model_set(config)
     states = {model_set.key: list(model_set.states)}
@@ -272,9 +275,9 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
                       log: Log = quiet, manifest: bool = True) -> pd.DataFrame:
     """ε_d, ε_i, false alarms and wrong isolations for every point × variant × fault × method
     × seed, through the sweep engine (same chunks, --jobs, Dask, --resume, bytes)."""
-    from .. import plots
+    from pumpdiag_cli.report import plots
 
-    started = io.now()
+    started = manifests.now()
     points = grid(config, params)
     variants = ["uncalibrated"] + (["calibrated"] if calibrate else []) + (["matched"] if matched else [])
     plan = sweep_plan(config, params, faults, seeds, variants)
@@ -298,7 +301,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
                     use = cfg
                 configs.append((vi, variant, use, values))
         for vi, variant, use, values in configs:
-            svm_key = io.config_fingerprint(use)
+            svm_key = modelfiles.config_fingerprint(use)
             if svm_key not in models:
                 models[svm_key] = _point_svm(use, f"point {vi + 1} ({variant})", log)
             for fault in faults:
@@ -311,20 +314,20 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
                                   resume=resume, keep_chunks=keep_chunks, result="sweep.csv", log=log, label="sweep")
     sweep = pd.read_csv(path, dtype={"scenario": str, "variant": str, "method": str})
     summary = summarise(sweep, keys)
-    io.write_csv(out / "sweep_summary.csv", summary)
-    io.write_text(out / "sweep_summary.md", "# Sweep\n\n" + f"{seeds} seeds per point × fault; ε medians with the "
+    tablefiles.write_csv(out / "sweep_summary.csv", summary)
+    runfolder.write_text(out / "sweep_summary.md", "# Sweep\n\n" + f"{seeds} seeds per point × fault; ε medians with the "
                   "central 90 % interval over the seeds that reached it; false-alarm and wrong-isolation steps as means "
                   "with the central 90 % interval over seeds. \"calibrated\": the filters and the SVM calibrated on "
                   f"{config.calibration.healthy_steps} healthy steps of the point's own plant; \"matched\": told the "
                   "plant's true pump and noise.\n\n" + summary_md(summary, keys))
     fig = sweep_figure(summary, keys[0])
-    io.save_figure(fig, out, "sweep_points")
+    figurefiles.save_figure(fig, out, "sweep_points")
     plots.close(fig)
     for vi, variant, use, values in configs:
         if variant != "uncalibrated":
-            io.write_text(io.safe_child(out, f"config_v{vi:03d}_{variant}.yaml"), dump_config(use))
+            runfolder.write_text(runfolder.safe_child(out, f"config_v{vi:03d}_{variant}.yaml"), dump_config(use))
     if manifest:
-        io.write_manifest(out, config, started, {"params": {p.key: list(p.values) for p in params},
+        manifests.write_manifest(out, config, started, {"params": {p.key: list(p.values) for p in params},
                                                  "seeds": seeds, "scenarios": list(faults), "variants": variants,
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
                                                  "chunks": len(tasks)})
@@ -448,7 +451,7 @@ def mismatch_section(config: Config, out: Path, seeds: int | None = None, log: L
     command = ("pumpdiag sweep --param 'plant.pump.swash_angle_deg=14.7:15.3:0.1' "
                "--set 'plant.relative_sigma=[0.005,0.03,0.01,0.02,0.015]' --set plant.profile.load_wander=0.02 "
                "--seeds 1000 --calibrate --matched --jobs 2")
-    from ..pump import effective_gains
+    from pumpdiag_cli.pump.model import effective_gains
 
     nominal = effective_gains(config.pump)
     changes = []

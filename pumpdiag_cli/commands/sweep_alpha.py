@@ -7,27 +7,29 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .. import backends, chunks, io
-from ..config import Config
-from ..errors import InputError
-from .common import Log, quiet, sweep_svm
+from pumpdiag_cli.commands.common import Log, quiet, sweep_svm
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.io import figurefiles, manifests, runfolder, tablefiles
+from pumpdiag_cli.sweeps import backends
+from pumpdiag_cli.sweeps import engine as chunks
 
 if TYPE_CHECKING:   # pandas and matplotlib are imported where used: the workers need neither
     import numpy as np
     import pandas as pd
 
 #: What a worker imports as it starts (while the parent trains the SVM).
-WORKER_MODULES = ("numba", "pumpdiag_cli.experiment", "pumpdiag_cli.svm")
+WORKER_MODULES = ("numba", "pumpdiag_cli.experiments.pipeline", "pumpdiag_cli.diagnosis.svm")
 
 
 def parse_alphas(text: str | None, config: Config) -> list[float]:
     """``start:stop:step`` (inclusive) or a comma list; default: the config's sweep grid."""
-    from ..config import alpha_grid
+    from pumpdiag_cli.config import alpha_grid
 
     if text is None:
         s = config.sweep
         return alpha_grid(s.start, s.stop, s.step)
-    from ..config import grid_problem
+    from pumpdiag_cli.config import grid_problem
 
     try:
         if ":" in text:
@@ -47,7 +49,7 @@ def parse_alphas(text: str | None, config: Config) -> list[float]:
 
 
 def sweep_summary_md(summary: pd.DataFrame) -> str:
-    from .. import tables
+    from pumpdiag_cli.report import tables
 
     rows = []
     for r in summary.itertuples():
@@ -65,7 +67,7 @@ def resumed_options(out: Path, config_path: Path | None, overrides: Sequence[str
                     seeds: int | None, faults: Sequence[str] | None) -> tuple[Config, list[float], int, list[str]]:
     """Settings of ``--resume``: everything comes from the folder's plan; any flag given
     must agree with it (the error names the setting)."""
-    from ..config import validate
+    from pumpdiag_cli.config import validate
 
     given_alphas = parse_alphas(alphas, validate({}, "the built-in defaults")) if alphas is not None else None
     config, s = chunks.resume_plan(out, "sweep-alpha", {
@@ -77,7 +79,7 @@ def resumed_options(out: Path, config_path: Path | None, overrides: Sequence[str
 def alpha_worker(shared: tuple[Config, Any, tuple[float, ...]], task: chunks.Task) -> dict[str, Any]:
     """One chunk of an α_p sweep (the engine's worker): ``shared`` is (config, SVM, α_p grid);
     the chunk's columns, as :func:`experiment.sweep_chunk`'s."""
-    from ..experiment import sweep_chunk_columns
+    from pumpdiag_cli.experiments.pipeline import sweep_chunk_columns
 
     config, svm_model, alphas = shared
     return sweep_chunk_columns(config, svm_model, task.name, list(task.seeds), list(alphas))
@@ -109,7 +111,7 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     import numpy as np
     import pandas as pd
 
-    from .. import tables
+    from pumpdiag_cli.report import tables
 
     parts: list[pd.DataFrame] = []
     groups: dict[float, list[np.ndarray]] = {}
@@ -168,13 +170,13 @@ def _import_plots() -> None:
     import matplotlib.backends.backend_agg
     import matplotlib.backends.backend_pdf  # noqa: F401
 
-    from .. import plots  # noqa: F401
+    from pumpdiag_cli.report import plots  # noqa: F401
 
 
 def _import_tables() -> None:
     import pandas  # noqa: F401
 
-    from .. import tables  # noqa: F401
+    from pumpdiag_cli.report import tables  # noqa: F401
 
 
 #: The sweep's figures: ε against α_p, and the detection/false-alarm trade-off.
@@ -184,7 +186,7 @@ FIGURES = ("sweep_eps", "sweep_tradeoff")
 def output_files(out: Path, figures: bool) -> list[Path]:
     """What :func:`write_outputs` writes."""
     files = [out / "sweep_summary.csv", out / "sweep_summary.md"]
-    return files + [path for stem in FIGURES if figures for path in io.figure_paths(out, stem)]
+    return files + [path for stem in FIGURES if figures for path in figurefiles.figure_paths(out, stem)]
 
 
 def write_outputs(out: Path, faults: Sequence[str], seeds: int, figures: bool, parallel: bool = False,
@@ -193,14 +195,14 @@ def write_outputs(out: Path, faults: Sequence[str], seeds: int, figures: bool, p
     sweep_summary.csv and .md, and the two figures (with ``parallel``, drawn at once)."""
     if summary is None:
         summary = summarise_sweep(out / "sweep.csv", faults)
-    io.write_csv(out / "sweep_summary.csv", summary)
-    io.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
+    tablefiles.write_csv(out / "sweep_summary.csv", summary)
+    runfolder.write_text(out / "sweep_summary.md", "# α_p sweep\n\n" + f"{seeds} seeds per fault; medians with the central 90 % "
                   "interval over the seeds that reached it; α_p = 1 is the plain MM.\n\n" + sweep_summary_md(summary))
     if figures:
-        from .. import plots
+        from pumpdiag_cli.report import plots
 
         eps, tradeoff = FIGURES
-        io.save_figures(out, [(lambda: plots.sweep_figure(summary), eps),
+        figurefiles.save_figures(out, [(lambda: plots.sweep_figure(summary), eps),
                               (lambda: plots.tradeoff_figure(summary), tradeoff)], parallel=parallel)
     return summary
 
@@ -211,7 +213,7 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
               manifest: bool = True, figures: bool = True) -> pd.DataFrame | None:
     """ε_d, ε_i, false alarms and wrong isolations for every fault × α_p × seed.
 
-    Seeds run in chunks (``sweep.chunk_seeds``) through :mod:`pumpdiag_cli.chunks`: each
+    Seeds run in chunks (``sweep.chunk_seeds``) through :mod:`pumpdiag_cli.sweeps.engine`: each
     finished chunk is kept, verified, under ``chunks/`` until the sweep ends, so ``resume``
     picks up a killed sweep where it stopped; ``sweep.csv`` is the chunks joined in a fixed
     order — the same bytes at any worker count, on either backend, interrupted or not.
@@ -219,22 +221,22 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
 
     The workers get the SVM's plain-array form (:func:`svm.posterior_model`) and write
     their own chunk files; the model file is saved in a thread while they compute. With
-    ``jobs`` > 1 (where :func:`io.can_fork`) the summary and the figures are made by a
+    ``jobs`` > 1 (where :func:`figurefiles.can_fork`) the summary and the figures are made by a
     process forked first of all: it imports pandas and matplotlib while this one loads
     its compiled loops (a core that would idle), and writes its files once ``sweep.csv``
     is whole, drawing the two figures at once. With one job they are made here (and
     matplotlib imported in the thread).
     """
-    from ..experiment import single_model_set
+    from pumpdiag_cli.experiments.pipeline import single_model_set
 
-    started = io.now()
+    started = manifests.now()
     plan = sweep_plan(config, faults, seeds, alphas)
     ms = single_model_set(config)
-    from ..experiment import warm_up
+    from pumpdiag_cli.experiments.pipeline import warm_up
 
     outputs = None
-    if backends.resolve_jobs(jobs) > 1 and io.can_fork():
-        outputs = io.ForkedJob(lambda: write_outputs(out, faults, seeds, figures, parallel=True),
+    if backends.resolve_jobs(jobs) > 1 and figurefiles.can_fork():
+        outputs = figurefiles.ForkedJob(lambda: write_outputs(out, faults, seeds, figures, parallel=True),
                                output_files(out, figures), "the sweep's summary and figures", gated=True,
                                prepare=_import_plots if figures else _import_tables)
     try:
@@ -268,7 +270,7 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
             outputs.cancel()
         raise
     if manifest:
-        io.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
+        manifests.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),
                                                  "jobs": pool.jobs, "backend": backend, "resumed": resume,
                                                  "chunks": len(tasks), "svm": svm.source})
     log(f"wrote {path}")

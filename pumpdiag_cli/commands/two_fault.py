@@ -8,22 +8,22 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import io, plots, tables
-from ..config import Config
-from ..errors import InputError
-
-from ..simulate import simulate
-from .common import Log, ramp_spans
-from .run_tables import fault_names
+from pumpdiag_cli.commands.common import Log, ramp_spans
+from pumpdiag_cli.commands.run_tables import fault_names
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.experiments.simulate import simulate
+from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
+from pumpdiag_cli.report import plots, tables
 
 
 def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path, log: Log,
                    figures: bool = True) -> tuple[pd.DataFrame, str]:
     """Two faults in sequence with the model-set update: Table 4 and Figures 7–8 (unless not ``figures``)."""
-    from ..experiment import diagnose_two_faults
-    from ..metrics import two_fault_metrics
-    from ..paper import TABLE4
-    from ..simulate import two_faults
+    from pumpdiag_cli.diagnosis.metrics import two_fault_metrics
+    from pumpdiag_cli.experiments.pipeline import diagnose_two_faults
+    from pumpdiag_cli.experiments.simulate import two_faults
+    from pumpdiag_cli.report.paper import TABLE4
 
     probs, mets = [], []
     for i, (first, second) in enumerate(config.scenarios.pairs):
@@ -49,15 +49,15 @@ def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path
                                        f"seed 0 of {seeds}: {place}",
                                        ramp_spans(scenario), switches=[int(s) if s >= 0 else None for s in d.switch[0]],
                                        names=fault_names(config), marks=marks)
-        io.save_figure(fig, out, f"figure{7 + i}_{scenario.name}")
+        figurefiles.save_figure(fig, out, f"figure{7 + i}_{scenario.name}")
         plots.close(fig)
-    io.write_csv(out / "probabilities_two_fault.csv", pd.concat(probs, ignore_index=True))
+    tablefiles.write_csv(out / "probabilities_two_fault.csv", pd.concat(probs, ignore_index=True))
     metrics = pd.concat(mets, ignore_index=True)
-    io.write_csv(out / "metrics_two_fault.csv", metrics)
+    tablefiles.write_csv(out / "metrics_two_fault.csv", metrics)
     t4 = tables.table4_frame(metrics)
     t4["paper_eps_d"] = [TABLE4.get((s, f, a), (np.nan, np.nan))[0] for s, f, a in zip(t4["scenario"], t4["fault"], t4["alpha_p"])]
     t4["paper_eps_i"] = [TABLE4.get((s, f, a), (np.nan, np.nan))[1] for s, f, a in zip(t4["scenario"], t4["fault"], t4["alpha_p"])]
-    io.write_csv(out / "table4.csv", t4)
+    tablefiles.write_csv(out / "table4.csv", t4)
     rows = [[r.scenario, f"{r.fault} ({'first' if r.order == 1 else 'second'})", tables.method_label(r.method, r.alpha_p),
              tables.fmt_interval(r.eps_d_median, r.eps_d_lo, r.eps_d_hi, r.eps_d_never, r.seeds),
              tables.fmt_interval(r.eps_i_median, r.eps_i_lo, r.eps_i_hi, r.eps_i_never, r.seeds),
@@ -71,7 +71,7 @@ def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path
           "steps between the switch and the second onset with p_F < threshold.\n\n"
           + tables.markdown_table(["pair", "fault", "method", "ε_d median [90 %]", "ε_i median [90 %]",
                                    "false-alarm steps", "wrong-isolation steps", "paper ε_d", "paper ε_i"], rows))
-    io.write_text(out / "table4.md", "# Table 4: two faults in sequence\n\n" + md)
+    runfolder.write_text(out / "table4.md", "# Table 4: two faults in sequence\n\n" + md)
     return t4, md
 
 
@@ -79,7 +79,7 @@ def _marks_and_place(m: dict[str, np.ndarray], scenario, index: int) -> tuple[li
     """Each panel's detection and isolation steps of both faults (the first fault's
     isolation is the model-set switch, drawn as such), and where seed ``index``'s MM sits
     among the seeds, as title words."""
-    from .diagnose import _percentile
+    from pumpdiag_cli.commands.scenarios import percentile_words
 
     (k0, k1), t = scenario.onsets, scenario.ramp_steps
 
@@ -88,6 +88,6 @@ def _marks_and_place(m: dict[str, np.ndarray], scenario, index: int) -> tuple[li
 
     marks = [{"detection": step(m["eps_d_1"][index, j], k0), "detection 2": step(m["eps_d_2"][index, j], k1),
               "isolation 2": step(m["eps_i_2"][index, j], k1)} for j in range(m["eps_d_1"].shape[1])]
-    place = (f"MM ε_i {_percentile(m['eps_i_1'][:, 0], index)} (first), "
-             f"{_percentile(m['eps_i_2'][:, 0], index)} (second)")
+    place = (f"MM ε_i {percentile_words(m['eps_i_1'][:, 0], index)} (first), "
+             f"{percentile_words(m['eps_i_2'][:, 0], index)} (second)")
     return marks, place

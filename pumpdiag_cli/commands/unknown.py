@@ -8,10 +8,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import io, tables
-from ..config import Config
-from .common import Log
-from .diagnose import diagnose_scenarios
+from pumpdiag_cli.commands.common import Log
+from pumpdiag_cli.commands.scenarios import diagnose_scenarios
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.io import runfolder, tablefiles
+from pumpdiag_cli.report import tables
 
 
 def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Path, log: Log,
@@ -20,7 +21,7 @@ def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Pa
     wrong catalogued fault."""
     if not config.scenarios.unknown:
         return pd.DataFrame(), "No unknown-fault scenario is configured (scenarios.unknown)."
-    from ..probability import mm_recursion
+    from pumpdiag_cli.diagnosis.probability import mm_recursion
 
     runs: list = []
     _, mets, _ = diagnose_scenarios(config, models, list(config.scenarios.unknown), seeds, out, log,
@@ -32,7 +33,7 @@ def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Pa
         frame = tables.metrics_frame(scenario, range(seeds), plain, config.diagnosis.threshold)
         mets.append(frame[frame["method"] == "MM"].assign(method="MM, no floor"))
     metrics = pd.concat(mets, ignore_index=True)
-    io.write_csv(out / "metrics_unknown.csv", metrics.drop(columns=["eps_i"]))
+    tablefiles.write_csv(out / "metrics_unknown.csv", metrics.drop(columns=["eps_i"]))
     after = config.schedule.ramp_steps + config.schedule.fault_steps
     rows, summary = [], []
     for (scenario, method, alpha), part in metrics.groupby(["scenario", "method", "alpha_p"], sort=False):
@@ -47,9 +48,9 @@ def diagnose_unknown(config: Config, models: dict[str, Any], seeds: int, out: Pa
         rows.append([scenario, desc, tables.method_label(method, alpha), tables.fmt(rec["eps_d_median"]),
                      f"{rec['unknown_steps_mean']:.1f} / {after}", f"{rec['wrong_isolation_steps_mean']:.1f} / {after}"])
     frame = pd.DataFrame(summary)
-    io.write_csv(out / "unknown.csv", frame)
+    tablefiles.write_csv(out / "unknown.csv", frame)
     md = (f"Means over {seeds} seeds of the {after} steps after onset. \"Unknown\": no state above the threshold "
           "(Eq. 13); \"wrong fault\": a catalogued fault held above it.\n\n"
           + tables.markdown_table(["scenario", "change", "method", "ε_d median", "unknown steps", "wrong-fault steps"], rows))
-    io.write_text(out / "unknown.md", "# Faults outside the catalogue\n\n" + md)
+    runfolder.write_text(out / "unknown.md", "# Faults outside the catalogue\n\n" + md)
     return frame, md

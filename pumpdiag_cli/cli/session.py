@@ -1,0 +1,181 @@
+"""One command's run: its terminal (progress on stderr, results on stdout), its run.log, and
+its outcome as an exit code (:func:`execute`): 0 ok, 1 runtime failure, 2 bad input or usage,
+130 Ctrl-C, 143 SIGTERM (handled like Ctrl-C). Tracebacks only with PUMPDIAG_DEBUG=1 (or
+true/yes/on). :mod:`pumpdiag_cli.cli.app` parses each command's options and runs its body here.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import inspect
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from pumpdiag_cli.errors import InputError, PumpdiagError
+from pumpdiag_cli.version import __version__
+
+
+class Session:
+    """One command's terminal: ``log`` (stderr, and run.log), ``echo`` (stdout result lines),
+    and at the end the run folder or the JSON summary on stdout and run.log in the folder."""
+
+    def __init__(self, command: str, quiet: bool = False, verbose: bool = False, as_json: bool = False):
+        if quiet and verbose:
+            raise InputError("--quiet and --verbose exclude each other")
+        self.command, self.quiet, self.verbose, self.as_json = command, quiet, verbose, as_json
+        self.started = time.monotonic()
+        self.lines: list[str] = []
+        self.out: Path | None = None
+
+    def _record(self, message: str) -> float:
+        elapsed = time.monotonic() - self.started
+        stamp = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        self.lines.append(f"{stamp} {elapsed:8.2f} s  {message}")
+        return elapsed
+
+    def log(self, message: str) -> None:
+        """Progress: stderr unless ``-q``; always run.log."""
+        elapsed = self._record(message)
+        if not self.quiet:
+            typer.echo(f"[{elapsed:7.2f} s] {message}" if self.verbose else message, err=True)
+
+    def debug(self, message: str) -> None:
+        """Details: stderr only with ``-v``; always run.log."""
+        elapsed = self._record(message)
+        if self.verbose:
+            typer.echo(f"[{elapsed:7.2f} s] {message}", err=True)
+
+    def echo(self, line: str) -> None:
+        """A result line: stdout (with ``--json`` it goes to the log, stdout holds only JSON)."""
+        if self.as_json:
+            self.log(line)
+            return
+        self._record(f"stdout: {line}")
+        typer.echo(line)
+
+    def folder(self, out: Path | None, force: bool = False, resume: bool = False) -> Path:
+        from pumpdiag_cli.io.runfolder import run_folder
+
+        self.out = run_folder(out, self.command, force, resume=resume)
+        self.debug(f"run folder {self.out}")
+        return self.out
+
+    def write_log(self) -> None:
+        """run.log in the run folder, if the run wrote anything there (a refused run leaves nothing)."""
+        if self.out is None or not self.out.is_dir() or not any(p.name != "run.log" for p in self.out.iterdir()):
+            return
+        from pumpdiag_cli.io import runfolder
+
+        path = self.out / "run.log"
+        old = path.read_text(encoding="utf-8") if path.exists() else ""   # a resumed sweep keeps its history
+        header = f"# pumpdiag {__version__}: {' '.join([Path(sys.argv[0]).name, *sys.argv[1:]])}\n"
+        runfolder.write_text(path, old + header + "\n".join(self.lines) + "\n")
+
+    def result(self) -> None:
+        """The last stdout output: the run folder, or the JSON summary."""
+        if self.out is None:
+            return
+        if self.as_json:
+            summary = self.out / "summary.json"
+            if summary.is_file():
+                typer.echo(summary.read_text(encoding="utf-8").rstrip("\n"))
+            else:
+                typer.echo(json.dumps({"out": str(self.out), "command": self.command, "pumpdiag": __version__}))
+        else:
+            typer.echo(str(self.out))
+
+
+def _debug() -> bool:
+    return os.environ.get("PUMPDIAG_DEBUG", "").strip().lower() in ("1", "true", "yes", "on")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what batch schedulers send), raised where the process is, like Ctrl-C."""
+
+
+def _terminate(signum, frame):
+    raise Terminated()
+
+
+def execute(session: Session, body: Callable[[Session], Any]) -> None:
+    """Run a command body; map pumpdiag's typed errors (and anything unexpected) to a
+    message and an exit code; write run.log and the stdout result. SIGTERM is handled like
+    Ctrl-C (temporary files removed, exit 143); a run folder no manifest finished is
+    unlocked before run.log is written."""
+    code = 0
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    try:
+        body(session)
+        session.debug(f"done in {time.monotonic() - session.started:.2f} s")
+    except PumpdiagError as exc:
+        if _debug():
+            raise
+        session._record(f"error: {exc}")
+        typer.echo(f"error: {exc}", err=True)
+        code = exc.exit_code
+    except Terminated:
+        message = "terminated (SIGTERM); temporary files removed, the run folder is left marked INCOMPLETE"
+        session._record(message)
+        typer.echo(message, err=True)
+        code = 143
+    except KeyboardInterrupt:
+        session._record("interrupted")
+        typer.echo("interrupted", err=True)
+        code = 130
+    except (typer.Exit, typer.Abort, SystemExit):
+        raise
+    except Exception as exc:  # a bug or an environment failure: say so, briefly
+        if _debug():
+            raise
+        message = f"error: unexpected {exc.__class__.__name__}: {exc} (set PUMPDIAG_DEBUG=1 for a traceback)"
+        session._record(message)
+        typer.echo(message, err=True)
+        code = 1
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+        runfolder = sys.modules.get("pumpdiag_cli.io.runfolder")
+        if runfolder is not None:   # a run folder was opened: end it
+            runfolder.close_runs()
+    try:
+        session.write_log()
+    except (PumpdiagError, OSError) as exc:   # cannot write run.log: say so, keep the run's own outcome
+        typer.echo(f"error: cannot write run.log: {exc}", err=True)
+        code = code or 1
+    if code:
+        raise typer.Exit(code)
+    session.result()
+
+
+def open_session(command: str, quiet: bool, verbose: bool, as_json: bool) -> Session:
+    try:
+        return Session(command, quiet, verbose, as_json)
+    except InputError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(exc.exit_code) from None
+
+
+def call_command(func: Callable[..., Any], session: Session, **kwargs: Any) -> Any:
+    """Call a command function with the session's ``log``, and its ``echo`` where it takes
+    one. A command without ``--jobs`` (reproduce, diagnose, simulate, calibrate) has its
+    figures drawn in forked processes while it goes on with its numbers
+    (:func:`figurefiles.figures_in_background`; its manifest waits for them); one with ``--jobs``
+    uses the processes it is given."""
+    import contextlib
+
+    from pumpdiag_cli.io import figurefiles
+
+    if "echo" in inspect.signature(func).parameters:
+        kwargs["echo"] = session.echo
+    with figurefiles.figures_in_background() if "jobs" not in kwargs else contextlib.nullcontext():
+        return func(log=session.log, **kwargs)

@@ -1,0 +1,266 @@
+"""Config sections of the method: filters, SVM, probabilities and alarm logic, Monte Carlo,
+sweeps, the method comparison, scenarios, prognosis.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from pumpdiag_cli.config.base import (
+    NonNegative,
+    OpenProbability,
+    Positive,
+    Probability,
+    Strict,
+    grid_problem,
+    no_duplicates,
+    unique_sorted,
+)
+from pumpdiag_cli.config.plant import FaultChange
+
+
+class FilterConfig(Strict):
+    """Tuning of every state model's unscented Kalman filter (SPEC §3).
+
+    Q, R and P₀ are diagonal, given as standard deviations relative to the nominal state
+    (Q, P₀) or the nominal measurement (R). R deliberately exceeds the data's 1 %: see the
+    README, "Why the filters assume 5 % noise".
+    """
+
+    ukf_alpha: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False, strict=True)] = 1.0
+    ukf_beta: NonNegative = 2.0
+    ukf_kappa: NonNegative = 0.0
+    process_noise_relative: tuple[Positive, Positive, Positive] = (1e-3, 1e-3, 1e-3)
+    measurement_noise_relative: tuple[Positive, Positive, Positive, Positive, Positive] = (
+        0.05, 0.05, 0.05, 0.05, 0.05)
+    initial_covariance_relative: tuple[Positive, Positive, Positive] = (0.01, 0.01, 0.01)
+
+
+class SvmConfig(Strict):
+    """The SVM posterior model (SPEC §5)."""
+
+    C: Positive = 10.0
+    gamma: Positive | Literal["scale"] = "scale"
+    train_steps_per_state: Annotated[int, Field(ge=20, le=100_000, strict=True)] = 400
+    settle_steps: Annotated[int, Field(ge=0, le=10_000, strict=True)] = 20
+    calibration_folds: Annotated[int, Field(ge=2, le=20, strict=True)] = 5
+    #: The SVM classifies the mean of the normal model's last L residuals (1 = the paper's
+    #: single step). ``calibrate`` raises it on noisy sensors (SPEC §10).
+    residual_window: Annotated[int, Field(ge=1, le=100, strict=True)] = 1
+
+
+class AlarmConfig(Strict):
+    """Alarm logic on the assessed state sequence, beyond the paper (see :mod:`verdict`).
+
+    A change of the held state to a fault or to "unknown" needs that state on at least
+    ``confirm_steps`` of the last ``window_steps`` steps (k of n; ``window_steps`` None =
+    ``confirm_steps``, i.e. k steps in a row); back to normal needs ``clear_steps`` normal
+    steps in a row (hysteresis). All 1 (the default) is the paper: the held state is Eq. 13's.
+    """
+
+    confirm_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 1
+    window_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] | None = None
+    clear_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 1
+
+    @model_validator(mode="after")
+    def _window_holds_confirm(self) -> AlarmConfig:
+        if self.window_steps is not None and self.window_steps < self.confirm_steps:
+            raise ValueError(f"window_steps ({self.window_steps}) must be at least confirm_steps "
+                             f"({self.confirm_steps}): k of n needs n ≥ k")
+        return self
+
+    @property
+    def window(self) -> int:
+        return self.confirm_steps if self.window_steps is None else self.window_steps
+
+    @property
+    def enabled(self) -> bool:
+        """False for the paper's behaviour (every setting 1)."""
+        return (self.confirm_steps, self.window, self.clear_steps) != (1, 1, 1)
+
+
+class DiagnosisConfig(Strict):
+    """Fusion weights, threshold and floor (SPEC §4, §6), and the optional alarm logic."""
+
+    alpha_p: Annotated[list[Probability], Field(min_length=1)] = [0.98, 0.95]
+    threshold: OpenProbability = 0.95
+    floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False, strict=True)] = 0.01
+    feedback: Annotated[bool, Field(strict=True)] = True
+    alarm: AlarmConfig = AlarmConfig()
+
+    @field_validator("alpha_p")
+    @classmethod
+    def _no_duplicate_alpha(cls, alphas: list[float]) -> list[float]:
+        return no_duplicates(alphas, "value")
+
+
+class MonteCarloConfig(Strict):
+    seeds: Annotated[int, Field(ge=1, le=1_000_000, strict=True)] = 20
+    base_seed: Annotated[int, Field(ge=0, le=2**63 - 1, strict=True)] = 20221968
+
+
+class SweepConfig(Strict):
+    """The α_p grid of ``sweep-alpha``: start, stop (inclusive) and step."""
+
+    start: Probability = 0.90
+    stop: Probability = 1.00
+    step: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False, strict=True)] = 0.005
+    seeds: Annotated[int, Field(ge=1, le=1_000_000, strict=True)] = 200
+    chunk_seeds: Annotated[int, Field(ge=1, le=100_000, strict=True)] = 250
+
+    @model_validator(mode="after")
+    def _grid_is_bounded(self) -> SweepConfig:
+        problem = grid_problem(self.start, self.stop, self.step)
+        if problem:
+            raise ValueError(f"start:stop:step: {problem}")
+        return self
+
+
+COMPARE_METHODS = ("MM", "SVM", "SVM-MM", "IMM", "log-linear", "chi2", "CUSUM", "GLR-mean", "GLR-ramp")
+PROBABILITY_METHODS = COMPARE_METHODS[:5]
+
+
+class CompareConfig(Strict):
+    """``pumpdiag compare``: the methods, their threshold grids and the healthy runs.
+
+    Probability methods (MM, SVM, SVM-MM and log-linear at each ``diagnosis.alpha_p``, IMM)
+    alarm when p_S0 falls below a threshold of ``probability_thresholds``; the χ² test at
+    each nominal per-step level of ``chi2_levels``; CUSUM and GLR when their statistic
+    exceeds a value of their grid. ARL₀ is measured on ``healthy_steps`` healthy steps per
+    seed, streamed in blocks of ``block_steps``. ``reproduce`` runs a small comparison
+    (``report_seeds`` seeds, ``report_healthy_steps`` healthy steps) for its REPORT section.
+    """
+
+    methods: Annotated[list[Literal[COMPARE_METHODS]], Field(min_length=1)] = list(COMPARE_METHODS)
+    seeds: Annotated[int, Field(ge=1, le=1_000_000)] = 200
+    chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 250
+    healthy_chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 500
+    healthy_steps: Annotated[int, Field(ge=10, le=100_000_000)] = 20_000
+    block_steps: Annotated[int, Field(ge=10, le=1_000_000)] = 500
+    #: Per probability method: its grid of p_S0 thresholds (each method's healthy p_S0 lives
+    #: in its own range: the MM's at the floor's cap 0.96, the IMM's near 1 − s, …).
+    probability_thresholds: dict[Literal[PROBABILITY_METHODS], Annotated[list[OpenProbability], Field(min_length=1)]] = {
+        "MM": [0.5, 0.9, 0.95, 0.955, 0.957, 0.958, 0.9585, 0.959, 0.9593, 0.9596, 0.9598, 0.9599],
+        "SVM": [1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.015, 0.02, 0.03, 0.05, 0.1, 0.3, 0.5, 0.8, 0.95],
+        "SVM-MM": [0.5, 0.8, 0.85, 0.88, 0.9, 0.905, 0.91, 0.915, 0.92, 0.93, 0.935, 0.94, 0.945, 0.95, 0.955],
+        "IMM": [0.99, 0.995, 0.998, 0.9985, 0.9988, 0.999, 0.9991, 0.9992, 0.9993, 0.9994, 0.9995],
+        "log-linear": [0.9, 0.94, 0.95, 0.953, 0.955, 0.956, 0.957, 0.958, 0.959, 0.96, 0.962, 0.965],
+    }
+    switch_probability: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 1e-3
+    imm_floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False)] = 0.0
+    chi2_window: Annotated[int, Field(ge=1, le=10_000)] = 5
+    chi2_levels: Annotated[list[OpenProbability], Field(min_length=1)] = [
+        1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2]
+    cusum_drift: Positive = 0.5
+    cusum_thresholds: Annotated[list[Positive], Field(min_length=1)] = [2.0, 4.0, 6.0, 8.0, 10.0, 13.0, 16.0, 20.0]
+    glr_window: Annotated[int, Field(ge=1, le=10_000)] = 100
+    glr_thresholds: Annotated[list[Positive], Field(min_length=1)] = [10.0, 14.0, 18.0, 22.0, 26.0, 30.0, 36.0, 44.0]
+    innovation_scale: Positive | Literal["auto"] = "auto"
+    isolation_alpha: Probability = 1.0
+    arl0_targets: Annotated[list[Positive], Field(min_length=1)] = [1_000.0, 10_000.0]
+    report_seeds: Annotated[int, Field(ge=1, le=100_000)] = 50
+    report_healthy_steps: Annotated[int, Field(ge=10, le=100_000_000)] = 2_000
+
+    @field_validator("methods")
+    @classmethod
+    def _distinct_methods(cls, methods: list[str]) -> list[str]:
+        if len(set(methods)) != len(methods):
+            raise ValueError("each method at most once")
+        return methods
+
+    @field_validator("chi2_levels", "cusum_thresholds", "glr_thresholds", "arl0_targets")
+    @classmethod
+    def _grid(cls, values: list[float], info) -> list[float]:
+        return unique_sorted(values, info.field_name)
+
+    @field_validator("probability_thresholds")
+    @classmethod
+    def _grids(cls, grids: dict[str, list[float]]) -> dict[str, list[float]]:
+        return {family: unique_sorted(values, family) for family, values in grids.items()}
+
+    @model_validator(mode="after")
+    def _every_probability_method_has_a_grid(self) -> CompareConfig:
+        missing = [m for m in self.methods if m in PROBABILITY_METHODS and m not in self.probability_thresholds]
+        if missing:
+            raise ValueError(f"probability_thresholds has no grid for {', '.join(missing)}")
+        return self
+
+
+class ScenariosConfig(Strict):
+    """Which experiments ``diagnose`` and ``reproduce`` run."""
+
+    single: Annotated[list[str], Field(min_length=1)] = ["S1", "S2", "S3", "S4"]
+    pairs: list[tuple[str, str]] = [("S1", "S2"), ("S3", "S4")]
+    unknown: dict[str, FaultChange] = {
+        "U1": FaultChange(d_swash_angle_deg=2.0),
+    }
+
+    @field_validator("single")
+    @classmethod
+    def _no_duplicate_scenario(cls, single: list[str]) -> list[str]:
+        return no_duplicates(single, "scenario")
+
+    @field_validator("pairs")
+    @classmethod
+    def _no_duplicate_pair(cls, pairs: list[tuple[str, str]]) -> list[tuple[str, str]]:
+        no_duplicates(["+".join(p) for p in pairs], "pair")
+        return pairs
+
+
+class SeverityLimit(Strict):
+    """The end of life as a severity: s reaches ``severity`` (1 = the catalogued change)."""
+
+    severity: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0
+
+
+class ChannelLimit(Strict):
+    """The end of life as a measured change at the operating point: ``channel`` moves by
+    ``relative_change`` (−0.10: 10 % below nominal) or by ``absolute_change`` (in the
+    channel's internal unit: r/min, N·m, MPa, L/min) because of the fault."""
+
+    channel: Literal["N", "M", "p_i", "p_o", "q"]
+    relative_change: Annotated[float, Field(allow_inf_nan=False)] | None = None
+    absolute_change: Annotated[float, Field(allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _one_change(self) -> ChannelLimit:
+        given = [v for v in (self.relative_change, self.absolute_change) if v is not None]
+        if len(given) != 1:
+            raise ValueError("prognosis.limit: give exactly one of relative_change or absolute_change")
+        if given[0] == 0:
+            raise ValueError("prognosis.limit: the change must not be 0")
+        return self
+
+
+#: The severity filter's rate change c (README, "Severity and remaining useful life").
+RateChange = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)]
+
+
+class PrognosisConfig(Strict):
+    """Severity estimation after isolation and the remaining useful life (beyond the paper).
+
+    ``rate_change`` sets the severity filter's process noise: the standard deviation of the
+    change of the rate ṡ over one ramp length, in units of 1/T (the rate of the linear ramp),
+    one value per model of the interacting multiple model (the first is the quiet model,
+    left with ``switch_probability`` per step; the others are manoeuvre models held
+    ``manoeuvre_steps`` on average); ``state_noise`` scales the diagnosis filters' Q on
+    (N, M, p_i). ``manoeuvre`` is how a manoeuvre model's noise enters: ``acceleration``
+    (the default), the quiet model's white-noise acceleration with its own c, or
+    ``rate_jump``, the rate ṡ alone jumps, by c/T per step (standard deviation) while the
+    model holds, and s moves only through the rate. See the README, "Severity and remaining useful life".
+    """
+
+    write: bool = True
+    limit: Annotated[SeverityLimit | ChannelLimit, Field(union_mode="left_to_right")] = SeverityLimit()
+    rate_change: RateChange | Annotated[tuple[RateChange, ...], Field(min_length=1, max_length=4)] = (0.1, 4.0)
+    manoeuvre: Literal["acceleration", "rate_jump"] = "acceleration"
+    switch_probability: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = 0.005
+    manoeuvre_steps: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False, strict=True)] = 7.0
+    state_noise: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)] = 0.1
+    interval: OpenProbability = 0.90
+    alpha: OpenProbability = 0.2
+    lam: OpenProbability = 0.5
+
+

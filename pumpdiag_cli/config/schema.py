@@ -1,0 +1,171 @@
+"""The whole config (:class:`Config`): every section, and the checks across sections.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import Field, ValidationError, field_validator, model_validator
+
+from pumpdiag_cli.config.base import Strict, check_safe_name
+from pumpdiag_cli.config.method import (
+    CompareConfig,
+    DiagnosisConfig,
+    FilterConfig,
+    MonteCarloConfig,
+    PrognosisConfig,
+    ScenariosConfig,
+    SvmConfig,
+    SweepConfig,
+)
+from pumpdiag_cli.config.plant import (
+    CalibrationConfig,
+    FaultChange,
+    FaultSpec,
+    NoiseConfig,
+    PlantConfig,
+    PumpConfig,
+    ScheduleConfig,
+    paper_faults,
+)
+
+
+def _check_change(pump: PumpConfig, changes: list[FaultChange], where: str) -> None:
+    """The pump after ``changes`` (summed, as Eq. 21 adds them) must still be a pump."""
+    gamma = pump.swash_angle_deg + sum(c.d_swash_angle_deg for c in changes)
+    z = pump.plungers + sum(c.d_plungers for c in changes)
+    p_o = pump.outlet_pressure_mpa + sum(c.d_outlet_pressure_mpa for c in changes)
+    d_stroke = sum(c.d_stroke for c in changes)
+    if not 0.0 < gamma < 90.0:
+        raise ValueError(f"{where}: the swash angle after the change, γ + Δγ = {gamma:g}°, must lie in (0°, 90°)")
+    if z < 1.0:
+        raise ValueError(f"{where}: after the change the pump has z + Δz = {z:g} plungers; at least 1 is needed")
+    if p_o <= pump.inlet_pressure_mpa:
+        raise ValueError(f"{where}: the outlet pressure after the change, p_o + Δp_o = {p_o:g} MPa, must exceed "
+                         f"the inlet pressure {pump.inlet_pressure_mpa:g} MPa")
+    stroke = math.tan(math.radians(gamma)) + d_stroke
+    if stroke <= 0.0:
+        raise ValueError(f"{where}: the stroke after the change, tan(γ + Δγ) + ΔS = {stroke:.4g}, must be positive")
+
+
+class Config(Strict):
+    """The whole run configuration."""
+
+    pump: PumpConfig = PumpConfig()
+    faults: dict[str, FaultSpec] = Field(default_factory=paper_faults)
+    schedule: ScheduleConfig = ScheduleConfig()
+    noise: NoiseConfig = NoiseConfig()
+    filter: FilterConfig = FilterConfig()
+    svm: SvmConfig = SvmConfig()
+    diagnosis: DiagnosisConfig = DiagnosisConfig()
+    monte_carlo: MonteCarloConfig = MonteCarloConfig()
+    sweep: SweepConfig = SweepConfig()
+    compare: CompareConfig = CompareConfig()
+    scenarios: ScenariosConfig = ScenariosConfig()
+    prognosis: PrognosisConfig = PrognosisConfig()
+    plant: PlantConfig = PlantConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
+    #: Units of the channels in measurement files, e.g. {p_o: bar, q: m3/s}; --units wins.
+    input_units: dict[str, str] = {}
+
+    @field_validator("input_units")
+    @classmethod
+    def _known_units(cls, units: dict[str, str]) -> dict[str, str]:
+        if not units:
+            return units   # (and units.py, which imports numpy, stays unimported)
+        from pumpdiag_cli.units import UnitError, factor
+
+        for channel, unit in units.items():
+            try:
+                factor(channel, unit)
+            except UnitError as exc:
+                raise ValueError(str(exc)) from None
+        return units
+
+    @field_validator("faults")
+    @classmethod
+    def _fault_keys(cls, faults: dict[str, FaultSpec]) -> dict[str, FaultSpec]:
+        if not faults:
+            raise ValueError("at least one fault is needed")
+        for key in faults:
+            check_safe_name(key, "fault key")
+            if key == "S0" or "+" in key:
+                raise ValueError(f"fault key {key!r} is reserved ('S0' is normal, '+' joins faults)")
+        return faults
+
+    @model_validator(mode="after")
+    def _scenarios_refer_to_faults(self) -> Config:
+        known = set(self.faults)
+        for name in self.scenarios.single:
+            if name not in known:
+                raise ValueError(f"scenarios.single: {name!r} is not a fault in faults ({', '.join(sorted(known))})")
+        for first, second in self.scenarios.pairs:
+            for name in (first, second):
+                if name not in known:
+                    raise ValueError(f"scenarios.pairs: {name!r} is not a fault in faults")
+            if first == second:
+                raise ValueError(f"scenarios.pairs: a pair needs two different faults, got {first!r} twice")
+        for name in self.scenarios.unknown:
+            check_safe_name(name, "scenarios.unknown key")
+            if name in known or name == "S0":
+                raise ValueError(f"scenarios.unknown: {name!r} clashes with a catalogued state")
+        self._floor_leaves_room_to_detect()
+        self._changes_are_possible()
+        n_states = 1 + len(self.faults)
+        if self.compare.imm_floor * n_states >= 1:
+            raise ValueError(f"compare.imm_floor × number of states must be < 1 (floor {self.compare.imm_floor}, {n_states} states)")
+        try:
+            self.plant_pump
+        except ValidationError:
+            raise ValueError("plant.pump: outlet_pressure_mpa must exceed inlet_pressure_mpa") from None
+        return self
+
+    def _floor_leaves_room_to_detect(self) -> None:
+        """With the floor, a state's MM probability is at most 1 − floor·(m − 1) (every
+        other state keeps the floor); it must exceed the threshold in every model set, or
+        the MM can never detect nor isolate anything."""
+        d = self.diagnosis
+        sizes = {"the single-fault set": 1 + len(self.faults)}
+        if self.scenarios.pairs:
+            sizes["the two-fault sets"] = len(self.faults)
+        for where, m in sizes.items():
+            cap = 1.0 - d.floor * (m - 1)
+            if cap <= d.threshold:
+                raise ValueError(
+                    f"diagnosis.floor {d.floor:g} with {m} states ({where}) caps every MM probability at "
+                    f"1 − {d.floor:g}·{m - 1} = {cap:.4g}, not above diagnosis.threshold {d.threshold:g}: nothing "
+                    f"could ever be detected or isolated; use a floor below {(1 - d.threshold) / (m - 1):.4g}")
+
+    def _changes_are_possible(self) -> None:
+        """Every state a run can meet must be a pump that exists (D8): each fault, each
+        unknown fault, and each combined state F+j of the two-fault model sets."""
+        for key, spec in self.faults.items():
+            _check_change(self.pump, [spec.change], f"faults.{key}.change")
+        for key, change in self.scenarios.unknown.items():
+            _check_change(self.pump, [change], f"scenarios.unknown.{key}")
+        for first in dict.fromkeys(f for f, _ in self.scenarios.pairs):
+            for other in self.faults:
+                if other != first:
+                    _check_change(self.pump, [self.faults[first].change, self.faults[other].change],
+                                  f"scenarios.pairs: the combined state {first}+{other}")
+
+    @property
+    def plant_pump(self) -> PumpConfig:
+        """The pump that makes the data: ``pump`` with ``plant.pump``'s fields that are set."""
+        given = self.plant.pump.model_dump(exclude_none=True)
+        return PumpConfig.model_validate({**self.pump.model_dump(), **given}) if given else self.pump
+
+    @property
+    def plant_sigma(self) -> float | tuple[float, ...]:
+        """The data's relative noise: ``plant.relative_sigma``, else ``noise.relative_sigma``."""
+        return self.noise.relative_sigma if self.plant.relative_sigma is None else self.plant.relative_sigma
+
+    @property
+    def states(self) -> tuple[str, ...]:
+        """The single-fault model set: normal first, then the catalogue in its order."""
+        return ("S0", *self.faults)
+
+
+DEFAULT_CONFIG = Config()
+
+

@@ -1,0 +1,248 @@
+"""Calibration of the model from a healthy recording (SPEC §10). Pure: arrays and config in,
+estimates, a calibrated config and residual checks out; a recording that cannot be
+calibrated from raises :class:`InputError`.
+
+At one operating point healthy data identify two effective gains, k_q = q/N and
+k_p = (p_o − p_i)/M, the operating point x₀ = (N, M, p_i) with p_o, and each channel's noise
+σ; not d, R, z, γ and the efficiencies separately. The calibrated config keeps the nominal
+geometry and puts the gains into ``pump.volumetric_efficiency`` and
+``pump.hydromechanical_efficiency`` (effective factors over the geometric gains), so each
+catalogued fault stays the same change of γ, p_o, z or S applied to the calibrated pump.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats
+
+from pumpdiag_cli.config import Config, PlantConfig, PumpConfig, validate
+from pumpdiag_cli.errors import ConfigError, InputError
+from pumpdiag_cli.pump.model import effective_gains
+from pumpdiag_cli.units import CHANNELS
+
+#: Central interval of every estimate.
+LEVEL = 0.90
+#: Batches of the batch-means standard errors (robust to the slow wander of a load).
+BATCHES = 20
+#: Steps the normal filter needs before its residuals enter the checks.
+SETTLE_STEPS = 20
+#: |t| above which a drift or step of a gain is more than its noise allows.
+DRIFT_T = 4.0
+STEP_T = 5.0
+
+
+class Estimate(NamedTuple):
+    """A value with its central :data:`LEVEL` interval."""
+
+    value: float
+    lo: float
+    hi: float
+
+
+class ResidualChecks(NamedTuple):
+    """The calibrated normal filter on the recording, with R at the data's own noise."""
+
+    nis_mean: float                 # mean normalised innovation squared over the checked steps
+    nis_band: tuple[float, float]   # its central LEVEL band under the model (χ²₅ / n)
+    operational_nis_mean: float     # the same with the configured R (inflated): far below 5 by design
+    lag1: np.ndarray                # (5,) lag-1 autocorrelation of each normalised residual
+    lag1_band: float                # ± band of a white sequence
+    trend_t: np.ndarray             # (5,) t statistic of a linear trend in each normalised residual
+    trend_p: np.ndarray             # (5,) its two-sided p-value
+    residual: np.ndarray            # (steps, 5) normalised residuals e / √S_cc (NaN where missing)
+
+
+class Calibration(NamedTuple):
+    steps: int                       # complete steps used
+    flow_gain: Estimate              # k_q, L/min per r/min
+    pressure_gain: Estimate          # k_p, MPa per N·m
+    volumetric_efficiency: Estimate  # k_q over the base geometry's (effective η_v)
+    hydromechanical_efficiency: Estimate
+    operating_point: dict[str, Estimate]   # N, M, p_i, p_o
+    sigma: tuple[Estimate, ...]            # relative noise σ of N, M, p_i, p_o, q
+    config: Config                         # the calibrated config
+    checks: ResidualChecks
+
+
+def _t(df: int) -> float:
+    return float(stats.t.ppf(0.5 + LEVEL / 2, df))
+
+
+def _batch_mean(values: np.ndarray) -> Estimate:
+    """Mean with a batch-means interval (valid under slow autocorrelation)."""
+    n = len(values)
+    batches = np.array([b.mean() for b in np.array_split(values, BATCHES)])
+    mean = float(values.mean())
+    half = _t(BATCHES - 1) * float(batches.std(ddof=1)) / math.sqrt(BATCHES)
+    return Estimate(mean, mean - half, mean + half) if n else Estimate(math.nan, math.nan, math.nan)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> Estimate:
+    """Σnum/Σden with a batch-means interval from the linearised residual num − k·den."""
+    k = float(num.sum() / den.sum())
+    spread = _batch_mean(num - k * den)
+    half = (spread.hi - spread.value) / float(den.mean())
+    return Estimate(k, k - half, k + half)
+
+
+def _sigma(y: np.ndarray, complete: np.ndarray) -> Estimate:
+    """Relative noise σ of one channel from its first differences (Var Δ = 2σ²), which a slow
+    wander barely touches; differences beyond 5 robust σ (a load step) are left out."""
+    pair = complete[1:] & complete[:-1]
+    d = np.diff(y)[pair]
+    robust = np.median(np.abs(d)) / 0.6744897501960817
+    d2 = d[np.abs(d) <= 5.0 * robust] ** 2 / 2.0
+    var = _batch_mean(d2)
+    level = float(np.nanmean(y[complete]))
+    root = lambda v: math.sqrt(max(v, 0.0)) / level  # noqa: E731
+    return Estimate(root(var.value), root(var.lo), root(var.hi))
+
+
+def _gain_series(y: np.ndarray) -> dict[str, np.ndarray]:
+    n, m, p_i, p_o, q = y.T
+    return {"q/N": q / n, "(p_o − p_i)/M": (p_o - p_i) / m}
+
+
+def check_healthy(y: np.ndarray, config: Config, label: str) -> None:
+    """Refuse (InputError) a recording whose gains drift or step: not a healthy pump.
+
+    A gain moving by more than ``calibration.max_gain_change`` and by clearly more than its
+    noise allows (|t| > 4 for a linear drift, > 5 for a step) is a fault developing, a
+    changed pump or a sensor problem, not something to calibrate on.
+    """
+    limit = config.calibration.max_gain_change
+    for name, r in _gain_series(y).items():
+        rel = r / r.mean()
+        n = len(rel)
+        t = np.linspace(0.0, 1.0, n)
+        tc = t - t.mean()
+        slope = float(tc @ (rel - rel.mean()) / (tc @ tc))
+        resid_lin = rel - rel.mean() - slope * tc
+        rss_lin = float(resid_lin @ resid_lin)
+        se_slope = math.sqrt(rss_lin / (n - 2) / float(tc @ tc))
+        # the best single step, on splits that leave a tenth of the file on each side
+        c = np.cumsum(rel)
+        k = np.arange(max(n // 10, 2), n - max(n // 10, 2))
+        before = c[k - 1] / k
+        after = (c[-1] - c[k - 1]) / (n - k)
+        jump = after - before
+        rss_step_all = float(rel @ rel) - k * before**2 - (n - k) * after**2
+        best = int(np.argmin(rss_step_all))
+        rss_step = float(rss_step_all[best])
+        s_step = math.sqrt(rss_step / (n - 2))
+        t_step = float(jump[best]) / (s_step * math.sqrt(1.0 / k[best] + 1.0 / (n - k[best])))
+        drifting = abs(slope) > limit and abs(slope) > DRIFT_T * se_slope
+        stepping = abs(jump[best]) > limit and abs(t_step) > STEP_T
+        if stepping and (rss_step < rss_lin or not drifting):
+            raise InputError(f"{label}: {name} steps by {100 * jump[best]:+.1f} % at step {int(k[best])} of "
+                             f"{n}: not a healthy recording (a gain may change by at most "
+                             f"{100 * limit:g} %, calibration.max_gain_change); calibrate on data of the healthy pump")
+        if drifting:
+            raise InputError(f"{label}: {name} drifts by {100 * slope:+.1f} % over the file: not a healthy "
+                             f"recording (a gain may change by at most {100 * limit:g} %, "
+                             "calibration.max_gain_change); calibrate on data of the healthy pump")
+
+
+def _calibrated_config(base: Config, k_q: float, k_p: float, x0: dict[str, float],
+                       sigma: np.ndarray, label: str, keep_plant: bool = False) -> Config:
+    """The base config with the calibrated pump, noise and R. A base whose plant differs
+    from its model (or ``keep_plant``) keeps that plant, made explicit, so that it stays the
+    same pump when ``pump:`` changes; otherwise the plant stays "= the model"."""
+    geo_q, geo_p = effective_gains(_geometric(base.pump))
+    sig = lambda v: float(f"{v:.7g}")  # noqa: E731
+    data = base.model_dump(mode="json")
+    data["pump"].update(speed_rpm=sig(x0["N"]), outlet_pressure_mpa=sig(x0["p_o"]),
+                        inlet_pressure_mpa=sig(x0["p_i"]),
+                        volumetric_efficiency=sig(k_q / geo_q), hydromechanical_efficiency=sig(k_p / geo_p))
+    data["noise"]["relative_sigma"] = [sig(s) for s in sigma]
+    data["filter"]["measurement_noise_relative"] = [sig(base.calibration.noise_inflation * s) for s in sigma]
+    data["svm"]["residual_window"] = svm_window(sigma, base.calibration.svm_sigma)
+    if keep_plant or base.plant != PlantConfig():
+        plant = base.plant.model_dump(mode="json")
+        plant["pump"] = base.plant_pump.model_dump(mode="json")
+        plant["relative_sigma"] = base.plant_sigma if isinstance(base.plant_sigma, float) else list(base.plant_sigma)
+        data["plant"] = plant
+    try:
+        return validate(data, "the calibrated config")
+    except ConfigError as exc:
+        raise InputError(f"{label}: the recording does not fit the base config's pump: {exc}") from None
+
+
+def svm_window(sigma: np.ndarray, target: float) -> int:
+    """Steps the SVM averages its residual over so that its noisiest channel's noise is
+    about ``target``: (max σ / target)², rounded, at least 1 (1 at the paper's 1 %)."""
+    return int(min(max(round((float(np.max(sigma)) / target) ** 2), 1), 100))
+
+
+def _geometric(pump: PumpConfig) -> PumpConfig:
+    return pump.model_copy(update={"volumetric_efficiency": 1.0, "hydromechanical_efficiency": 1.0})
+
+
+def residual_checks(config: Config, y: np.ndarray) -> ResidualChecks:
+    """The calibrated normal filter on ``y`` (steps, 5): NIS against χ²₅, each normalised
+    residual's lag-1 autocorrelation and linear trend. Run with R at the data's own noise σ
+    (the configured R is inflated on purpose, so its NIS is far below 5 by design)."""
+    from pumpdiag_cli.filters.bank import filter_tuning
+    from pumpdiag_cli.filters.fastbank import run_fast_bank
+    from pumpdiag_cli.pump.model import measurement_model
+
+    sigma = np.asarray(config.noise.relative_sigma, dtype=float) * np.ones(5)
+    at_noise = config.model_copy(update={"filter": config.filter.model_copy(
+        update={"measurement_noise_relative": tuple(float(s) for s in sigma)})})
+    model = measurement_model(np.zeros((1, 4)), config.pump)
+    run = run_fast_bank(y[None], model, filter_tuning(at_noise), innovations=True)
+    operational = run_fast_bank(y[None], model, filter_tuning(config), innovations=True)
+    w = run.white_normal[0, SETTLE_STEPS:]
+    ok = ~np.isnan(y[SETTLE_STEPS:]).any(axis=1)
+    nis = (w[ok] ** 2).sum(axis=1)
+    n = len(nis)
+    z = float(stats.norm.ppf(0.5 + LEVEL / 2))
+    band = (5.0 - z * math.sqrt(10.0 / n), 5.0 + z * math.sqrt(10.0 / n))
+    op = (operational.white_normal[0, SETTLE_STEPS:][ok] ** 2).sum(axis=1)
+    resid = run.residual_normal[0] / run.sd_normal[0]
+    resid = np.where(np.isnan(y), np.nan, resid)
+    r = resid[SETTLE_STEPS:][ok]
+    rc = r - r.mean(axis=0)
+    lag1 = (rc[1:] * rc[:-1]).sum(axis=0) / (rc * rc).sum(axis=0)
+    t = np.arange(len(r), dtype=float)
+    tc = t - t.mean()
+    slope = tc @ rc / (tc @ tc)
+    res = rc - np.outer(tc, slope)
+    se = np.sqrt((res * res).sum(axis=0) / (len(r) - 2) / (tc @ tc))
+    trend_t = slope / se
+    trend_p = 2.0 * stats.t.sf(np.abs(trend_t), len(r) - 2)
+    return ResidualChecks(float(nis.mean()), band, float(op.mean()), lag1, z / math.sqrt(len(r)),
+                          trend_t, trend_p, resid)
+
+
+def calibrate(base: Config, y: np.ndarray, label: str = "the recording", keep_plant: bool = False) -> Calibration:
+    """Estimate the effective gains, the operating point and each channel's noise σ from a
+    healthy recording ``y`` (steps, 5; NaN = missing), with 90 % intervals, and the config
+    that follows: the gains as effective efficiencies, x₀, ``noise.relative_sigma`` = σ̂
+    (what the SVM trains on) and the filters' R = ``calibration.noise_inflation`` × σ̂.
+    ``keep_plant``: the calibrated config's plant is the base's plant, always (a simulation
+    study calibrating on a plant it then diagnoses)."""
+    y = np.asarray(y, dtype=float)
+    complete = ~np.isnan(y).any(axis=1)
+    n = int(complete.sum())
+    need = base.calibration.min_steps
+    if n < need:
+        extra = f" ({len(y) - n} of its {len(y)} steps miss a channel)" if n < len(y) else ""
+        raise InputError(f"{label}: {n} complete steps{extra}, fewer than the {need} calibration needs "
+                         "(calibration.min_steps)")
+    yc = y[complete]
+    check_healthy(yc, base, label)
+    n_, m_, p_i, p_o, q = yc.T
+    k_q = _ratio(q, n_)
+    k_p = _ratio(p_o - p_i, m_)
+    x0 = {name: _batch_mean(yc[:, c]) for c, name in enumerate(CHANNELS[:4])}
+    sigma = tuple(_sigma(y[:, c], complete) for c in range(5))
+    config = _calibrated_config(base, k_q.value, k_p.value, {k: v.value for k, v in x0.items()},
+                                np.array([s.value for s in sigma]), label, keep_plant)
+    geo_q, geo_p = effective_gains(_geometric(base.pump))
+    per = lambda e, g: Estimate(e.value / g, e.lo / g, e.hi / g)  # noqa: E731
+    return Calibration(n, k_q, k_p, per(k_q, geo_q), per(k_p, geo_p), x0, sigma, config,
+                       residual_checks(config, y))

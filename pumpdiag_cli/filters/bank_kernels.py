@@ -1,0 +1,205 @@
+"""The shared bank's mean update and log-likelihood as one compiled loop (numba), with the
+numpy reference: e = y − (H x + b), x ← x + K e, w = C⁻¹ e, log f = −½(wᵀw + log|P_yy| + n log 2π),
+per seed × step × model. The same results to rounding (tests hold them equal to 1e-12).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pumpdiag_cli import compiled as compiled_loops
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+
+# ------------------------------------------------------------------ the shared bank
+
+#: Seeds filtered side by side in the compiled loop (SIMD lanes: the innermost loop runs
+#: over them, so each arithmetic operation covers this many filters). A compile-time
+#: constant: the lane loop always runs over all of them (a last, partial block of seeds
+#: computes on padding lanes whose results are not kept), so it compiles to whole vectors
+#: with no remainder loop.
+LANES = 16
+
+
+#: Steps per tile of the compiled loop: the lane buffers hold this many steps, so that
+#: together they stay in the L1 cache (~40 kB).
+TILE = 16
+
+
+def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, keep_white):
+    """Filter every seed's means through the steps of ``y`` (seeds, steps, 5), in place.
+
+    ``x`` (seeds, models, 3) is updated; ``gains`` (rows, models, 3, 5), ``whiten`` (rows,
+    models, 5, 5) lower triangular, ``logdet`` (rows, models) are indexed by ``row[k]``.
+    Returns the sum of all log-likelihoods written, which is finite unless one of them is
+    not (or the sum overflows): the caller's check for non-finite results, with no second
+    pass over the outputs.
+
+    Seeds go in blocks of :data:`LANES` and steps in tiles of :data:`TILE`, copied to
+    (step, channel, lane) buffers, so that the innermost loop, over the lanes, is
+    contiguous and vectorises. Within a tile the models are the outer loop and the steps
+    the inner one, so that a model's H and b are loaded once per tile and only the gain
+    and whitening of each step per step. The matrix entries are hoisted into scalars out
+    of the lane loop, and it is written in place rather than as a helper: a call with array
+    arguments costs reference counting on every step. The arithmetic of each filter is
+    the same, operation by operation, whatever the blocking (no reassociation, no fused
+    multiply-add), so the results do not depend on it.
+    """
+    n_seeds, steps, n_y = y.shape
+    n_models = H.shape[0]
+    const = n_y * LOG_2PI
+    L = LANES
+    T = TILE
+    Y = np.zeros((T, 5, L))
+    X = np.zeros((n_models, 3, L))
+    LL = np.zeros((T, n_models, L))
+    E0 = np.zeros((T, 5, L))
+    W0 = np.zeros((T, 5, L))
+    LL_rows = LL.reshape((T * n_models, L))   # row t·models + m: step t, model m
+    E0_rows = E0.reshape((T * 5, L))
+    W0_rows = W0.reshape((T * 5, L))
+    flat_loglik = loglik.reshape(loglik.size)
+    flat_res0 = res0.reshape(res0.size)
+    flat_white0 = white0.reshape(white0.size)
+    acc = np.zeros(L)
+    total = 0.0
+    for s0 in range(0, n_seeds, L):
+        nl = min(L, n_seeds - s0)
+        for l in range(nl, L):   # padding lanes of a last, partial block: harmless zeros
+            for t in range(T):
+                for c in range(5):
+                    Y[t, c, l] = 0.0
+            for m in range(n_models):
+                for a in range(3):
+                    X[m, a, l] = 0.0
+        for l in range(nl):
+            for m in range(n_models):
+                for a in range(3):
+                    X[m, a, l] = x[s0 + l, m, a]
+        for k0 in range(0, steps, T):
+            nt = min(T, steps - k0)
+            for l in range(nl):
+                for t in range(nt):
+                    for c in range(5):
+                        Y[t, c, l] = y[s0 + l, k0 + t, c]
+            for m in range(n_models):
+                store = m == 0
+                h00, h01, h02 = H[m, 0, 0], H[m, 0, 1], H[m, 0, 2]
+                h10, h11, h12 = H[m, 1, 0], H[m, 1, 1], H[m, 1, 2]
+                h20, h21, h22 = H[m, 2, 0], H[m, 2, 1], H[m, 2, 2]
+                h30, h31, h32 = H[m, 3, 0], H[m, 3, 1], H[m, 3, 2]
+                h40, h41, h42 = H[m, 4, 0], H[m, 4, 1], H[m, 4, 2]
+                b0, b1, b2, b3, b4 = b[m, 0], b[m, 1], b[m, 2], b[m, 3], b[m, 4]
+                for t in range(nt):
+                    r = row[k0 + t]
+                    ld = logdet[r, m] + const
+                    k00, k01, k02 = gains[r, m, 0, 0], gains[r, m, 0, 1], gains[r, m, 0, 2]
+                    k03, k04 = gains[r, m, 0, 3], gains[r, m, 0, 4]
+                    k10, k11, k12 = gains[r, m, 1, 0], gains[r, m, 1, 1], gains[r, m, 1, 2]
+                    k13, k14 = gains[r, m, 1, 3], gains[r, m, 1, 4]
+                    k20, k21, k22 = gains[r, m, 2, 0], gains[r, m, 2, 1], gains[r, m, 2, 2]
+                    k23, k24 = gains[r, m, 2, 3], gains[r, m, 2, 4]
+                    v00 = whiten[r, m, 0, 0]
+                    v10, v11 = whiten[r, m, 1, 0], whiten[r, m, 1, 1]
+                    v20, v21, v22 = whiten[r, m, 2, 0], whiten[r, m, 2, 1], whiten[r, m, 2, 2]
+                    v30, v31, v32, v33 = whiten[r, m, 3, 0], whiten[r, m, 3, 1], whiten[r, m, 3, 2], whiten[r, m, 3, 3]
+                    v40, v41, v42 = whiten[r, m, 4, 0], whiten[r, m, 4, 1], whiten[r, m, 4, 2]
+                    v43, v44 = whiten[r, m, 4, 3], whiten[r, m, 4, 4]
+                    for l in range(L):
+                        x0 = X[m, 0, l]
+                        x1 = X[m, 1, l]
+                        x2 = X[m, 2, l]
+                        e0 = Y[t, 0, l] - (h00 * x0 + h01 * x1 + h02 * x2 + b0)
+                        e1 = Y[t, 1, l] - (h10 * x0 + h11 * x1 + h12 * x2 + b1)
+                        e2 = Y[t, 2, l] - (h20 * x0 + h21 * x1 + h22 * x2 + b2)
+                        e3 = Y[t, 3, l] - (h30 * x0 + h31 * x1 + h32 * x2 + b3)
+                        e4 = Y[t, 4, l] - (h40 * x0 + h41 * x1 + h42 * x2 + b4)
+                        X[m, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
+                        X[m, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
+                        X[m, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
+                        w0 = v00 * e0
+                        w1 = v10 * e0 + v11 * e1
+                        w2 = v20 * e0 + v21 * e1 + v22 * e2
+                        w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
+                        w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
+                        f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
+                        LL[t, m, l] = f
+                        acc[l] += f
+                        if store:  # model 0: its residual and whitened innovation
+                            E0[t, 0, l] = e0
+                            E0[t, 1, l] = e1
+                            E0[t, 2, l] = e2
+                            E0[t, 3, l] = e3
+                            E0[t, 4, l] = e4
+                            W0[t, 0, l] = w0
+                            W0[t, 1, l] = w1
+                            W0[t, 2, l] = w2
+                            W0[t, 3, l] = w3
+                            W0[t, 4, l] = w4
+            # each lane's rows of the outputs, one contiguous run each (unsigned offsets: no
+            # negative-index wraparound to compute)
+            for l in range(nl):
+                lane = np.uint64(l)
+                q = np.uint64(((s0 + l) * steps + k0) * n_models)
+                for j in range(nt * n_models):
+                    flat_loglik[q + np.uint64(j)] = LL_rows[np.uint64(j), lane]
+                q = np.uint64(((s0 + l) * steps + k0) * 5)
+                for j in range(nt * 5):
+                    flat_res0[q + np.uint64(j)] = E0_rows[np.uint64(j), lane]
+                if keep_white:
+                    for j in range(nt * 5):
+                        flat_white0[q + np.uint64(j)] = W0_rows[np.uint64(j), lane]
+        for l in range(nl):
+            for m in range(n_models):
+                for a in range(3):
+                    x[s0 + l, m, a] = X[m, a, l]
+            total += acc[l]
+        for l in range(L):
+            acc[l] = 0.0
+    return total
+
+
+def shared_means_numpy(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, keep_white):
+    """The numpy reference of the shared bank's loop (same arguments, same outputs)."""
+    steps = y.shape[1]
+    obs = np.ascontiguousarray(np.moveaxis(y, 0, -1))        # (steps, 5, seeds)
+    xt = np.ascontiguousarray(np.moveaxis(x, 0, -1))         # (models, 3, seeds)
+    bias = b[..., None]
+    for k in range(steps):
+        r = row[k]
+        e = obs[k][None] - (H @ xt + bias)                   # (M, 5, seeds)
+        xt += gains[r] @ e
+        w = whiten[r] @ e
+        loglik[:, k, :] = (-0.5 * ((w * w).sum(axis=1) + logdet[r][:, None] + y.shape[2] * LOG_2PI)).T
+        res0[:, k, :] = e[0].T
+        if keep_white:
+            white0[:, k, :] = w[0].T
+    x[...] = np.moveaxis(xt, -1, 0)
+
+
+def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, compiled: bool | None = None):
+    """Run the shared bank's mean loop; returns (loglik, res0, white0 or None, finite),
+    updates ``x``. ``finite``: every log-likelihood is finite.
+
+    ``compiled`` (default: :func:`pumpdiag_cli.compiled.enabled`) picks the numba loop or the numpy reference.
+    """
+    n_seeds, steps, n_y = y.shape
+    n_models = H.shape[0]
+    loglik = np.empty((n_seeds, steps, n_models))
+    res0 = np.empty((n_seeds, steps, n_y))
+    white0 = np.empty((n_seeds, steps, n_y)) if innovations else np.empty((0, 0, 0))
+    args = (np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(H), np.ascontiguousarray(b),
+            gains, whiten, logdet, np.ascontiguousarray(row, dtype=np.int64), x, loglik, res0, white0, innovations)
+    if compiled_loops.enabled() if compiled is None else compiled:
+        # the loop's sum is finite iff every term is, unless it overflowed: then look
+        finite = math.isfinite(compiled_loops.jit(_shared_means)(*args)) or bool(np.isfinite(loglik).all())
+    else:
+        shared_means_numpy(*args)
+        finite = bool(np.isfinite(loglik).all())
+    return loglik, res0, (white0 if innovations else None), finite
+
+

@@ -1,0 +1,237 @@
+"""Figures to files (PNG and PDF, atomically), here or in forked processes while the run goes on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from glob import escape as glob_escape
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pumpdiag_cli.errors import PumpdiagError
+from pumpdiag_cli.io.runfolder import PENDING_WRITERS as _FIGURE_WRITERS
+from pumpdiag_cli.io.runfolder import TMP_NAME, adopt, atomic_path, claim, forked_child
+
+if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's workers write without it)
+    pass
+
+
+def figure_paths(folder: Path, stem: str) -> list[Path]:
+    """The files :func:`save_figure` writes: ``stem``.png and ``stem``.pdf."""
+    return [Path(folder) / f"{stem}.{ext}" for ext in ("png", "pdf")]
+
+
+def save_figure(fig: Any, folder: Path, stem: str) -> list[Path]:
+    """Save a matplotlib figure as PNG and PDF, each atomically: here, or, inside
+    :func:`figures_in_background`, in a forked process while the caller goes on (the
+    caller may close ``fig`` at once; the files are the same bytes either way)."""
+    if _FIGURE_WRITERS and can_fork():
+        return _FIGURE_WRITERS[-1].submit(fig, folder, stem)
+    return _save_figure_now(fig, folder, stem)
+
+
+def _save_figure_now(fig: Any, folder: Path, stem: str) -> list[Path]:
+    out = figure_paths(folder, stem)
+    for path in out:
+        ext = path.suffix[1:]
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None, bbox_inches="tight")
+    return out
+
+
+def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]], parallel: bool = False) -> list[Path]:
+    """Draw and save figures (:func:`save_figure`): ``figures`` are (builder, stem) pairs,
+    a builder returning a matplotlib figure, which is closed once saved.
+
+    With ``parallel`` (and where :func:`can_fork`), every figure but the first is built and
+    drawn in a forked process of :func:`figures_in_background` while this process draws the
+    first: drawing is Python through and through (threads would take turns), ~0.3 s a
+    figure. The files are the same bytes either way; a child that fails is an error naming
+    the figure.
+    """
+    import matplotlib.pyplot as plt
+
+    def here(builder: Callable[[], Any], stem: str, save: Callable[..., list[Path]] = save_figure) -> list[Path]:
+        fig = builder()
+        try:
+            return save(fig, folder, stem)
+        finally:
+            plt.close(fig)
+
+    figures = list(figures)
+    if not (parallel and len(figures) > 1 and can_fork()):
+        return [path for builder, stem in figures for path in here(builder, stem)]
+    with figures_in_background(limit=len(figures) - 1):
+        others = [path for builder, stem in figures[1:] for path in _FIGURE_WRITERS[-1].start(
+            lambda builder=builder, stem=stem: _save_figure_now(builder(), folder, stem), folder, stem)]
+        first = here(*figures[0], save=_save_figure_now)
+    return first + others
+
+
+class FigureWriters:
+    """Figures drawn and saved by forked processes (:class:`ForkedJob`), at most ``limit``
+    at a time, while the command goes on with its numbers: drawing is Python through and
+    through, and most of ``reproduce``'s time. Made by :func:`figures_in_background`."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.pending: list[ForkedJob] = []
+
+    def submit(self, fig: Any, folder: Path, stem: str) -> list[Path]:
+        """Save ``fig`` (built here) in a forked process."""
+        return self.start(lambda: _save_figure_now(fig, folder, stem), folder, stem)
+
+    def start(self, draw: Callable[[], Any], folder: Path, stem: str) -> list[Path]:
+        """``draw()`` (which writes the figure ``stem``'s files) in a forked process, once
+        fewer than ``limit`` are drawing; the files it will write."""
+        while len(self.pending) >= self.limit:   # the oldest first: a core for this one
+            self._finish(self.pending.pop(0))
+        paths = figure_paths(folder, stem)
+        self.pending.append(ForkedJob(draw, paths, f"drawing the figure {stem}"))
+        return paths
+
+    def _finish(self, job: ForkedJob) -> None:
+        try:
+            job.wait()
+        except BaseException:
+            self.cancel()
+            raise
+
+    def wait(self) -> None:
+        """Every figure saved (its files this run's), or the first failure's error."""
+        while self.pending:
+            self._finish(self.pending.pop(0))
+
+    def cancel(self) -> None:
+        for job in self.pending:
+            job.cancel()
+        self.pending.clear()
+
+
+#: (the figure writers of the block of :func:`figures_in_background` running live in
+#: :data:`runfolder.PENDING_WRITERS`, so that a manifest waits for them)
+
+
+@contextlib.contextmanager
+def figures_in_background(limit: int = 2) -> Iterator[None]:
+    """Inside the block, :func:`save_figure` draws in forked processes (where
+    :func:`can_fork`; else here, as without the block). The block ends once every figure
+    is saved; a figure that failed is an error naming it. A block left by an error lets
+    the figures still drawing finish (what the run wrote stays recorded, as when they are
+    drawn in place) before the error goes on; one left by Ctrl-C or SIGTERM stops them. A
+    forked process draws its own figures itself."""
+    writers = FigureWriters(limit)
+    _FIGURE_WRITERS.append(writers)
+    try:
+        yield
+        writers.wait()
+    except (KeyboardInterrupt, SystemExit):
+        writers.cancel()
+        raise
+    except BaseException:
+        with contextlib.suppress(BaseException):   # the run's own error is the one to report
+            writers.wait()
+        writers.cancel()
+        raise
+    finally:
+        _FIGURE_WRITERS.remove(writers)
+
+
+def can_fork() -> bool:
+    """Whether a :class:`ForkedJob` can start here: on Linux, in a process that runs no
+    other thread (a fork copies the calling thread only, and any lock another one held)."""
+    return sys.platform.startswith("linux") and threading.active_count() == 1
+
+
+class ForkedJob:
+    """``job()`` in a child process forked now: files of the run written beside this
+    process's work, in parallel.
+
+    The child starts as :func:`forked_child` says, runs ``prepare()`` (imports, say) at
+    once, and then ``job()``: at once, or with ``gated`` once :meth:`go` says so (a child
+    forked at the start of a run imports on a core the parent leaves idle, and makes the
+    run's last outputs when they can be made). The ``files`` it writes are claimed here
+    before it may write them and adopted by :meth:`wait`, which raises a PumpdiagError
+    with the child's message if it failed. A child whose parent dies, or that is
+    cancelled, before its go exits without running ``job``. Needs :func:`can_fork`.
+    """
+
+    def __init__(self, job: Callable[[], Any], files: Iterable[Path], what: str,
+                 prepare: Callable[[], Any] | None = None, gated: bool = False):
+        self.files, self.what = [Path(f) for f in files], what
+        self._ended: tuple[int, str] | None = None   # (exit code, message) once reaped
+        if not gated:
+            for path in self.files:
+                claim(path)
+        go_read, self._go = os.pipe()
+        self._errors, error_write = os.pipe()
+        self.pid = os.fork()
+        if self.pid:
+            os.close(go_read)
+            os.close(error_write)
+            if not gated:
+                os.close(self._go)
+                self._go = -1
+            return
+        code = 1   # the child: never returns, never runs the parent's exit handlers
+        try:
+            os.close(self._go)
+            os.close(self._errors)
+            forked_child()
+            if prepare is not None:
+                prepare()
+            if not gated or os.read(go_read, 1) == b"g":
+                job()
+            code = 0
+        except BaseException as exc:
+            with contextlib.suppress(BaseException):
+                os.write(error_write, f"{exc.__class__.__name__}: {exc}".encode("utf-8", "replace")[:4000])
+        finally:
+            os._exit(code)
+
+    def go(self) -> None:
+        """Let a gated child run its job (its files are claimed first)."""
+        for path in self.files:
+            claim(path)
+        os.write(self._go, b"g")
+        os.close(self._go)
+        self._go = -1
+
+    def _reap(self) -> tuple[int, str]:
+        if self._ended is None:
+            if self._go >= 0:        # never told to go: end of file, and it exits
+                os.close(self._go)
+                self._go = -1
+            with os.fdopen(self._errors, "rb") as fh:
+                message = fh.read().decode("utf-8", "replace")
+            _, status = os.waitpid(self.pid, 0)
+            self._ended = (os.waitstatus_to_exitcode(status), message)
+        return self._ended
+
+    def wait(self) -> list[Path]:
+        """Wait for the child; the files it wrote (adopted as this run's), or a PumpdiagError."""
+        code, message = self._reap()
+        if code != 0:
+            raise PumpdiagError(f"{self.what} failed: {message or f'its process ended with code {code}'}")
+        written = [path for path in self.files if path.exists()]
+        for path in written:
+            adopt(path)
+        return written
+
+    def cancel(self) -> None:
+        """Stop the child, whatever it is doing, and reap it (once: a child already reaped
+        is left alone); the temporary files it was writing go with it."""
+        if self._ended is None:
+            with contextlib.suppress(OSError):
+                os.kill(self.pid, 9)
+            self._reap()
+            for path in self.files:
+                for tmp in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+                    if TMP_NAME.match(tmp.name):
+                        tmp.unlink(missing_ok=True)
+
+
