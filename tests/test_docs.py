@@ -39,7 +39,12 @@ def _sections(markdown: str) -> dict[str, str]:
 
 def _click_commands(app):
     """(name, command) for the program and each of its subcommands, from typer's click command."""
+    import inspect
+
     import typer
+
+    if inspect.ismodule(app):        # `from pumpdiag_cli.cli import app` may give the module cli/app.py
+        app = app.app
 
     group = typer.main.get_command(app)
     ctx = group.make_context("pumpdiag", [], resilient_parsing=True)

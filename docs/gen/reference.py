@@ -153,6 +153,8 @@ def cli_reference(app: Any = None, prog: str = "pumpdiag") -> str:
     """The CLI reference page: the program's own options, then every command in order."""
     if app is None:
         from pumpdiag_cli.cli import app
+    if inspect.ismodule(app):        # ``pumpdiag_cli.cli.app`` may name the module app.py of a cli package
+        app = app.app
     group = _command(app)
     ctx = group.make_context(prog, [], resilient_parsing=True)
     lines = [
