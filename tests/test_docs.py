@@ -184,7 +184,7 @@ def test_config_reference_gives_defaults_units_and_the_codes_own_words():
     assert rows["pump.outlet_pressure_mpa"].unit == "MPa"
     assert rows["monte_carlo.seeds"].default == str(defaults.monte_carlo.seeds)
     # a meaning is the field's #: comment in the source, not a copy in the generator
-    source = (Path(sys.modules[Config.__module__].__file__)).read_text(encoding="utf-8")
+    source = (Path(sys.modules[type(defaults.calibration).__module__].__file__)).read_text(encoding="utf-8")
     meaning = rows["calibration.min_steps"].meaning
     assert meaning and meaning.split()[0] in source
     assert "min_steps" not in Path(gen.__file__).read_text(encoding="utf-8")
