@@ -165,10 +165,12 @@ def open_session(command: str, quiet: bool, verbose: bool, as_json: bool) -> Ses
         raise typer.Exit(exc.exit_code) from None
 
 
-def call_command(func: Callable[..., Any], session: Session, **kwargs: Any) -> Any:
+def call_command(func: Callable[..., Any], session: Session, *, formats: tuple[str, ...] = ("png",),
+                 **kwargs: Any) -> Any:
     """Call a command function with the session's ``log``, and its ``echo`` where it takes
-    one. A command without ``--jobs`` (reproduce, diagnose, simulate, calibrate) has its
-    figures drawn in forked processes while it goes on with its numbers
+    one; its figures are saved in ``formats`` (``--figure-format``; none: no figure at all,
+    ``--figures none``). A command without ``--jobs`` (reproduce, diagnose, simulate,
+    calibrate) has its figures drawn in forked processes while it goes on with its numbers
     (:func:`figurefiles.figures_in_background`; its manifest waits for them); one with ``--jobs``
     uses the processes it is given."""
     import contextlib
@@ -177,5 +179,6 @@ def call_command(func: Callable[..., Any], session: Session, **kwargs: Any) -> A
 
     if "echo" in inspect.signature(func).parameters:
         kwargs["echo"] = session.echo
-    with figurefiles.figures_in_background() if "jobs" not in kwargs else contextlib.nullcontext():
+    with figurefiles.figure_formats(formats), (
+            figurefiles.figures_in_background() if "jobs" not in kwargs else contextlib.nullcontext()):
         return func(log=session.log, **kwargs)

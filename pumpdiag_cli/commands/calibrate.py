@@ -62,7 +62,7 @@ def residual_figure(cal: Calibration, title: str):
     import matplotlib.pyplot as plt
 
     r = cal.checks.residual
-    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(9, 8), sharex=True)
+    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(9, 8), sharex=True, layout="constrained")
     for c, ax in enumerate(axes):
         ax.plot(r[:, c], lw=0.6, color="C0")
         for v in (-1.645, 1.645):
@@ -70,8 +70,7 @@ def residual_figure(cal: Calibration, title: str):
         ax.set_ylabel(f"{CHANNELS[c]}")
     axes[0].set_title(title, fontsize=10)
     axes[-1].set_xlabel("step")
-    fig.text(0.005, 0.5, "normalised residual e / √S (dashed: 90 % band)", rotation=90, va="center", fontsize=9)
-    fig.tight_layout(rect=(0.02, 0, 1, 1))
+    fig.supylabel("normalised residual e / √S (dashed: 90 % band)", fontsize=9)
     return fig
 
 

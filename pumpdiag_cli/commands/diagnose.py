@@ -13,26 +13,19 @@ import numpy as np
 import pandas as pd
 
 from pumpdiag_cli.commands.common import Log, load_or_train, quiet, start
+from pumpdiag_cli.commands.file_figures import figure_mode, file_figures
 from pumpdiag_cli.commands.run_tables import (
     CHUNK_ROWS,
     Batch,
     Verdicts,
     blocked_verdicts,
-    fault_names,
     probability_frames,
     residual_frames,
     summary_json,
     verdict_lines,
     verdict_method,
 )
-from pumpdiag_cli.commands.scenarios import (
-    FIGURE_TITLES,
-    MAX_RUN_FIGURES,
-    diagnose_scenarios,
-    panels,
-    percentile_words,
-    step_or_none,
-)
+from pumpdiag_cli.commands.scenarios import diagnose_scenarios
 from pumpdiag_cli.commands.severity import run_severity
 from pumpdiag_cli.commands.severity_files import file_severity, start_filters
 from pumpdiag_cli.config import Config
@@ -40,9 +33,9 @@ from pumpdiag_cli.diagnosis import verdict
 from pumpdiag_cli.diagnosis.probability import assess
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, simulate
-from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder, tablefiles
+from pumpdiag_cli.io import manifests, measurementfiles, runfolder, tablefiles
 from pumpdiag_cli.io.ingest import Run
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 
 
 def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
@@ -193,54 +186,14 @@ def write_diagnosis(config: Config, out: Path, probs: list[pd.DataFrame], mets: 
     return write_tables(config, out, mets)
 
 
-def _run_figures(config: Config, batches: Sequence[Batch], summaries: Sequence[pd.DataFrame], out: Path,
-                 log: Log, time_unit: str | None) -> None:
-    """figure_run_<run> for the first :data:`MAX_RUN_FIGURES` runs, each panel marked with
-    its method's first alarm and isolation (or, with truth, ε_d's and ε_i's steps)."""
-    done, total = 0, sum(len(b.run) for b in batches)
-    everything = pd.concat(summaries, ignore_index=True)
-    mm = everything[everything["method"] == "MM"] if "fault" in everything else None
-    for b, summary in zip(batches, summaries):
-        n_methods = len(summary) // len(b.run)
-        for i in range(len(b.run)):
-            if done >= MAX_RUN_FIGURES:
-                break
-            rows = summary.iloc[i * n_methods:(i + 1) * n_methods]
-            truth = bool(b.fault[i]) and "detection_delay_steps" in rows
-            det = rows["detection_delay_steps"] + b.onset[i] if truth else rows["first_alarm_step"]
-            iso = rows["isolation_delay_steps"] + b.onset[i] if truth else rows["isolated_step"]
-            marks = [{"detection": step_or_none(dv), "isolation": step_or_none(iv)} for dv, iv in zip(det, iso)]
-            spans = [(int(b.onset[i]), int(b.onset[i] + b.ramp_steps[i]))] if b.fault[i] else []
-            x, xlabel = None, "step"
-            if b.time is not None and b.time_labels is not None:   # ISO-8601: seconds from the start
-                x, xlabel = b.time[i] - b.time[i, 0], f"seconds since {b.time_labels[i, 0]}"
-            elif b.time is not None:
-                x, xlabel = b.time[i], f"time [{time_unit}]" if time_unit else "time"
-            what = f"true fault {b.fault[i]}" if b.fault[i] else "no truth given"
-            if b.fault[i] and mm is not None:   # the run's place among the file's runs of that fault
-                same = mm[mm["fault"] == b.fault[i]]
-                values = same["eps_d"].to_numpy(dtype=float)
-                if len(values) > 1:
-                    index = int(np.flatnonzero(same["run"].to_numpy() == b.run[i])[0])
-                    what += f"; among its {len(values)} runs, MM ε_d {percentile_words(values, index)}"
-            fig = plots.probability_figure(panels(b.d, i), b.d.states, config.diagnosis.threshold,
-                                           f"{FIGURE_TITLES['figure_run']} {b.run[i]} ({what}): probabilities of each state",
-                                           spans, names=fault_names(config), marks=marks, x=x,
-                                           xlabel=xlabel,
-                                           missing=None if b.missing is None else b.missing[i])
-            figurefiles.save_figure(fig, out, runfolder.safe_child(out, f"figure_run_{b.run[i]}").name)
-            plots.close(fig)
-            done += 1
-    if total > MAX_RUN_FIGURES:
-        log(f"plotted the first {MAX_RUN_FIGURES} of {total} runs")
-
-
 def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: str = "csv",
-                   probabilities: str = "all", residuals: bool = False, figures: bool = True,
-                   time_unit: str | None = None, log: Log = quiet, echo: Log = quiet) -> list[Verdicts]:
+                   probabilities: str = "all", residuals: bool = False, figures: bool | str = True,
+                   time_unit: str | None = None, log: Log = quiet, echo: Log = quiet,
+                   results: Sequence[Verdicts] | None = None) -> list[Verdicts]:
     """summary.json, alarms.csv, probabilities and residuals (streamed to their files; the
-    :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``."""
-    results = [blocked_verdicts(config, b) for b in batches]
+    :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``.
+    ``results``: the batches' :func:`blocked_verdicts`, if already worked out."""
+    results = list(results) if results is not None else [blocked_verdicts(config, b) for b in batches]
     summary = pd.concat([r.summary for r in results], ignore_index=True)
     runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit))
     tablefiles.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
@@ -257,9 +210,14 @@ def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: 
 def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements: Path | None,
                  units: dict[str, str] | None = None, scenario: str = "single", log: Log = quiet,
                  echo: Log = quiet, fmt: str = "csv", probabilities: str = "all", residuals: bool = False,
-                 figures: bool = True) -> Path:
+                 figures: bool | str = True) -> Path:
     """MM, SVM and SVM-MM on measurements from a file, or on fresh simulations of the
     configured scenarios: ``single`` (Table 3), ``two-fault`` (Table 4), ``unknown`` or ``all``.
+
+    ``figures`` (:data:`file_figures.FIGURE_CHOICES`; True the default, False none): for a
+    file, none, the overview, it and the first and worst runs' figures, or every run's; for
+    simulations, none or the scenarios' figures (whatever the choice). A file's figures are
+    forked before the severity filters' thread starts, so they are drawn beside the numbers.
 
     Per run: summary.json, alarms.csv and a verdict line through ``echo``; ``fmt`` (csv or
     parquet) for the large tables, ``probabilities`` all, decisions (the steps where a state
@@ -270,6 +228,8 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
         raise InputError(f"--format {fmt!r}: choose csv or parquet")
     if probabilities not in ("all", "decisions", "none"):
         raise InputError(f"--probabilities {probabilities!r}: choose all, decisions or none")
+    mode = figure_mode(figures)
+    figures = mode != "none"
     started = start(out, config)
     runs = None
     if measurements is not None:   # check every input before anything is written
@@ -285,13 +245,17 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     if runs is not None:
         batches = diagnose_runs(config, models, runs, log, innovations=residuals)
         diagnosed = [(b.run, b.d) for b in batches]
-        filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
         unit = time_unit(runs)
+        results = [blocked_verdicts(config, b) for b in batches]
+        # the figures' processes fork before the filters' thread exists (a fork copies one thread)
+        ids = run_ids(runs)
+        chosen = set(file_figures(config, batches, [r.summary for r in results], dict(zip(ids, (r.y for r in runs))),
+                                  out, log, unit, mode, name=Path(measurements).name))
+        figure_runs = [r.run for r, i in zip(runs, ids) if i in chosen]   # their severity figures too
+        filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
         try:
-            results = write_verdicts(config, out, batches, time_unit=unit, **options)
+            write_verdicts(config, out, batches, time_unit=unit, results=results, **options)
             write_tables(config, out, [r.metrics for r in results], unit="runs")
-            if figures:
-                _run_figures(config, batches, [r.summary for r in results], out, log, unit)
         except BaseException:   # a failed write (or Ctrl-C): the filters' thread stops too
             if filters is not None:
                 filters.close()
@@ -323,7 +287,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
             diagnose_unknown(config, models, seeds, out, log, figures=figures)
     if runs is not None:
         file_severity(config, models, out, log, runs=runs, figures=figures, fmt=fmt, diagnosed=diagnosed,
-                      filters=filters)
+                      filters=filters, figure_runs=figure_runs)
     else:
         run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, figures=figures, fmt=fmt)
     manifests.write_manifest(out, config, started, extra)

@@ -16,7 +16,7 @@ from pumpdiag_cli.commands.sweep_alpha import parse_alphas, run_sweep
 from pumpdiag_cli.commands.two_fault import diagnose_pairs
 from pumpdiag_cli.commands.unknown import diagnose_unknown
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.io import manifests, runfolder
+from pumpdiag_cli.io import figurefiles, manifests, runfolder
 from pumpdiag_cli.report import tables
 from pumpdiag_cli.report.report_md import (
     NO,
@@ -227,21 +227,24 @@ def provenance() -> str:
     return f"pumpdiag {__version__}, commit {commit}, generated {date}."
 
 
-def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = quiet) -> Path:
+def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = quiet, figures: bool = True) -> Path:
     """Train, diagnose the paper's scenarios, sweep α_p and write REPORT.md: Table 3 and
     Figure 5, Table 4 and Figures 7–8, the unknown-fault result and the α_p trade-off.
 
     REPORT.md is ``sections``, a list of (title, Markdown) in order; to add one, append
     it (one call) before the report is built. ``checks`` rows go into the checks table
     at the top, and the bottom line counts them. ``echo`` gets the bottom line (stdout).
+    Without ``figures`` (or with no figure format on), no figure is drawn and REPORT.md
+    shows none.
     """
+    figures = figures and bool(figurefiles.current_formats())
     started = start(out, config)
     models, evaluations = trained_models(config, out, log)
     model_path = out / "svm.skops"
     seeds = config.monte_carlo.seeds
     diagnoses: list = []
     probs, mets, counts = diagnose_scenarios(config, models, config.scenarios.single, seeds, out, log,
-                                             diagnoses=diagnoses)
+                                             diagnoses=diagnoses, figures=figures)
     t3 = write_diagnosis(config, out, probs, mets)
     checks = single_fault_checks(t3, config.scenarios.single, config.diagnosis.alpha_p,
                                  s4_held_as_s3(config, diagnoses))
@@ -253,10 +256,11 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
     sections = [
         ("Table 3: single faults, ours beside the paper's", t3_md),
         ("Reading of Table 3", _reading_single(config, t3, checks)),
-        ("Figure 5: probabilities over steps (seed 0; PDFs beside the PNGs)", figures5),
+        ("Figure 5: probabilities over steps (seed 0" + ("; PDFs beside the PNGs)" if "pdf" in
+                                                          figurefiles.current_formats() else ")"), figures5),
     ]
     if config.scenarios.pairs:
-        t4, t4_md = diagnose_pairs(config, models, seeds, out, log)
+        t4, t4_md = diagnose_pairs(config, models, seeds, out, log, figures=figures)
         pair_rows, cases = pair_checks(t4)
         claims.append("Two faults in sequence (Table 4), after each method's own model-set update:\n\n"
                       + checks_table(pair_rows, cases))
@@ -265,12 +269,12 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
         sections += [("Table 4: two faults in sequence, ours beside the paper's", t4_md),
                      ("Figures 7–8: two faults, model-set switch marked (seed 0)", figures)]
     if config.scenarios.unknown:
-        unknown, unknown_md = diagnose_unknown(config, models, seeds, out, log)
+        unknown, unknown_md = diagnose_unknown(config, models, seeds, out, log, figures=figures)
         figures = "\n".join(f"![Unknown fault {n}](figure_unknown_{n}.png)" for n in config.scenarios.unknown)
         sections += [("Faults outside the catalogue", unknown_md + "\n" + _reading_unknown(config, unknown) + "\n\n" + figures)]
     sections.append(alarm_section(config, models, log, diagnoses))
     summary = run_sweep(config=config, out=out, alphas=parse_alphas(None, config), seeds=config.sweep.seeds,
-                        faults=config.scenarios.single, model=model_path, log=log, manifest=False)
+                        faults=config.scenarios.single, model=model_path, log=log, manifest=False, figures=figures)
     sections += [("α_p sweep", _reading_sweep(summary, config.sweep.seeds)
                   + "\n\n![ε against α_p](sweep_eps.png)\n![trade-off](sweep_tradeoff.png)\n\n"
                   + "Full table: [sweep_summary.md](sweep_summary.md).")]
@@ -288,7 +292,10 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
                      + "\n".join(claims))]
     bottom = bottom_line(t3, checks + pair_rows, config)
     preface = provenance() + "\n\n**Bottom line**\n\n" + bottom
-    runfolder.write_text(out / "REPORT.md", build_report(config, sections, preface))
+    report = build_report(config, sections, preface)
+    if not figures:   # no figure files: no images in the report
+        report = "\n".join(line for line in report.split("\n") if not line.startswith("!["))
+    runfolder.write_text(out / "REPORT.md", report)
     manifests.write_manifest(out, config, started, {"seeds": list(range(seeds)), "sweep_seeds": config.sweep.seeds,
                                              "cholesky_jitter": counts["jitter"]})
     log(f"wrote {out / 'REPORT.md'}")

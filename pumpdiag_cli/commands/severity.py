@@ -238,7 +238,7 @@ def severity_figure(config: Config, stage: Stage, index: int, true_severity: np.
     main = next((i for i, (m, _) in enumerate(labels) if m == "SVM-MM"), 0)
     rep, fc = stage.rep, stage.fc
     k = np.arange(rep.fault.shape[-1])
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True, layout="constrained")
     ax = axes[0]
     for mi, (m, a) in enumerate(labels):
         if mi == main or m == KNOWN:
@@ -275,7 +275,6 @@ def severity_figure(config: Config, stage: Stage, index: int, true_severity: np.
     ax.set_ylabel("RUL [steps]")
     ax.set_xlabel("step")
     ax.legend(fontsize=7, ncol=3, loc="upper right")
-    fig.tight_layout()
     return fig
 
 

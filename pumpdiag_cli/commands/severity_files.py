@@ -6,7 +6,7 @@ are :mod:`.severity`'s, as for the simulated scenarios."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,7 @@ from pumpdiag_cli.commands.severity import (
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
 from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 from pumpdiag_cli.report.prognosis_table import summarise
 
 #: Runs of a measurement file whose severity is estimated, tabled and written at a time:
@@ -86,11 +86,12 @@ class RunFilters:
                 if i + self.ahead < len(self.plan):
                     self._futures[i + self.ahead] = self._submit(i + self.ahead)
                 yield b, np.arange(lo, hi), filtered_stage(self.config, self._futures.pop(i).result())
+            self.close(wait=True)   # every block used: the idle thread ends now (a figure may fork after)
         finally:
             self.close()
 
-    def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+    def close(self, wait: bool = False) -> None:
+        self._pool.shutdown(wait=wait, cancel_futures=True)
 
 
 class SeverityBlocks:
@@ -98,11 +99,16 @@ class SeverityBlocks:
     yields (batch, [(method index, severity rows)]) in batch order, and meanwhile gathers the
     metrics of each group of runs that share fault, onset and severity path (usually all runs
     of one fault; each block contributes its rows to its groups) and each run's final
-    estimates. With ``out``, the first :data:`MAX_RUN_FIGURES` runs' severity figures are
-    saved there as their blocks pass."""
+    estimates. With ``out``, the severity figures of the runs ``figure_runs`` names (by
+    ``Run.run``; None: the first :data:`MAX_RUN_FIGURES`) are made ready as their blocks
+    pass, in :attr:`figures` as (builder, stem) pairs, for :func:`figurefiles.draw_figures`
+    once the filters' thread is done."""
 
-    def __init__(self, config: Config, runs: Sequence, filters: RunFilters, out: Path | None = None):
+    def __init__(self, config: Config, runs: Sequence, filters: RunFilters, out: Path | None = None,
+                 figure_runs: Collection[str] | None = None):
         self.config, self.runs, self.filters, self.out = config, runs, filters, out
+        self.figure_runs = None if figure_runs is None else {str(r) for r in figure_runs}
+        self.figures: list[tuple[Callable[[], Any], str]] = []
         self.groups: dict[tuple, list] = {}   # (batch, fault, onset, path) → [scenario, fault, onset, path, parts]
         self.per_run: dict[str, dict[str, Any]] = {}
         faults = single_model_set(config).states[1:]
@@ -150,14 +156,16 @@ class SeverityBlocks:
         from pumpdiag_cli.commands.scenarios import MAX_RUN_FIGURES
 
         for row, i in enumerate(block):
-            if self.drawn >= MAX_RUN_FIGURES:
-                break
-            fault, onset = truths[row]
             run = self.runs[i].run
-            fig = severity_figure(self.config, subset_stage(stage, np.array([row])), 0, sev[row] if fault else None,
-                                  fault, f"Severity and RUL, run {run}", onset)
-            figurefiles.save_figure(fig, self.out, runfolder.safe_child(self.out, f"severity_run_{run}").name)
-            plots.close(fig)
+            if self.figure_runs is None and self.drawn >= MAX_RUN_FIGURES:
+                break
+            if self.figure_runs is not None and str(run) not in self.figure_runs:
+                continue
+            fault, onset = truths[row]
+            one = subset_stage(stage, np.array([row]))   # the run's own rows: small, kept until drawn
+            self.figures.append((lambda one=one, s=sev[row] if fault else None, fault=fault, onset=onset, run=run:
+                                 severity_figure(self.config, one, 0, s, fault, f"Severity and RUL, run {run}", onset),
+                                 runfolder.safe_child(self.out, f"severity_run_{run}").name))
             self.drawn += 1
 
     def metrics(self) -> list[pd.DataFrame]:
@@ -167,15 +175,17 @@ class SeverityBlocks:
 
 def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Path, log: Log,
                 figures: bool = True, diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
-                fmt: str = "csv", filters: RunFilters | None = None) -> SeverityResult:
+                fmt: str = "csv", filters: RunFilters | None = None,
+                figure_runs: Collection[str] | None = None) -> SeverityResult:
     """Measurement files: each run's severity reports (severity.csv, written block by block
     as :class:`RunFilters` delivers them), and metrics where the file gives ``true_state``
     and ``ramp`` (prognosis.csv / .md). ``diagnosed`` holds (run ids, Diagnosis) pairs that
     ``diagnose`` already computed; a batch of the same runs is not filtered again."""
     filters = filters if filters is not None else RunFilters(config, models, runs, diagnosed)
-    blocks = SeverityBlocks(config, runs, filters, out if figures else None)
+    blocks = SeverityBlocks(config, runs, filters, out if figures else None, figure_runs)
     # severity.csv is method-major, as one stage_frame of a batch's runs gives it
     tablefiles.write_table_blocks(out, "severity", _method_major_rows(iter(blocks), len(filters.plan), out), fmt)
+    figurefiles.draw_figures(out, blocks.figures)   # the filters' thread has ended: in forked processes
     return write_prognosis(config, out, blocks.metrics(), blocks.per_run)
 
 
@@ -255,11 +265,12 @@ def start_filters(config: Config, models: dict[str, Any], runs: Sequence,
 
 def file_severity(config: Config, models: dict[str, Any], out: Path, log: Log = quiet, *, runs: Sequence,
                   figures: bool = True, fmt: str = "csv", diagnosed: Sequence[tuple[Sequence[str], Diagnosis]] = (),
-                  filters: RunFilters | None = None) -> SeverityResult | None:
+                  filters: RunFilters | None = None, figure_runs: Collection[str] | None = None
+                  ) -> SeverityResult | None:
     """What ``diagnose --measurements`` calls once at its end: the severity outputs of the
     measured ``runs`` (their ``filters`` if :func:`start_filters` started them). Returns the
     prognosis table and the per-run final estimates; None when turned off."""
     if not config.prognosis.write:
         return None
     log(f"estimating severity and RUL on {len(runs)} measured run(s)")
-    return run_outputs(config, models, runs, out, log, figures, diagnosed, fmt, filters)
+    return run_outputs(config, models, runs, out, log, figures, diagnosed, fmt, filters, figure_runs)

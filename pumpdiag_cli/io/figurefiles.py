@@ -1,4 +1,6 @@
-"""Figures to files (PNG and PDF, atomically), here or in forked processes while the run goes on.
+"""Figures to files (PNG by default, PDF on request; atomically), here or in forked processes
+while the run goes on. A figure is laid out once (constrained layout or fixed margins, set when
+it is made) and each format is saved from that layout: no tight-bbox pass per file.
 """
 
 from __future__ import annotations
@@ -20,27 +22,100 @@ if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's worker
     pass
 
 
+#: The formats a figure can be saved in (``--figure-format``), in the order they are written.
+FORMATS = ("png", "pdf")
+#: The formats of the innermost :func:`figure_formats` block (PNG outside any).
+_FORMATS: list[tuple[str, ...]] = [("png",)]
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``png``, ``pdf`` or ``png,pdf`` (any order, repeats ignored) as formats in :data:`FORMATS`'
+    order; an unknown one is an InputError naming it."""
+    from pumpdiag_cli.errors import InputError
+
+    given = [part.strip().lower() for part in text.split(",") if part.strip()]
+    wrong = [f for f in given if f not in FORMATS]
+    if wrong or not given:
+        raise InputError(f"--figure-format {text!r}: choose png, pdf or png,pdf")
+    return tuple(f for f in FORMATS if f in given)
+
+
+@contextlib.contextmanager
+def figure_formats(formats: Iterable[str]) -> Iterator[None]:
+    """Inside the block, figures are saved in ``formats`` (a subset of :data:`FORMATS`; none:
+    no figure is saved at all)."""
+    _FORMATS.append(tuple(f for f in FORMATS if f in set(formats)))
+    try:
+        yield
+    finally:
+        _FORMATS.pop()
+
+
+def current_formats() -> tuple[str, ...]:
+    """The formats figures are saved in here (see :func:`figure_formats`)."""
+    return _FORMATS[-1]
+
+
 def figure_paths(folder: Path, stem: str) -> list[Path]:
-    """The files :func:`save_figure` writes: ``stem``.png and ``stem``.pdf."""
-    return [Path(folder) / f"{stem}.{ext}" for ext in ("png", "pdf")]
+    """The files :func:`save_figure` writes: ``stem``.png (and ``stem``.pdf with PDF on)."""
+    return [Path(folder) / f"{stem}.{ext}" for ext in current_formats()]
 
 
 def save_figure(fig: Any, folder: Path, stem: str) -> list[Path]:
-    """Save a matplotlib figure as PNG and PDF, each atomically: here, or, inside
-    :func:`figures_in_background`, in a forked process while the caller goes on (the
-    caller may close ``fig`` at once; the files are the same bytes either way)."""
+    """Save a matplotlib figure in the current formats (:func:`figure_formats`), each
+    atomically: here, or, inside :func:`figures_in_background`, in a forked process while
+    the caller goes on (the caller may close ``fig`` at once; the files are the same bytes
+    either way)."""
+    if not current_formats():
+        return []
     if _FIGURE_WRITERS and can_fork():
         return _FIGURE_WRITERS[-1].submit(fig, folder, stem)
     return _save_figure_now(fig, folder, stem)
 
 
 def _save_figure_now(fig: Any, folder: Path, stem: str) -> list[Path]:
+    """Each format from one layout: the first save runs the figure's layout engine, which is
+    then frozen (the axes keep their places), so a second format draws without laying out
+    again; no tight-bbox pass (its extra draw per file)."""
     out = figure_paths(folder, stem)
-    for path in out:
+    for k, path in enumerate(out):
         ext = path.suffix[1:]
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None, bbox_inches="tight")
+            fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None)
+        if k == 0 and len(out) > 1 and fig.get_layout_engine() is not None:
+            fig.set_layout_engine("none")
     return out
+
+
+def _build_and_save(builder: Callable[[], Any], folder: Path, stem: str) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    fig = builder()
+    try:
+        return _save_figure_now(fig, folder, stem)
+    finally:
+        plt.close(fig)
+
+
+def draw_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]], children: int = 2) -> list[Path]:
+    """Build and save figures given as (builder, stem) pairs, a builder returning a
+    matplotlib figure: inside :func:`figures_in_background` (where :func:`can_fork`) in up to
+    ``children`` forked processes (the figures dealt out in turn) that build them from this
+    process's data while it goes on; else here, one after another. The files they will write."""
+    figures = list(figures) if current_formats() else []
+    if not figures:
+        return []
+    if not (_FIGURE_WRITERS and can_fork()):
+        return [path for builder, stem in figures for path in _build_and_save(builder, folder, stem)]
+    n = min(max(1, children), len(figures))
+    paths: list[Path] = []
+    for k in range(n):
+        group = figures[k::n]
+        files = [path for _, stem in group for path in figure_paths(folder, stem)]
+        _FIGURE_WRITERS[-1].start_job(lambda group=group: [_build_and_save(b, folder, s) for b, s in group], files,
+                                      f"drawing the figure(s) {', '.join(stem for _, stem in group)}")
+        paths += files
+    return paths
 
 
 def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]], parallel: bool = False) -> list[Path]:
@@ -54,6 +129,9 @@ def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
     the figure.
     """
     import matplotlib.pyplot as plt
+
+    if not current_formats():
+        return []
 
     def here(builder: Callable[[], Any], stem: str, save: Callable[..., list[Path]] = save_figure) -> list[Path]:
         fig = builder()
@@ -88,11 +166,15 @@ class FigureWriters:
     def start(self, draw: Callable[[], Any], folder: Path, stem: str) -> list[Path]:
         """``draw()`` (which writes the figure ``stem``'s files) in a forked process, once
         fewer than ``limit`` are drawing; the files it will write."""
+        return self.start_job(draw, figure_paths(folder, stem), f"drawing the figure {stem}")
+
+    def start_job(self, draw: Callable[[], Any], files: list[Path], what: str) -> list[Path]:
+        """``draw()`` (which writes ``files``) in a forked process, once fewer than ``limit``
+        are drawing; ``files``."""
         while len(self.pending) >= self.limit:   # the oldest first: a core for this one
             self._finish(self.pending.pop(0))
-        paths = figure_paths(folder, stem)
-        self.pending.append(ForkedJob(draw, paths, f"drawing the figure {stem}"))
-        return paths
+        self.pending.append(ForkedJob(draw, files, what))
+        return files
 
     def _finish(self, job: ForkedJob) -> None:
         try:

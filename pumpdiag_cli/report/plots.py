@@ -1,4 +1,6 @@
-"""Figures from results; each function returns a matplotlib Figure and saves nothing."""
+"""Figures from results; each function returns a matplotlib Figure and saves nothing. Each is
+laid out by matplotlib's constrained layout, set when it is made (no ``tight_layout`` pass;
+:mod:`pumpdiag_cli.io.figurefiles` lays it out once for all its formats)."""
 
 from __future__ import annotations
 
@@ -39,14 +41,13 @@ def _shade_ramps(ax, ramp_spans: Sequence[tuple[int, int]], x: np.ndarray | None
 
 def measurement_figure(steps: np.ndarray, y: np.ndarray, title: str, ramp_spans: Sequence[tuple[int, int]]):
     """The five measured channels of one run over steps."""
-    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(7.5, 8), sharex=True)
+    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(7.5, 8), sharex=True, layout="constrained")
     for c, (ax, name) in enumerate(zip(axes, CHANNELS)):
         _shade_ramps(ax, ramp_spans)
         ax.plot(steps, y[:, c], lw=0.7, color=PALETTE[0])
         ax.set_ylabel(f"{name}\n[{INTERNAL_UNITS[name]}]")
     axes[-1].set_xlabel("step")
     fig.suptitle(title)
-    fig.tight_layout()
     return fig
 
 
@@ -77,11 +78,25 @@ def probability_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequenc
     ``switches`` (each panel's model-set update step), ``missing`` (steps with missing
     channels, ticked under each panel).
     """
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, sharey=True,
+                             layout="constrained")
+    axes = np.atleast_1d(axes)
+    draw_probabilities(axes, panels, states, threshold, ramp_spans, switches, names=names, x=x, marks=marks,
+                       missing=missing)
+    axes[-1].set_xlabel(xlabel)
+    fig.suptitle(title, fontsize=10)
+    figure_legend(fig, axes)
+    return fig
+
+
+def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: Sequence[str], threshold: float,
+                       ramp_spans: Sequence[tuple[int, int]], switches: Sequence[int | None] | None = None, *,
+                       names: dict[str, str] | None = None, x: np.ndarray | None = None,
+                       marks: Sequence[dict[str, int | None]] | None = None, missing: np.ndarray | None = None) -> None:
+    """:func:`probability_figure`'s panels, drawn into ``axes`` (one per panel)."""
     names = names or {}
     steps = len(panels[0][1])
     xs = np.arange(steps) if x is None else np.asarray(x, dtype=float)
-    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, sharey=True)
-    axes = np.atleast_1d(axes)
     for i, (ax, (label, p)) in enumerate(zip(axes, panels)):
         _shade_ramps(ax, ramp_spans, None if x is None else xs)
         for j, state in enumerate(states):
@@ -104,19 +119,19 @@ def probability_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequenc
         ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_ylabel("p (log-odds)", fontsize=8)
         ax.set_title(label, fontsize=9, loc="left")
+
+
+def figure_legend(fig, axes) -> None:
+    """One legend entry per label across ``axes`` (a mark may be in any), in one column to
+    the right of the panels (constrained layout makes room: entries never wrap, whatever
+    the fault names)."""
     handles, labels = {}, []
-    for ax in axes:       # one entry per label, across panels (a mark may be in any)
+    for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             if lab not in handles:
                 handles[lab] = h
                 labels.append(lab)
-    axes[-1].set_xlabel(xlabel)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    # one column beside the panels: entries never wrap, whatever the fault names
-    fig.legend([handles[lab] for lab in labels], labels, loc="center left", bbox_to_anchor=(1.0, 0.5),
-               fontsize=7, frameon=False)
-    return fig
+    fig.legend([handles[lab] for lab in labels], labels, loc="outside right center", fontsize=7, frameon=False)
 
 
 def _fault_colour(i: int) -> str:
@@ -126,7 +141,7 @@ def _fault_colour(i: int) -> str:
 
 def sweep_figure(summary: pd.DataFrame):
     """ε_d and ε_i against α_p, median with the 90 % band, one line per fault."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True, layout="constrained")
     for ax, metric, name in zip(axes, ("eps_d", "eps_i"), ("detection ε_d", "isolation ε_i")):
         for i, (scenario, part) in enumerate(summary.groupby("scenario", sort=False)):
             part = part.sort_values("alpha_p")
@@ -138,13 +153,12 @@ def sweep_figure(summary: pd.DataFrame):
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("ε")
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
     return fig
 
 
 def tradeoff_figure(summary: pd.DataFrame):
     """Detection speed against false alarms over α_p, one line per fault."""
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
     for i, (scenario, part) in enumerate(summary.groupby("scenario", sort=False)):
         part = part.sort_values("alpha_p")
         ax.plot(part["false_alarm_steps_mean"], part["eps_d_median"], marker="o", ms=3, color=_fault_colour(i), label=scenario)
@@ -155,7 +169,6 @@ def tradeoff_figure(summary: pd.DataFrame):
     ax.set_title("Detection speed against false alarms over α_p", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     return fig
 
 
