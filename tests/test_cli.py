@@ -47,7 +47,8 @@ def test_simulate_writes_measurements_in_reported_units(tmp_path):
     full = frame[frame["step"] >= 300]
     assert abs(full["p_o"].mean() - 14) < 0.05          # S2: Δp_o = −2 MPa
     assert (frame.loc[frame["step"] >= 100, "true_state"] == "S2").all()
-    assert (tmp_path / "measurements_S2.png").stat().st_size > 0 and (tmp_path / "measurements_S2.pdf").exists()
+    assert (tmp_path / "measurements_S2.png").stat().st_size > 0
+    assert not (tmp_path / "measurements_S2.pdf").exists()   # PNG only unless --figure-format asks
     assert_run_folder(tmp_path)
 
 
@@ -88,7 +89,7 @@ def test_diagnose_writes_probabilities_metrics_table_and_figures(trained, tmp_pa
     assert "| S1 | MM |" in md and "paper ε_d" in md
     for fault in ("S1", "S2", "S3", "S4"):
         assert (tmp_path / f"figure5_{fault}.png").stat().st_size > 10_000
-        assert (tmp_path / f"figure5_{fault}.pdf").exists()
+        assert not (tmp_path / f"figure5_{fault}.pdf").exists()   # PNG by default
     # a verdict per simulated run: one stdout line each, the same runs in summary.json
     *lines, folder = result.stdout.strip().splitlines()   # the run folder comes last
     assert folder == str(tmp_path)
@@ -210,7 +211,7 @@ def test_diagnose_two_fault_writes_table4_and_figures(tmp_path):
     assert {"eps_d_2", "eps_i_2", "switch_step"} <= set(metrics.columns)
     assert "| S1+S2 | S2 (second) | MM |" in (tmp_path / "table4.md").read_text()
     for stem in ("figure7_S1+S2", "figure8_S3+S4"):
-        assert (tmp_path / f"{stem}.png").stat().st_size > 10_000 and (tmp_path / f"{stem}.pdf").exists()
+        assert (tmp_path / f"{stem}.png").stat().st_size > 10_000 and not (tmp_path / f"{stem}.pdf").exists()
 
 
 def test_a_model_file_loaded_before_gives_the_same_diagnosis_without_skops(trained, tmp_path, monkeypatch):

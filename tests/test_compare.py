@@ -178,7 +178,7 @@ def test_compare_writes_the_table_report_and_figure(serial):
     assert set(table.loc[table["method"] == "chi2", "isolated_by"]) == {"MM"}
     text = (serial / "compare.md").read_text()
     assert "## Which method wins" in text and "ARL₀ 1,000, S2" in text
-    assert (serial / "compare_oc.png").stat().st_size > 10_000 and (serial / "compare_oc.pdf").exists()
+    assert (serial / "compare_oc.png").stat().st_size > 10_000 and not (serial / "compare_oc.pdf").exists()
 
 
 def test_compare_is_identical_with_two_jobs(serial, tmp_path):

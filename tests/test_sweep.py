@@ -47,7 +47,7 @@ def test_sweep_writes_rows_summary_and_figures(serial):
     assert len(summary) == 12 and {"eps_d_median", "eps_d_lo", "eps_d_hi", "eps_i_never"} <= set(summary.columns)
     assert "| S1 | 1 |" in (out / "sweep_summary.md").read_text()
     for stem in ("sweep_eps", "sweep_tradeoff"):
-        assert (out / f"{stem}.png").stat().st_size > 10_000 and (out / f"{stem}.pdf").exists()
+        assert (out / f"{stem}.png").stat().st_size > 10_000 and not (out / f"{stem}.pdf").exists()
 
 
 def test_sweep_summary_is_the_same_read_in_blocks_of_any_size(serial):
@@ -119,6 +119,7 @@ def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_fail
     """figurefiles.figures_in_background (reproduce, diagnose): the files equal those saved in this
     process; a figure that fails is an error naming it, and no temporary file is left."""
     script = _FIGURE_PRELUDE + (
+        "figurefiles.figure_formats(('png', 'pdf')).__enter__()\n"   # both formats from one layout
         "def save(folder):\n"
         "    for k in range(4):\n"
         "        f = line_figure(k)\n"
