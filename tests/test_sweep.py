@@ -119,7 +119,8 @@ def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_fail
     """figurefiles.figures_in_background (reproduce, diagnose): the files equal those saved in this
     process; a figure that fails is an error naming it, and no temporary file is left."""
     script = _FIGURE_PRELUDE + (
-        "figurefiles.figure_formats(('png', 'pdf')).__enter__()\n"   # both formats from one layout
+        "both = figurefiles.figure_formats(('png', 'pdf'))\n"   # both formats, from one layout
+        "both.__enter__()\n"
         "def save(folder):\n"
         "    for k in range(4):\n"
         "        f = line_figure(k)\n"
