@@ -26,6 +26,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from pumpdiag_cli.cli import figure_options as fig
 from pumpdiag_cli.cli.session import Session, call_command, execute, open_session
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.version import __version__
@@ -63,15 +64,6 @@ class ScenarioChoice(str, enum.Enum):
     all = "all"
 
 
-class FiguresChoice(str, enum.Enum):
-    """``--figures``: which figures are drawn."""
-
-    none = "none"
-    overview = "overview"
-    runs = "runs"
-    all = "all"
-
-
 class BackendChoice(str, enum.Enum):
     """``sweep-alpha --backend``."""
 
@@ -99,29 +91,6 @@ BackendOpt = Annotated[BackendChoice, typer.Option(help="joblib (this machine) o
 ModelOpt = Annotated[Optional[Path], typer.Option(help="svm.skops from train-svm (default: train afresh).")]
 KeepChunksOpt = Annotated[bool, typer.Option(help="Keep the chunk files under chunks/ after the join.")]
 SchedulerOpt = Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --backend dask).")]
-#: --figures on a command without runs of a file: anything but none draws its figures.
-_FIGURES_HELP = ("none, or the command's figures (overview, runs and all draw the same ones here; each figure costs "
-                 "about 0.5-1 s of CPU, drawn in a forked process beside the numbers).")
-FiguresOpt = Annotated[FiguresChoice, typer.Option("--figures", help=_FIGURES_HELP)]
-NoFiguresOpt = Annotated[bool, typer.Option("--no-figures", help="No figures: the same as --figures none.")]
-
-
-def _figure_format(text: str) -> str:
-    """--figure-format: png, pdf or png,pdf, checked at parse time (no heavy import)."""
-    given = [part.strip().lower() for part in text.split(",") if part.strip()]
-    if not given or any(f not in ("png", "pdf") for f in given):
-        raise typer.BadParameter(f"{text!r}: choose png, pdf or png,pdf")
-    return ",".join(f for f in ("png", "pdf") if f in given)
-
-
-FigureFormatOpt = Annotated[str, typer.Option("--figure-format", parser=_figure_format, metavar="png|pdf|png,pdf",
-                                              help="The figures' file formats: png (the default), pdf, or png,pdf.")]
-
-
-def _figures(figures: FiguresChoice, no_figures: bool, figure_format: str) -> tuple[str, tuple[str, ...]]:
-    """(the --figures choice, the formats figures are saved in; none with --figures none)."""
-    mode = "none" if no_figures else figures.value
-    return mode, () if mode == "none" else tuple(figure_format.split(","))
 
 
 # ---------------------------------------------------------------- checks before the heavy imports
@@ -235,8 +204,7 @@ def simulate(
     out: OutOpt = None,
     fault: Annotated[str, typer.Option(help="S1…S4 (catalogue key), a pair like S1+S2, an unknown-fault key, or 'all'.")] = "all",
     seeds: Annotated[Optional[int], typer.Option(min=1, help="Noise seeds per scenario (default: monte_carlo.seeds).")] = None,
-    figures: FiguresOpt = FiguresChoice.runs, no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.FiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -250,8 +218,7 @@ def simulate(
         _check_size(cfg, seeds or cfg.monte_carlo.seeds, "--seeds")
         from pumpdiag_cli.commands.simulate import run_simulate
 
-        call_command(run_simulate, s, config=cfg, out=s.folder(out, force), faults=faults, seeds=seeds or cfg.monte_carlo.seeds,
-                     formats=_figures(figures, no_figures, figure_format)[1])
+        call_command(run_simulate, s, config=cfg, out=s.folder(out, force), faults=faults, seeds=seeds or cfg.monte_carlo.seeds, formats=fig.choice(figures, no_figures, figure_format)[1])
 
     execute(open_session("simulate", quiet, verbose, as_json), body)
 
@@ -284,15 +251,7 @@ def diagnose(
     residuals: Annotated[bool, typer.Option("--residuals", help="Also write residuals.csv: the normal filter's residuals and normalised innovations, every model's log-likelihood.")] = False,
     format_: Annotated[FormatChoice, typer.Option("--format", help="csv or parquet, for probabilities and residuals.")] = FormatChoice.csv,
     probabilities: Annotated[ProbabilitiesChoice, typer.Option(help="all (every step), decisions (steps where a state changes) or none.")] = ProbabilitiesChoice.all,
-    figures: Annotated[FiguresChoice, typer.Option("--figures", help=(
-        "none; overview (a file: one timeline of every run's held state and alarms); runs (the default: the "
-        "overview, and the own figures of the first run and of the worst one: the most false-alarm steps if any "
-        "run has some, else the latest isolation of its true fault, never isolated counting as latest, else "
-        "without truth the most alarm episodes; by the verdict line's method); all (every run's figures, about "
-        "1 s of CPU each). Without --measurements anything but none draws the scenarios' figures. Figures are "
-        "drawn in forked processes beside the numbers."))] = FiguresChoice.runs,
-    no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.DiagnoseFiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -307,7 +266,7 @@ def diagnose(
             _check_size(cfg, cfg.monte_carlo.seeds, "monte_carlo.seeds")
         from pumpdiag_cli.commands.diagnose import run_diagnose
 
-        mode, formats = _figures(figures, no_figures, figure_format)
+        mode, formats = fig.choice(figures, no_figures, figure_format)
         call_command(run_diagnose, s, config=cfg, out=s.folder(out, force), model=model, measurements=measurements,
               units=parsed_units, scenario=scenario.value, fmt=format_.value, probabilities=probabilities.value,
               residuals=residuals, figures=mode, formats=formats)
@@ -329,8 +288,7 @@ def sweep_alpha(
     resume: Annotated[bool, typer.Option(help="Continue a killed sweep in --out from its finished chunks; its settings come from the folder's plan.")] = False,
     model: ModelOpt = None,
     keep_chunks: KeepChunksOpt = False,
-    figures: FiguresOpt = FiguresChoice.runs, no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.FiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -352,7 +310,7 @@ def sweep_alpha(
             faults = _sweep_faults(cfg, fault)
         from pumpdiag_cli.commands.sweep_alpha import parse_alphas, run_sweep
 
-        mode, formats = _figures(figures, no_figures, figure_format)
+        mode, formats = fig.choice(figures, no_figures, figure_format)
         if not resume:
             alpha_list, n_seeds = parse_alphas(alphas, cfg), seeds or cfg.sweep.seeds
             _check_size(cfg, n_seeds, "--seeds", sweep_alphas=len(alpha_list), jobs=workers)
@@ -373,8 +331,7 @@ def calibrate(
     out: OutOpt = None,
     units: Annotated[Optional[list[str]], typer.Option(help="Unit of a channel in the file, CHANNEL=UNIT, e.g. p_o=bar (repeatable).")] = None,
     run: Annotated[Optional[str], typer.Option(help="The run to calibrate on, for a file that holds several.")] = None,
-    figures: FiguresOpt = FiguresChoice.runs, no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.FiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -387,7 +344,7 @@ def calibrate(
         from pumpdiag_cli.commands.calibrate import run_calibrate
 
         call_command(run_calibrate, s, config=cfg, out=s.folder(out, force), measurements=measurements, units=parsed_units,
-              run=run, formats=_figures(figures, no_figures, figure_format)[1])
+              run=run, formats=fig.choice(figures, no_figures, figure_format)[1])
 
     execute(open_session("calibrate", quiet, verbose, as_json), body)
 
@@ -407,8 +364,7 @@ def sweep(
     scheduler: SchedulerOpt = None,
     resume: Annotated[bool, typer.Option(help="Continue a killed sweep in --out from its finished chunks; its settings come from the folder's plan.")] = False,
     keep_chunks: KeepChunksOpt = False,
-    figures: FiguresOpt = FiguresChoice.runs, no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.FiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -433,7 +389,7 @@ def sweep(
         call_command(run_general_sweep, s, config=cfg, out=s.folder(out, force, resume), params=params,
               seeds=n_seeds, faults=faults, calibrate=with_cal, matched=with_matched, jobs=workers,
               backend=backend.value, scheduler=scheduler, resume=resume, keep_chunks=keep_chunks,
-              formats=_figures(figures, no_figures, figure_format)[1])
+              formats=fig.choice(figures, no_figures, figure_format)[1])
 
     execute(open_session("sweep", quiet, verbose, as_json), body)
 
@@ -451,8 +407,7 @@ def compare(
     resume: Annotated[bool, typer.Option(help="Continue a killed comparison in --out from its finished chunks; its settings come from the folder's plan.")] = False,
     model: ModelOpt = None,
     keep_chunks: KeepChunksOpt = False,
-    figures: FiguresOpt = FiguresChoice.runs, no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.FiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
@@ -477,7 +432,7 @@ def compare(
 
         call_command(run_compare, s, config=cfg, out=s.folder(out, force, resume), seeds=n_seeds, faults=faults, jobs=workers,
               backend=backend.value, scheduler=scheduler, resume=resume, model=model, keep_chunks=keep_chunks,
-              formats=_figures(figures, no_figures, figure_format)[1])
+              formats=fig.choice(figures, no_figures, figure_format)[1])
 
     execute(open_session("compare", quiet, verbose, as_json), body)
 
@@ -488,8 +443,7 @@ def reproduce(
     set_: SetOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o", parser=_out_path, help="Report folder, new or empty (default: results/reproduce-<time>, git-ignored).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Reuse a non-empty --out, e.g. to regenerate reference/paper: the earlier run's files are replaced, others kept.")] = False,
-    figures: FiguresOpt = FiguresChoice.runs, no_figures: NoFiguresOpt = False,
-    figure_format: FigureFormatOpt = "png",
+    figures: fig.FiguresOpt = fig.FiguresChoice.runs, no_figures: fig.NoFiguresOpt = False, figure_format: fig.FigureFormatOpt = "png",
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
     """Everything for the paper's config, with REPORT.md, into a new run folder."""
@@ -500,9 +454,8 @@ def reproduce(
         _check_size(cfg, cfg.sweep.seeds, "sweep.seeds", sweep_alphas=len(_config_alphas(cfg)))
         from pumpdiag_cli.commands.reproduce import run_reproduce
 
-        mode, formats = _figures(figures, no_figures, figure_format)
-        call_command(run_reproduce, s, config=cfg, out=s.folder(out, force=force), figures=mode != "none",
-                     formats=formats)
+        mode, formats = fig.choice(figures, no_figures, figure_format)
+        call_command(run_reproduce, s, config=cfg, out=s.folder(out, force=force), figures=mode != "none", formats=formats)
 
     execute(open_session("reproduce", quiet, verbose, as_json), body)
 
