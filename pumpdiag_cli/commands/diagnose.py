@@ -17,8 +17,10 @@ from pumpdiag_cli.commands.run_tables import (
     CHUNK_ROWS,
     Batch,
     Verdicts,
+    batch_fit,
     blocked_verdicts,
     fault_names,
+    fit_warning,
     probability_frames,
     residual_frames,
     summary_json,
@@ -45,38 +47,55 @@ from pumpdiag_cli.io.ingest import Run
 from pumpdiag_cli.report import plots, tables
 
 
-def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
-    """Table 3 as CSV rows and Markdown, ours beside the paper's."""
+def table3(config: Config, summary: pd.DataFrame, paper: bool = True, unit: str = "seeds",
+           unfit: tuple[int, int] = (0, 0)) -> tuple[pd.DataFrame, str]:
+    """Table 3 as CSV rows and Markdown, ours beside the paper's (``paper``; not for a
+    measurement file, whose pump is not the paper's). ``unit`` names what the medians are
+    over. ``unfit`` (runs on which the model does not fit, runs) and an ``eps_d_unscored``
+    count per row (a file's runs) say where ε_d was not scored and why."""
     from pumpdiag_cli.report.paper import TABLE3
 
     summary = summary.copy()
     summary["method_label"] = [tables.method_label(m, a) for m, a in zip(summary["method"], summary["alpha_p"])]
-    paper = [TABLE3.get((s, 1.0 if m == "MM" else a)) if m != "SVM" else None
-             for s, m, a in zip(summary["scenario"], summary["method"], summary["alpha_p"])]
-    summary["paper_eps_d"] = [p[0] if p else np.nan for p in paper]
-    summary["paper_eps_i"] = [(p[1] if p[1] is not None else np.nan) if p else np.nan for p in paper]
+    marks = TABLE3 if paper else {}
+    looked_up = [marks.get((s, 1.0 if m == "MM" else a)) if m != "SVM" else None
+                 for s, m, a in zip(summary["scenario"], summary["method"], summary["alpha_p"])]
+    summary["paper_eps_d"] = [p[0] if p else np.nan for p in looked_up]
+    summary["paper_eps_i"] = [(p[1] if p[1] is not None else np.nan) if p else np.nan for p in looked_up]
+    unscored = summary["eps_d_unscored"] if "eps_d_unscored" in summary else pd.Series(0, index=summary.index)
     rows = []
-    for _, r in summary.iterrows():
-        rows.append([r["scenario"], r["method_label"],
-                     tables.fmt_interval(r["eps_d_median"], r["eps_d_lo"], r["eps_d_hi"], r["eps_d_never"], r["seeds"]),
-                     tables.fmt_interval(r["eps_i_median"], r["eps_i_lo"], r["eps_i_hi"], r["eps_i_never"], r["seeds"]),
-                     f"{r['false_alarm_steps_mean']:.2f}", f"{r['wrong_isolation_steps_mean']:.1f}",
-                     "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_d"]),
-                     "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_i"])])
-    md = tables.markdown_table(
-        ["fault", "method", "ε_d median [90 %]", "ε_i median [90 %]", "false-alarm steps",
-         "wrong-isolation steps", "paper ε_d", "paper ε_i"], rows)
-    md = (f"Medians over {int(summary['seeds'].max())} seeds with the central 90 % interval; "
-          "\"/\" = never reached; \"(k/n never)\" counts seeds that never detected/isolated. "
+    for (_, r), u in zip(summary.iterrows(), unscored):
+        eps_d = tables.fmt_interval(r["eps_d_median"], r["eps_d_lo"], r["eps_d_hi"], r["eps_d_never"] - u, r["seeds"])
+        if u:
+            eps_d += f" ({u}/{r['seeds']} not scored)"
+        row = [r["scenario"], r["method_label"], eps_d,
+               tables.fmt_interval(r["eps_i_median"], r["eps_i_lo"], r["eps_i_hi"], r["eps_i_never"], r["seeds"]),
+               f"{r['false_alarm_steps_mean']:.2f}", f"{r['wrong_isolation_steps_mean']:.1f}"]
+        if paper:
+            row += ["—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_d"]),
+                    "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_i"])]
+        rows.append(row)
+    header = ["fault", "method", "ε_d median [90 %]", "ε_i median [90 %]", "false-alarm steps",
+              "wrong-isolation steps"] + (["paper ε_d", "paper ε_i"] if paper else [])
+    md = tables.markdown_table(header, rows)
+    n = int(summary["seeds"].max())
+    over = f"Medians over {n} seeds" if unit == "seeds" else f"Medians over up to {n} {unit} of each fault"
+    md = (f"{over} with the central 90 % interval; "
+          f"\"/\" = never reached; \"(k/n never)\" counts {unit} that never detected/isolated. "
           "False-alarm steps: mean steps before onset with p_S0 < threshold; wrong-isolation steps: "
           "mean steps after onset with another fault above it.\n\n" + md)
+    if unfit[0]:
+        md = (f"**The model does not fit this pump** on {unfit[0]} of {unfit[1]} {unit} (`model_fit.ok` false in "
+              "summary.json): "
+              "there an alarm already on before onset counts as a false alarm, never as a detection (ε_d = 0), "
+              f"so those {unit}' ε_d are \"not scored\"; the other numbers are measured against a model of another "
+              "pump. Calibrate on a healthy recording (`pumpdiag calibrate`) and diagnose again.\n\n" + md)
     cols = ["scenario", "method", "alpha_p", "method_label", "seeds",
             "eps_d_median", "eps_d_lo", "eps_d_hi", "eps_d_never",
             "eps_i_median", "eps_i_lo", "eps_i_hi", "eps_i_never",
-            "false_alarm_steps_mean", "wrong_isolation_steps_mean", "paper_eps_d", "paper_eps_i"]
+            "false_alarm_steps_mean", "wrong_isolation_steps_mean"]
+    cols += ["paper_eps_d", "paper_eps_i"] if paper else [c for c in ("eps_d_unscored",) if c in summary]
     return summary[cols], md
-
-
 
 
 def _truth(config: Config, run: Run) -> Scenario:
@@ -138,9 +157,10 @@ def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], l
     batches = []
     for length, members in by_length.items():
         log(f"diagnosing {len(members)} run(s) of {length} steps")
-        d = diagnose(config, np.stack([runs[i].y for i in members]), model_set, models[model_set.key],
-                     config.diagnosis.alpha_p, innovations=innovations)
+        y = np.stack([runs[i].y for i in members])
+        d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p, innovations=innovations)
         truths = [_truth(config, runs[i]) for i in members]
+        onset = np.array([t.onsets[0] for t in truths])
         faults = np.array(["" if t.faults == ("S0",) else t.faults[0] for t in truths], dtype=object)
         times = [_run_time(runs[i]) for i in members]
         labels = [_iso_labels(runs[i]) for i in members]
@@ -151,38 +171,49 @@ def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], l
             absent=np.stack([np.isnan(runs[i].y) for i in members]),
             fault=faults,
             true_index=np.array([(d.states.index(f) if f in d.states else -1) if f else -2 for f in faults]),
-            onset=np.array([t.onsets[0] for t in truths]), ramp_steps=np.array([t.ramp_steps for t in truths]),
-            time_labels=np.stack(labels) if all(lab is not None for lab in labels) else None))
+            onset=onset, ramp_steps=np.array([t.ramp_steps for t in truths]),
+            time_labels=np.stack(labels) if all(lab is not None for lab in labels) else None,
+            fit=batch_fit(config, y, d, onset)))
     return batches
 
 
-def scenario_batch(config: Config, scenario: Scenario, d: Diagnosis, seeds: int) -> Batch:
-    """A simulated scenario's seeds as a :class:`Batch` (ids: scenario, seed)."""
+def scenario_batch(config: Config, scenario: Scenario, d: Diagnosis, seeds: int, y: np.ndarray | None = None) -> Batch:
+    """A simulated scenario's seeds as a :class:`Batch` (ids: scenario, seed); with the
+    measurements ``y`` (seeds, steps, 5) the model-fit check of each seed too."""
     fault = scenario.faults[0]
     n = len(d.p_mm)
+    onset = np.full(n, scenario.onsets[0])
+    fit = None if y is None else batch_fit(config, y, d, onset)
     return Batch(ids={"scenario": np.full(n, scenario.name, dtype=object), "seed": np.arange(seeds)},
                  run=np.array([f"{scenario.name}_{s}" for s in range(seeds)], dtype=object), d=d, time=None,
                  missing=None, absent=None, fault=np.full(n, fault, dtype=object),
                  true_index=np.full(n, d.states.index(fault) if fault in d.states else -1),
-                 onset=np.full(n, scenario.onsets[0]), ramp_steps=np.full(n, scenario.ramp_steps))
+                 onset=onset, ramp_steps=np.full(n, scenario.ramp_steps), fit=fit)
 
 
 def write_tables(config: Config, out: Path, mets: list[pd.DataFrame], unit: str = "seeds") -> pd.DataFrame | None:
-    """metrics.csv and Table 3 from per-run metrics (``scenario`` = the fault)."""
+    """metrics.csv and Table 3 from per-run metrics (``scenario`` = the fault). ``unit``
+    "runs" is a measurement file's: Table 3 speaks of runs, has no paper columns, and says
+    on how many runs the model does not fit (``model_fit_ok``) and whose ε_d is not scored
+    (``eps_d_unscored``)."""
     mets = [m for m in mets if len(m)]
     if not mets:
         return None
     metrics = pd.concat(mets, ignore_index=True)
     tablefiles.write_csv(out / "metrics.csv", metrics.drop(columns=["unknown_steps"]))
-    keys = ("scenario", "method", "alpha_p") if "scenario" in metrics else ("fault", "method", "alpha_p")
+    keys = ["scenario", "method", "alpha_p"] if "scenario" in metrics else ["fault", "method", "alpha_p"]
     summary = tables.summary_frame(metrics, keys)
+    unfit = (0, 0)
+    if "eps_d_unscored" in metrics:
+        counts = metrics.groupby(keys, sort=False)["eps_d_unscored"].sum().reset_index()
+        summary = summary.merge(counts, on=keys, how="left", sort=False)
+        per_run = metrics.drop_duplicates(["run"] if "run" in metrics else ["scenario", "seed"])
+        unfit = (int((~per_run["model_fit_ok"].astype(bool)).sum()), len(per_run))
     if "fault" in keys:
         summary = summary.rename(columns={"fault": "scenario"})
-    t3, md = table3(config, summary)
+    t3, md = table3(config, summary, paper=unit == "seeds", unit=unit, unfit=unfit)
     if unit != "seeds":
         t3 = t3.rename(columns={"scenario": "fault", "seeds": unit})
-        md = md.replace(f"Medians over {int(summary['seeds'].max())} seeds", f"Medians over up to "
-                        f"{int(summary['seeds'].max())} {unit} of each fault").replace("counts seeds", f"counts {unit}")
     tablefiles.write_csv(out / "table3.csv", t3)
     runfolder.write_text(out / "table3.md", "# Table 3: single-fault diagnosis\n\n" + md)
     return t3
@@ -237,11 +268,16 @@ def _run_figures(config: Config, batches: Sequence[Batch], summaries: Sequence[p
 
 def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: str = "csv",
                    probabilities: str = "all", residuals: bool = False, figures: bool = True,
-                   time_unit: str | None = None, log: Log = quiet, echo: Log = quiet) -> list[Verdicts]:
+                   time_unit: str | None = None, log: Log = quiet, echo: Log = quiet,
+                   source: str = "this file") -> list[Verdicts]:
     """summary.json, alarms.csv, probabilities and residuals (streamed to their files; the
-    :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``."""
+    :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``, and
+    through ``log`` one warning block if the model does not fit some runs of ``source``."""
     results = [blocked_verdicts(config, b) for b in batches]
     summary = pd.concat([r.summary for r in results], ignore_index=True)
+    warning = fit_warning(summary, source)
+    if warning:
+        log(warning)
     runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit))
     tablefiles.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
     if probabilities != "none":   # streamed, CHUNK_ROWS at a time
@@ -288,7 +324,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
         filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
         unit = time_unit(runs)
         try:
-            results = write_verdicts(config, out, batches, time_unit=unit, **options)
+            results = write_verdicts(config, out, batches, time_unit=unit, source=measurements.name, **options)
             write_tables(config, out, [r.metrics for r in results], unit="runs")
             if figures:
                 _run_figures(config, batches, [r.summary for r in results], out, log, unit)
@@ -306,11 +342,12 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
                                                  diagnoses=diagnoses, figures=figures, probabilities=False)
             batches = []
             for sc, d in diagnoses:
-                if residuals:   # the bank again (same keyed noise), keeping the innovations
-                    d = diagnose(config, simulate(config, sc, range(seeds)), single_model_set(config),
-                                 models["S0"], config.diagnosis.alpha_p, innovations=True)
-                batches.append(scenario_batch(config, sc, d, seeds))
-            write_verdicts(config, out, batches, **options)
+                y = simulate(config, sc, range(seeds))   # the same keyed noise: for the model-fit check
+                if residuals:   # the bank again, keeping the innovations
+                    d = diagnose(config, y, single_model_set(config), models["S0"], config.diagnosis.alpha_p,
+                                 innovations=True)
+                batches.append(scenario_batch(config, sc, d, seeds, y))
+            write_verdicts(config, out, batches, source="the simulated runs", **options)
             write_tables(config, out, mets)
             extra["cholesky_jitter"] += counts["jitter"]
         if scenario in ("two-fault", "all"):

@@ -4,12 +4,12 @@
 a simulated scenario's seeds) with what is known about each; from it, each built once for
 all its runs: the verdicts (``verdicts.csv``, ``alarms.csv``, ``metrics.csv``), the large
 ``probabilities`` and ``residuals`` tables in streamed frames, the stdout verdict lines and
-``summary.json``. :mod:`pumpdiag_cli.commands.diagnose` runs the diagnosis and writes them.
+``summary.json``. :mod:`pumpdiag_cli.commands.diagnose` runs the diagnosis and writes them;
+the text (lines, summary.json) is :mod:`pumpdiag_cli.report.verdict_text`'s.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from typing import NamedTuple
 
@@ -17,10 +17,18 @@ import numpy as np
 import pandas as pd
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.diagnosis import verdict
+from pumpdiag_cli.diagnosis import model_fit, verdict
 from pumpdiag_cli.diagnosis.probability import assess
 from pumpdiag_cli.experiments.pipeline import Diagnosis
 from pumpdiag_cli.report import tables
+from pumpdiag_cli.report.verdict_text import (  # noqa: F401  (re-exported: the commands' and the API's names)
+    fit_warning,
+    json_number,
+    summary_json,
+    verdict_lines,
+    verdict_method,
+)
+from pumpdiag_cli.units import CHANNELS
 
 
 def fault_names(config: Config) -> dict[str, str]:
@@ -45,6 +53,7 @@ class Batch(NamedTuple):
     onset: np.ndarray            # (runs,) k₀
     ramp_steps: np.ndarray       # (runs,) T
     time_labels: np.ndarray | None = None  # (runs, steps) the file's ISO-8601 times as written
+    fit: model_fit.ModelFit | None = None  # the model-fit check of each run (see :func:`batch_fit`)
 
 
 class Verdicts(NamedTuple):
@@ -72,7 +81,14 @@ def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residua
         has_truth = bool((b.true_index >= -1).any())
     truth = verdict.truth_metrics(p, held if alarm.enabled else None, b.true_index, b.onset, b.ramp_steps,
                                   threshold) if has_truth else None
+    unscored = None
+    if has_truth and b.fit is not None:   # where the model does not fit, an alarm on before onset is no detection
+        unscored = (~b.fit.ok[:, None] & verdict.alarm_at(held if alarm.enabled else assessed, b.onset - 1)
+                    & (b.true_index >= -1)[:, None])
+        for key in ("eps_d", "detection_step"):
+            truth[key] = np.where(unscored, np.nan, truth[key])
     summary = tables.verdict_frame(b.ids, labels, states, names, v, b.time, truth, b.fault, b.onset, b.time_labels)
+    summary = _with_record(config, summary, b, labels, held, eps, unscored)
     alarms = tables.alarms_frame(b.ids, labels, states, names, eps, len(labels), b.time)
     metrics = pd.DataFrame()
     if has_truth:
@@ -86,8 +102,15 @@ def batch_verdicts(config: Config, b: Batch, probabilities: str = "all", residua
         cols["fault"] = b.fault[run]
         cols["method"] = np.array([m for m, _ in labels], dtype=object)[method]
         cols["alpha_p"] = np.array([a for _, a in labels])[method]
+        paper = {key: values[rows] for key, values in paper.items()}
+        if b.fit is not None:   # the same rule on the metrics of p: an alarm on before onset is no ε_d
+            paper_unscored = (~b.fit.ok[:, None] & verdict.alarm_at(assessed, b.onset - 1))[rows]
+            paper["eps_d"] = np.where(paper_unscored, np.nan, paper["eps_d"])
         for key in tables.METRIC_COLUMNS:
-            cols[key] = paper[key][rows].reshape(-1)
+            cols[key] = paper[key].reshape(-1)
+        if b.fit is not None:
+            cols["model_fit_ok"] = b.fit.ok[run]
+            cols["eps_d_unscored"] = paper_unscored.reshape(-1)
         metrics = pd.DataFrame(cols)
     probs = None
     if probabilities != "none":
@@ -111,12 +134,14 @@ def batch_block(b: Batch, rows: np.ndarray) -> Batch:
     def part(a):
         return None if a is None else a[rows]
 
+    fit = None if b.fit is None else b.fit._replace(
+        **{k: getattr(b.fit, k)[rows] for k in b.fit._fields if k != "expected"})
     d = b.d._replace(p_mm=b.d.p_mm[rows], p_svm=b.d.p_svm[rows], p_fused=b.d.p_fused[rows],
                      loglik=part(b.d.loglik), residual=part(b.d.residual), white=part(b.d.white), sd=part(b.d.sd))
     return b._replace(ids={k: np.asarray(v)[rows] for k, v in b.ids.items()}, run=b.run[rows], d=d,
                       time=part(b.time), missing=part(b.missing), absent=part(b.absent), fault=b.fault[rows],
                       true_index=b.true_index[rows], onset=b.onset[rows], ramp_steps=b.ramp_steps[rows],
-                      time_labels=part(b.time_labels))
+                      time_labels=part(b.time_labels), fit=fit)
 
 
 def blocked_verdicts(config: Config, b: Batch, runs: int = VERDICT_RUNS) -> Verdicts:
@@ -174,113 +199,79 @@ def residual_frames(b: Batch, rows: int | None = None) -> Iterator[pd.DataFrame]
                                      None if b.absent is None else b.absent[r])
 
 
-def verdict_method(config: Config) -> tuple[str, float]:
-    """The method whose verdict is printed: SVM-MM at the first configured α_p."""
-    return "SVM-MM", float(config.diagnosis.alpha_p[0])
 
 
-def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None) -> list[str]:
-    """One line per run: first alarm, isolated fault (key, name) and when, final state with
-    its probability, the number of alarm episodes; with truth, ε_d and ε_i."""
+def _with_record(config: Config, summary: pd.DataFrame, b: Batch, labels, held: np.ndarray, eps: verdict.Episodes,
+                 unscored: np.ndarray | None) -> pd.DataFrame:
+    """The summary's columns of what an operator was shown and how sure it was: alarms and
+    the changes within them, the first fault isolated, the faults held (alarms.csv's fault
+    episodes of at least ``confirm_steps``), the final p's relation to the floor's cap, the
+    evidence for the final state, and the run's model-fit check (``model_fit_*``)."""
+    runs, n_methods, steps = held.shape
+    states = b.d.states
+    keys = np.array(states, dtype=object)
+    out = summary.copy()
+    out["run_steps"] = steps
+    out["changes"] = out["episodes"] - out["alarms"]
+    lists = verdict.held_lists(eps, runs * n_methods, config.diagnosis.alarm.confirm_steps)
+    out["held"] = [[{"state": keys[s], "start": a, "end": e} for s, a, e in row] for row in lists]
+    first = [row[0] if row else None for row in lists]
+    out["first_isolated_state"] = np.array([keys[f[0]] if f else None for f in first], dtype=object)
+    step = np.array([f[1] if f else -1 for f in first])
+    out["first_isolated_step"] = np.where(step >= 0, step, np.nan)
+    run = np.repeat(np.arange(runs), n_methods)
+    if b.time is not None:
+        out["first_isolated_time"] = tables.at_steps(b.time, run, step)
+    if b.time_labels is not None:
+        out["first_isolated_at"] = np.where(step >= 0, b.time_labels[run, np.maximum(step, 0)], None)
+    m, floor = len(states), config.diagnosis.floor
+    alpha = np.array([a for _, a in labels])
+    cap = np.where(np.array([meth for meth, _ in labels]) == "SVM", 1.0, alpha * (1.0 - (m - 1) * floor) + (1.0 - alpha))
+    out["p_cap"] = np.tile(cap, runs)
+    out["final_p_at_cap"] = (np.tile(np.array([meth != "SVM" for meth, _ in labels]), runs)
+                             & (out["final_p"].to_numpy() >= out["p_cap"].to_numpy() - CAP_TOLERANCE))
+    ev = verdict.evidence(held, b.d.loglik)
+    out["evidence_llr"] = ev.llr.reshape(-1)
+    out["evidence_word"] = verdict.evidence_word(ev.llr).reshape(-1)
+    out["evidence_steps"] = ev.steps.reshape(-1)
+    out["evidence_model"] = keys[ev.model.reshape(-1)]
+    out["evidence_against"] = keys[ev.against.reshape(-1)]
+    if unscored is not None:
+        out["eps_d_unscored"] = unscored.reshape(-1)
+    if b.fit is not None:
+        f = b.fit
+        worst = f.worst_channel
+        pick = (np.arange(runs), worst)
+        for key, value in (("ok", f.ok), ("statistic", f.statistic), ("expected", np.full(runs, f.expected)),
+                           ("limit", f.limit), ("steps", f.steps),
+                           ("worst_channel", np.array(CHANNELS, dtype=object)[worst]),
+                           ("offset", f.offset[pick]), ("offset_sigma", f.offset_sigma[pick]),
+                           ("early_alarm", f.early_alarm)):
+            out[f"model_fit_{key}"] = np.asarray(value)[run]
+    return out
+
+
+#: A final probability this close to its method's cap (1 − (m − 1)·floor, fused with the
+#: SVM's 1 for SVM-MM) is the cap: more evidence cannot raise it.
+CAP_TOLERANCE = 1e-3
+
+
+def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | None = None,
+              runs: int = VERDICT_RUNS) -> model_fit.ModelFit:
+    """The model-fit check of each run of ``y`` (runs, steps, 5) diagnosed as ``d``, judged
+    before the verdict method's first alarm (and a known ``onset``), ``runs`` runs at a time."""
+    alarm, threshold = config.diagnosis.alarm, config.diagnosis.threshold
     method, alpha = verdict_method(config)
-    rows = summary[(summary["method"] == method) & (summary["alpha_p"] == alpha)]
-    run = rows["run"] if "run" in rows else rows["scenario"] + "_" + rows["seed"].astype(str)
-
-    def when(step, t, label) -> str:
-        if np.isnan(step):
-            return "never"
-        if isinstance(label, str):
-            return f"step {int(step)} ({label})"
-        unit = f" {time_unit}" if time_unit else ""
-        return f"step {int(step)}" + (f" (t = {t:g}{unit})" if time_unit is not None and not np.isnan(t) else "")
-
-    def column(name: str, fill=np.nan) -> np.ndarray:
-        return rows[name].to_numpy() if name in rows else np.full(len(rows), fill, dtype=object)
-
-    lines = []
-    first_t, iso_t = column("first_alarm_time"), column("isolated_time")
-    first_at, iso_at = column("first_alarm_at", None), column("isolated_at", None)
-    for i, r in enumerate(rows.itertuples(index=False)):
-        iso = (f"{r.isolated} {r.isolated_name} at {when(r.isolated_step, iso_t[i], iso_at[i])}"
-               if r.isolated else "none")
-        line = (f"{run.iloc[i]}: first alarm {when(r.first_alarm_step, first_t[i], first_at[i])}; isolated {iso}; "
-                f"final {r.final_state} (p = {r.final_p:.3f}); {r.episodes} alarm episode(s)")
-        if "eps_d" in rows and r.fault:
-            line += f"; true {r.fault}: ε_d {tables.fmt(r.eps_d)}, ε_i {tables.fmt(r.eps_i)}"
-        lines.append(line + f" [{tables.method_label(method, alpha)}]")
-    return lines
-
-
-def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None) -> str:
-    """summary.json: settings, then per run its fault (if known) and each method's verdict.
-
-    The text is what ``json.dumps(doc, indent=1, ensure_ascii=False)`` gives for the nested
-    document (runs in order of first appearance, each with its ``methods`` and then its
-    ``fault``); it is assembled column by column instead, since Python's indenting encoder
-    takes seconds for 10,000 runs."""
-    import json
-
-    method, alpha = verdict_method(config)
-    alarm = config.diagnosis.alarm
-    doc = {"threshold": config.diagnosis.threshold,
-           "alarm_logic": {"enabled": alarm.enabled, "confirm_steps": alarm.confirm_steps,
-                           "window_steps": alarm.window, "clear_steps": alarm.clear_steps},
-           "verdict_method": tables.method_label(method, alpha),
-           "time_unit": {None: "step (no time column)", "": "the file's time column", "s": "s"}[time_unit]}
-    head = json.dumps(doc, indent=1, ensure_ascii=False, default=json_number)
-    if summary.empty:
-        return head[:-2] + ',\n "runs": []\n}\n'
-    id_cols = ["run"] if "run" in summary else ["scenario", "seed"]
-    cells = {c: _json_cells(summary[c], c.endswith(("_step", "_steps")) or c == "flicker") for c in summary.columns}
-    keys = [c for c in summary.columns if c not in id_cols and c != "fault"]
-    lines = [[f'     {_json_scalar(k)}: {v}' for v in cells[k]] for k in keys]
-    records = ["    {\n" + ",\n".join(rec) + "\n    }" for rec in zip(*lines)]
-    group = summary.groupby(id_cols, sort=False, dropna=False).ngroup().to_numpy()
-    order = np.argsort(group, kind="stable")
-    bounds = np.concatenate([[0], np.cumsum(np.bincount(group))])
-    fault = cells.get("fault")
-    runs = []
-    for g in range(len(bounds) - 1):
-        rows = order[bounds[g]:bounds[g + 1]]
-        first, last = rows[0], rows[-1]
-        text = "  {\n" + "".join(f'   {_json_scalar(c)}: {cells[c][first]},\n' for c in id_cols)
-        text += '   "methods": [\n' + ",\n".join(records[i] for i in rows) + "\n   ]"
-        if fault is not None:   # the run's true fault ("" → null), after its methods
-            text += ',\n   "fault": ' + ("null" if fault[last] == '""' else fault[last])
-        runs.append(text + "\n  }")
-    return head[:-2] + ',\n "runs": [\n' + ",\n".join(runs) + "\n ]\n}\n"
-
-
-def _json_cells(column: pd.Series, whole: bool) -> list[str]:
-    """Each value of a summary column as JSON text: NaN → null; ``whole`` numbers as integers."""
-    values = column.astype(object).where(column.notna(), None).tolist()
-    if whole:
-        return ["null" if v is None else str(int(v)) for v in values]
-    return [_json_scalar(v) for v in values]
-
-
-def _json_scalar(value) -> str:
-    """One scalar as ``json.dumps(value, ensure_ascii=False)`` writes it."""
-    import json
-
-    if value is None:
-        return "null"
-    if value is True or value is False:
-        return "true" if value else "false"
-    if type(value) is str:
-        return json.encoder.encode_basestring(value)
-    if type(value) is int:
-        return int.__repr__(value)
-    if isinstance(value, float) and math.isfinite(value):
-        return float.__repr__(value)
-    return json.dumps(value, ensure_ascii=False, default=json_number)
-
-
-def json_number(value):
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+    labels, _ = tables.method_axis(d._replace(p_mm=d.p_mm[:1], p_svm=d.p_svm[:1], p_fused=d.p_fused[:1]))
+    j = labels.index((method, alpha))
+    parts = []
+    for lo in range(0, len(y), runs):
+        r = slice(lo, lo + runs)
+        p = tables.method_axis(d._replace(p_mm=d.p_mm[r], p_svm=d.p_svm[r], p_fused=d.p_fused[r]))[1][:, j]
+        held = verdict.held_states(assess(p, threshold), alarm.confirm_steps, alarm.window, alarm.clear_steps)
+        first = verdict.first_step(held != verdict.NORMAL)
+        parts.append(model_fit.check_runs(config, y[r], first, None if onset is None else onset[r]))
+    if len(parts) == 1:
+        return parts[0]
+    return model_fit.ModelFit(*(parts[0].expected if k == "expected" else np.concatenate([getattr(q, k) for q in parts])
+                                for k in model_fit.ModelFit._fields))

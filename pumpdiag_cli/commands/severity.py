@@ -393,11 +393,12 @@ def write_outputs(config: Config, out: Path, result: SeverityOutputs, fmt: str =
 
 
 def write_prognosis(config: Config, out: Path, metrics: list[pd.DataFrame],
-                     per_run: dict[str, dict[str, Any]]) -> SeverityResult:
-    """prognosis.csv / prognosis.md from the per-seed metrics, if there are any."""
+                     per_run: dict[str, dict[str, Any]], unit: str = "seeds") -> SeverityResult:
+    """prognosis.csv / prognosis.md from the per-seed metrics, if there are any (``unit``
+    "runs" for a measurement file's runs)."""
     if not metrics:
         return SeverityResult(None, per_run)
-    summary = summarise(pd.concat(metrics, ignore_index=True))
+    summary = summarise(pd.concat(metrics, ignore_index=True), unit)
     tablefiles.write_csv(out / "prognosis.csv", summary)
     runfolder.write_text(out / "prognosis.md", "# Severity and remaining useful life\n\n" + prognosis_markdown(config, summary))
     return SeverityResult(summary, per_run)

@@ -136,8 +136,7 @@ class SeverityBlocks:
                     mine.setdefault((b, fault, onset, sev[row].tobytes()), []).append(row)
             for key, part_rows in mine.items():
                 part_rows = np.asarray(part_rows)
-                group = self.groups.setdefault(key, [runs[block[part_rows[0]]].scenario, key[1], key[2],
-                                                     sev[part_rows[0]], []])
+                group = self.groups.setdefault(key, [key[1], key[1], key[2], sev[part_rows[0]], []])   # named by fault
                 probs = {tables.method_label(m, a): p[rows[part_rows], :, d.states.index(key[1])]
                          for m, a, p in methods(d)}
                 group[4].append((stage_metrics(config, subset_stage(stage, part_rows), probs, key[1], group[3], key[2],
@@ -176,7 +175,7 @@ def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Pat
     blocks = SeverityBlocks(config, runs, filters, out if figures else None)
     # severity.csv is method-major, as one stage_frame of a batch's runs gives it
     tablefiles.write_table_blocks(out, "severity", _method_major_rows(iter(blocks), len(filters.plan), out), fmt)
-    return write_prognosis(config, out, blocks.metrics(), blocks.per_run)
+    return write_prognosis(config, out, blocks.metrics(), blocks.per_run, unit="runs")
 
 
 def severity_frames(config: Config, models: dict[str, Any], runs: Sequence,
@@ -191,7 +190,7 @@ def severity_frames(config: Config, models: dict[str, Any], runs: Sequence,
     ordered = [part for *_, part in sorted(parts, key=lambda t: t[:3])]
     frame = pd.concat(ordered, ignore_index=True) if ordered else pd.DataFrame()
     metrics = blocks.metrics()
-    return frame, summarise(pd.concat(metrics, ignore_index=True)) if metrics else None, blocks.per_run
+    return frame, summarise(pd.concat(metrics, ignore_index=True), "runs") if metrics else None, blocks.per_run
 
 
 def _method_major_rows(blocks: Iterator[tuple[int, list[tuple[int, pd.DataFrame]]]], n_blocks: int,

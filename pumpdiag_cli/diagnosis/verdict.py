@@ -227,3 +227,71 @@ def _assess(p: np.ndarray, threshold: float) -> np.ndarray:
     from pumpdiag_cli.diagnosis.probability import assess
 
     return assess(p, threshold)
+
+
+#: Steps of the held stretch the evidence sums over at most (the last W of the final state).
+EVIDENCE_STEPS = 50
+#: Log-likelihood ratios (nats) from which the evidence is called weak, moderate, strong:
+#: Bayes factors of e ≈ 2.7, e³ ≈ 20 and e¹⁰ ≈ 22,000 (Kass & Raftery's "not worth more than
+#: a bare mention" below 1 nat, "positive" to 3, "strong" from 3 and "very strong" from 5;
+#: the top word is kept for 10 nats, since the filters' likelihoods are not quite the data's).
+EVIDENCE_WORDS = ((1.0, "weak"), (3.0, "moderate"), (10.0, "strong"))
+
+
+def evidence_word(llr: np.ndarray) -> np.ndarray:
+    """"none" below 1 nat, then weak / moderate / strong (see :data:`EVIDENCE_WORDS`)."""
+    llr = np.asarray(llr, dtype=float)
+    words = np.full(llr.shape, "none", dtype=object)
+    for bound, word in EVIDENCE_WORDS:
+        words = np.where(llr >= bound, word, words)
+    return words
+
+
+class Evidence(NamedTuple):
+    """How sure the final state is, per row: the bank's log-likelihood ratio of its model
+    against the runner-up, summed over the last steps it was held."""
+
+    llr: np.ndarray       # nats (≥ 0 when the held model is the likelier; NaN: no steps)
+    steps: np.ndarray     # steps summed over (the last ≤ EVIDENCE_STEPS of the final stretch)
+    model: np.ndarray     # the model it is for: the final state, or for "unknown" the likeliest
+    against: np.ndarray   # the runner-up model
+
+
+def evidence(held: np.ndarray, loglik: np.ndarray, window: int = EVIDENCE_STEPS) -> Evidence:
+    """:class:`Evidence` of each row of ``held`` (runs, methods, steps) from the bank's
+    per-step log-likelihoods ``loglik`` (runs, steps, m). It grows with the data: each
+    step the state is held adds that step's log-likelihood ratio, up to ``window`` steps."""
+    runs, n_methods, steps = held.shape
+    m = loglik.shape[-1]
+    final = held[..., -1]
+    changed = held[..., 1:] != held[..., :-1]
+    k = np.arange(1, steps)
+    start = np.where(changed, k, 0).max(axis=-1)            # the final stretch's first step
+    start = np.maximum(start, steps - window)
+    c = np.concatenate([np.zeros((runs, 1, m)), np.cumsum(np.nan_to_num(loglik), axis=1)], axis=1)
+    run = np.arange(runs)[:, None]
+    sums = c[:, -1][:, None, :] - c[run, start]              # (runs, methods, m)
+    model = np.where(final >= 0, final, np.argmax(sums, axis=-1))
+    own = np.take_along_axis(sums, model[..., None], axis=-1)[..., 0]
+    others = np.where(np.arange(m) == model[..., None], -np.inf, sums)
+    against = np.argmax(others, axis=-1)
+    llr = own - others.max(axis=-1)
+    return Evidence(llr, steps - start, model, against)
+
+
+def held_lists(eps: Episodes, rows: int, confirm: int = 1) -> list[list[tuple[int, int, int]]]:
+    """Per flattened row, the faults held (state ≥ 1) for at least ``confirm`` steps, as
+    (state, start, end) in order: alarms.csv's fault episodes of that length."""
+    keep = (eps.state >= 1) & (eps.end - eps.start + 1 >= confirm)
+    out: list[list[tuple[int, int, int]]] = [[] for _ in range(rows)]
+    for r, s, a, b in zip(eps.row[keep].tolist(), eps.state[keep].tolist(), eps.start[keep].tolist(),
+                          eps.end[keep].tolist()):
+        out[r].append((s, a, b))
+    return out
+
+
+def alarm_at(state: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """Whether an alarm (a non-normal state) is on at ``step`` (runs,) in each row of
+    ``state`` (runs, methods, steps); False where step < 0."""
+    at = np.take_along_axis(state, np.maximum(step, 0)[:, None, None].repeat(state.shape[1], 1), axis=-1)[..., 0]
+    return (at != NORMAL) & (np.asarray(step)[:, None] >= 0)

@@ -19,6 +19,7 @@ import numpy as np
 from scipy import stats
 
 from pumpdiag_cli.config import Config, PlantConfig, PumpConfig, validate
+from pumpdiag_cli.diagnosis import model_fit
 from pumpdiag_cli.errors import ConfigError, InputError
 from pumpdiag_cli.pump.model import effective_gains
 from pumpdiag_cli.units import CHANNELS
@@ -189,21 +190,16 @@ def residual_checks(config: Config, y: np.ndarray) -> ResidualChecks:
     from pumpdiag_cli.filters.fastbank import run_fast_bank
     from pumpdiag_cli.pump.model import measurement_model
 
-    sigma = np.asarray(config.noise.relative_sigma, dtype=float) * np.ones(5)
-    at_noise = config.model_copy(update={"filter": config.filter.model_copy(
-        update={"measurement_noise_relative": tuple(float(s) for s in sigma)})})
+    white, resid, _ = model_fit.data_noise_innovations(config, y[None])   # the model-fit check's filter
     model = measurement_model(np.zeros((1, 4)), config.pump)
-    run = run_fast_bank(y[None], model, filter_tuning(at_noise), innovations=True)
     operational = run_fast_bank(y[None], model, filter_tuning(config), innovations=True)
-    w = run.white_normal[0, SETTLE_STEPS:]
+    w = white[0, SETTLE_STEPS:]
     ok = ~np.isnan(y[SETTLE_STEPS:]).any(axis=1)
     nis = (w[ok] ** 2).sum(axis=1)
-    n = len(nis)
     z = float(stats.norm.ppf(0.5 + LEVEL / 2))
-    band = (5.0 - z * math.sqrt(10.0 / n), 5.0 + z * math.sqrt(10.0 / n))
+    band = tuple(float(b) for b in model_fit.nis_band(len(nis), 5, LEVEL))
     op = (operational.white_normal[0, SETTLE_STEPS:][ok] ** 2).sum(axis=1)
-    resid = run.residual_normal[0] / run.sd_normal[0]
-    resid = np.where(np.isnan(y), np.nan, resid)
+    resid = resid[0]
     r = resid[SETTLE_STEPS:][ok]
     rc = r - r.mean(axis=0)
     lag1 = (rc[1:] * rc[:-1]).sum(axis=0) / (rc * rc).sum(axis=0)

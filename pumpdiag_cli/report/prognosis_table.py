@@ -27,14 +27,15 @@ def _quantiles(v: np.ndarray) -> tuple[float, float, float]:
     return tuple(float(np.inf) if x >= big else float(x) for x in q)
 
 
-def summarise(metrics: pd.DataFrame) -> pd.DataFrame:
+def summarise(metrics: pd.DataFrame, unit: str = "seeds") -> pd.DataFrame:
     """Median and central 90 % interval over seeds of each metric, per fault × method;
-    for the coverage also the pooled coverage over seeds × steps (:func:`~pumpdiag_cli.prognosis.rul.pooled_coverage`)."""
+    for the coverage also the pooled coverage over seeds × steps (:func:`~pumpdiag_cli.prognosis.rul.pooled_coverage`).
+    ``unit`` names the count column: "seeds" for simulations, "runs" for a measurement file."""
     out = []
     keys = ["scenario", "fault", "order", "method", "alpha_p"]
     for key, part in metrics.groupby(keys, sort=False, dropna=False):
         row = dict(zip(keys, key))
-        row["seeds"] = len(part)
+        row[unit] = len(part)
         for m in METRICS:
             v = part[m].to_numpy(dtype=float)
             v = v[~np.isnan(v)]
@@ -59,17 +60,23 @@ def _cell(r: pd.Series, m: str) -> str:
         return "∞" if np.isinf(v) else f"{v:.3g}" if abs(v) >= 1000 else f"{v:.3f}"
 
     text = f"{num(med)} [{num(r[f'{m}_lo'])}, {num(r[f'{m}_hi'])}]"
-    missing = int(r["seeds"] - r[f"{m}_n"])
-    return text + (f" ({missing}/{int(r['seeds'])} n/a)" if missing else "")
+    n = int(r["seeds"] if "seeds" in r else r["runs"])
+    missing = int(n - r[f"{m}_n"])
+    return text + (f" ({missing}/{n} n/a)" if missing else "")
 
 
 def _coverage_cell(r: pd.Series) -> str:
     """The pooled coverage, then the per-seed median and interval (:func:`_cell`)."""
     per_seed = _cell(r, "coverage")
-    return per_seed if per_seed == "n/a" else f"{r['coverage_pooled']:.3f} (per seed {per_seed})"
+    unit = "seed" if "seeds" in r else "run"
+    return per_seed if per_seed == "n/a" else f"{r['coverage_pooled']:.3f} (per {unit} {per_seed})"
 
 
 def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
+    """prognosis.md's text. A summary counted in "runs" (a measurement file's, see
+    :func:`summarise`) speaks of runs and names its rows by fault alone."""
+    if "runs" in summary and "seeds" not in summary:
+        return _speak_of_runs(prognosis_markdown(config, summary.rename(columns={"runs": "seeds"})))
     p = config.prognosis
     rows = []
     for _, r in summary.iterrows():
@@ -99,6 +106,17 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
             "inside that cone. "
             f"\"{KNOWN}\" is told the true fault at onset (the estimator's own accuracy, not an online method).\n\n"
             + tables.markdown_table(header, rows))
+
+
+def _speak_of_runs(text: str) -> str:
+    """prognosis.md of a measurement file: rows by fault (the first column, which named a
+    simulated scenario, dropped), and runs where the simulations have seeds."""
+    head, table = text.split("\n\n", 1)
+    lines = table.rstrip("\n").split("\n")
+    cut = ["| " + line[2:].split(" | ", 1)[1] if i != 1 else "|" + line.split("|", 2)[2] for i, line in enumerate(lines)]
+    for seed, run in (("seeds", "runs"), ("seed", "run")):
+        head = head.replace(seed, run)
+    return head + "\n\n" + "\n".join(cut).replace("per seed", "per run") + "\n"
 
 
 def estimator_text(config: Config) -> str:
