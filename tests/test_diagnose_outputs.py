@@ -3,6 +3,7 @@ line per run), the run id in a `run` column, Table 3 per true fault, the residua
 formats and thinning, the alarm logic, and real time carried through."""
 
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -58,7 +59,9 @@ def test_a_file_with_truth_gets_a_verdict_per_run_and_table3_per_fault(files, tm
     *lines, folder = result.stdout.strip().splitlines()   # the run folder comes last
     assert folder == str(tmp_path)
     assert [line.split(":")[0] for line in lines] == ["pumpA", "pumpB"]
-    assert all("true S2" in line and "ε_d" in line and "alarm episode" in line for line in lines)
+    # alarms (stretches away from normal) and the changes within them, not "episodes" (issue 24)
+    assert all("true S2" in line and "ε_d" in line and re.search(r"; \d+ alarms?, \d+ changes? within", line)
+               for line in lines)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [r["run"] for r in summary["runs"]] == ["pumpA", "pumpB"]
     assert {r["fault"] for r in summary["runs"]} == {"S2"}

@@ -259,7 +259,7 @@ CAP_TOLERANCE = 1e-3
 def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | None = None,
               runs: int = VERDICT_RUNS) -> model_fit.ModelFit:
     """The model-fit check of each run of ``y`` (runs, steps, 5) diagnosed as ``d``, judged
-    before the verdict method's first alarm (and a known ``onset``), ``runs`` runs at a time."""
+    where the verdict method holds no alarm (before a known ``onset``), ``runs`` runs at a time."""
     alarm, threshold = config.diagnosis.alarm, config.diagnosis.threshold
     method, alpha = verdict_method(config)
     labels, _ = tables.method_axis(d._replace(p_mm=d.p_mm[:1], p_svm=d.p_svm[:1], p_fused=d.p_fused[:1]))
@@ -269,8 +269,7 @@ def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | N
         r = slice(lo, lo + runs)
         p = tables.method_axis(d._replace(p_mm=d.p_mm[r], p_svm=d.p_svm[r], p_fused=d.p_fused[r]))[1][:, j]
         held = verdict.held_states(assess(p, threshold), alarm.confirm_steps, alarm.window, alarm.clear_steps)
-        first = verdict.first_step(held != verdict.NORMAL)
-        parts.append(model_fit.check_runs(config, y[r], first, None if onset is None else onset[r]))
+        parts.append(model_fit.check_runs(config, y[r], held != verdict.NORMAL, None if onset is None else onset[r]))
     if len(parts) == 1:
         return parts[0]
     return model_fit.ModelFit(*(parts[0].expected if k == "expected" else np.concatenate([getattr(q, k) for q in parts])

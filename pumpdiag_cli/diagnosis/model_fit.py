@@ -10,10 +10,10 @@ channel's normalised residual e / √S_cc has mean 0. A pump that differs from t
 residual sits off zero by several σ.
 
 The statistics are taken over the steps where the run looks healthy: from step
-:data:`SETTLE_STEPS` (the filter settling) for at most :data:`FIT_STEPS` steps, before the
-first alarm and before a known onset. An alarm already on in the run's first
-:data:`EARLY_ALARM_STEPS` steps is itself evidence of a bad fit (the run is then judged on its
-first steps, alarm or not).
+:data:`SETTLE_STEPS` (the filter settling) for at most :data:`FIT_STEPS` steps, before a
+known onset, the steps without an alarm. An alarm on from the run's first steps (most of
+them up to :data:`EARLY_ALARM_STEPS`) is itself evidence of a bad fit: the run then fails,
+judged on all its first steps, alarm or not.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ FIT_STEPS = 100
 #: Fewer healthy steps than this before the first alarm: the alarm came too early to be a
 #: fault developing on a pump the model fits.
 EARLY_ALARM_STEPS = SETTLE_STEPS + 20
+#: Steps without an alarm the check needs to leave the alarmed ones out.
+MIN_STEPS = 20
 #: Level of the NIS band: a run whose NIS mean is above the band's upper end fails.
 LEVEL = 0.999
 #: The NIS mean may exceed n_y by this factor before a run fails, however many steps it
@@ -87,18 +89,29 @@ def data_noise_innovations(config: Config, y: np.ndarray) -> tuple[np.ndarray, n
     return white, z, rel
 
 
-def healthy_steps(steps: int, first_alarm: np.ndarray, onset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Which steps of each run (runs, steps) the check uses, and whether the run alarmed
-    early (runs,). ``first_alarm`` (runs,) −1 = never; ``onset`` (runs,) a known fault's
-    first step (≤ 0 or None: unknown)."""
-    first_alarm = np.asarray(first_alarm)
-    runs = len(first_alarm)
+def healthy_steps(alarmed: np.ndarray, onset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Which steps of each run (runs, steps) the check uses, and whether the run's alarm
+    was on from its first steps (runs,). ``alarmed`` (runs, steps): the verdict's alarm is
+    on (its held state is not normal); ``onset`` (runs,) a known fault's first step (≤ 0 or
+    None: unknown).
+
+    The window is steps SETTLE_STEPS … SETTLE_STEPS + FIT_STEPS − 1, before a known onset;
+    of it, the steps without an alarm (a brief false alarm does not end it). An alarm on
+    for at least half of the window's first EARLY_ALARM_STEPS − SETTLE_STEPS steps is "on
+    from the first steps"; then, or with fewer than MIN_STEPS steps without one, the run
+    is judged on the whole window, alarm or not."""
+    alarmed = np.asarray(alarmed, dtype=bool)
+    runs, steps = alarmed.shape
     onset = np.full(runs, steps) if onset is None else np.where(np.asarray(onset) > 0, onset, steps)
     end = np.minimum(SETTLE_STEPS + FIT_STEPS, onset)
-    early = (first_alarm >= 0) & (first_alarm < np.minimum(EARLY_ALARM_STEPS, end))
-    end = np.where(early | (first_alarm < 0), end, np.minimum(end, first_alarm))
     k = np.arange(steps)
-    return (k >= SETTLE_STEPS) & (k < end[:, None]), early
+    window = (k >= SETTLE_STEPS) & (k < end[:, None])
+    first = window & (k < EARLY_ALARM_STEPS)
+    early = (alarmed & first).sum(axis=-1) * 2 >= np.maximum(first.sum(axis=-1), 1)
+    early &= first.any(axis=-1)
+    quiet = window & ~alarmed
+    enough = quiet.sum(axis=-1) >= MIN_STEPS
+    return np.where((enough & ~early)[:, None], quiet, window), early
 
 
 def model_fit(white: np.ndarray, z: np.ndarray, rel: np.ndarray, use: np.ndarray,
@@ -123,10 +136,10 @@ def model_fit(white: np.ndarray, z: np.ndarray, rel: np.ndarray, use: np.ndarray
                     offset, worst, np.asarray(early_alarm))
 
 
-def check_runs(config: Config, y: np.ndarray, first_alarm: np.ndarray, onset: np.ndarray | None = None) -> ModelFit:
-    """:func:`model_fit` of runs ``y`` (runs, steps, 5) whose verdict's first alarm is
-    ``first_alarm`` (runs,), with known onsets ``onset`` (runs,) where there are some."""
-    use, early = healthy_steps(y.shape[1], first_alarm, onset)
+def check_runs(config: Config, y: np.ndarray, alarmed: np.ndarray, onset: np.ndarray | None = None) -> ModelFit:
+    """:func:`model_fit` of runs ``y`` (runs, steps, 5) whose verdict's alarm is on at
+    ``alarmed`` (runs, steps), with known onsets ``onset`` (runs,) where there are some."""
+    use, early = healthy_steps(alarmed, onset)
     return model_fit(*data_noise_innovations(config, y), use, early)
 
 
