@@ -41,7 +41,7 @@ def field(tmp_path_factory):
         frames.append(frame.drop(columns=["scenario", "seed", "step"]))
     pd.concat(frames).to_csv(folder / "pump.csv", index=False)
     result = runner.invoke(app, ["diagnose", *_sets(SHORT), "--measurements", str(folder / "pump.csv"),
-                                 "--out", str(folder / "out")])
+                                 "--out", str(folder / "out"), "--no-figures", "--probabilities", "none"])
     assert result.exit_code == 0, result.output
     return folder, config, result
 
