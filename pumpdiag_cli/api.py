@@ -169,17 +169,21 @@ class DiagnosisResult:
 
 def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None, *,
              units: Mapping[str, str] | None = None, probabilities: str = "all", severity: bool = True,
-             log: Log = _quiet) -> DiagnosisResult:
-    """MM, SVM and SVM-MM on recorded runs (``pumpdiag diagnose --measurements``): ``data``
+             methods: Sequence[str] | None = None, log: Log = _quiet) -> DiagnosisResult:
+    """MM, SVM and SVM-MM on recorded runs (``pumpdiag diagnose --measurements``), or the
+    ``methods`` named as ``--method`` names them (``["CUSUM", "MM"]``; detectors take the
+    MM's isolation): ``data``
     as :func:`read_measurements` takes it, ``models`` as :func:`train` returns them (trained
     or taken from the cache when omitted). ``probabilities`` is ``all``, ``decisions`` (the
     steps where a state changes) or ``none``. Writes no file."""
     from pumpdiag_cli.commands.diagnose import diagnose_runs, time_unit
     from pumpdiag_cli.commands.run_tables import batch_verdicts, summary_json, verdict_lines
     from pumpdiag_cli.commands.severity_files import severity_frames
+    from pumpdiag_cli.experiments.methods import configured
 
     if probabilities not in ("all", "decisions", "none"):
         raise InputError(f"probabilities={probabilities!r}: choose all, decisions or none")
+    config = configured(config, methods)
     runs = read_measurements(data, units, config=config, warn=log)
     models = dict(models) if models is not None else train(config, log=log)
     batches = diagnose_runs(config, models, runs, log)

@@ -244,7 +244,7 @@ def diagnose(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     out: OutOpt = None,
-    model: ModelOpt = None,
+    model: ModelOpt = None, method: Annotated[Optional[list[str]], typer.Option("--method", help="A method to run (repeatable; default MM, SVM, SVM-MM): MM, SVM, SVM-MM, IMM, log-linear, chi2, CUSUM, GLR-mean, GLR-ramp (GLR: both). Detectors take the MM's isolation; thresholds from diagnosis.detectors (calibrate sets them).")] = None,
     measurements: Annotated[Optional[Path], typer.Option(help="CSV or Parquet measurements (default: simulate the configured scenarios).")] = None,
     units: Annotated[Optional[list[str]], typer.Option(help="Unit of a channel in the file, CHANNEL=UNIT, e.g. p_o=bar, q=m3/s (repeatable).")] = None,
     scenario: Annotated[ScenarioChoice, typer.Option(help="single (Table 3), two-fault (Table 4), unknown, or all; ignored with --measurements.")] = ScenarioChoice.single,
@@ -255,7 +255,7 @@ def diagnose(
     force: ForceOpt = False,
     quiet: QuietOpt = False, verbose: VerboseOpt = False, as_json: JsonOpt = False,
 ):
-    """Run MM, SVM and SVM-MM at each α_p → summary.json, alarms.csv, probabilities.csv, metrics.csv, Table 3, Figure 5."""
+    """Run MM, SVM and SVM-MM at each α_p (or the --method chosen) → summary.json, alarms.csv, probabilities.csv, metrics.csv, Table 3, Figure 5."""
 
     def body(s: Session):
         cfg = _config(s, config, set_)
@@ -269,7 +269,7 @@ def diagnose(
         mode, formats = fig.choice(figures, no_figures, figure_format)
         call_command(run_diagnose, s, config=cfg, out=s.folder(out, force), model=model, measurements=measurements,
               units=parsed_units, scenario=scenario.value, fmt=format_.value, probabilities=probabilities.value,
-              residuals=residuals, figures=mode, formats=formats)
+              residuals=residuals, figures=mode, formats=formats, methods=method)
 
     execute(open_session("diagnose", quiet, verbose, as_json), body)
 

@@ -16,7 +16,7 @@ from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder,
 from pumpdiag_cli.io.ingest import Run
 from pumpdiag_cli.pump.faults import NORMAL
 from pumpdiag_cli.report import plots
-from pumpdiag_cli.report.calibration_md import calibration_markdown
+from pumpdiag_cli.report.calibration_md import calibration_markdown, next_steps
 from pumpdiag_cli.units import CHANNELS
 
 
@@ -86,7 +86,7 @@ def run_calibrate(*, config: Config, out: Path, measurements: Path, units: dict[
     check_truth(chosen, label)
     cal = calibrate(config, chosen.y, label)
     log(f"calibrated on {cal.steps} steps: k_q {cal.flow_gain.value:.5g}, k_p {cal.pressure_gain.value:.5g}")
-    runfolder.write_text(out / "calibration.md", calibration_markdown(config, cal, label))
+    runfolder.write_text(out / "calibration.md", calibration_markdown(config, cal, label, str(out / "config.yaml")))
     tablefiles.write_csv(out / "calibration.csv", estimates_frame(cal))
     runfolder.write_text(out / "base_config.yaml", dump_config(config))
     fig = residual_figure(cal, f"Healthy residuals of the calibrated normal filter ({label})")
@@ -96,4 +96,6 @@ def run_calibrate(*, config: Config, out: Path, measurements: Path, units: dict[
                                                  "steps": cal.steps})
     echo(f"{out / 'config.yaml'}")
     log(f"wrote {out / 'config.yaml'} (use it with --config) and {out / 'calibration.md'}")
+    for line in next_steps(config, cal, str(out / "config.yaml")):
+        log(line)
     return out

@@ -31,6 +31,7 @@ from pumpdiag_cli.commands.severity_files import file_severity, start_filters
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis import verdict
 from pumpdiag_cli.diagnosis.probability import assess
+from pumpdiag_cli.experiments.methods import configured, needs_innovations, with_methods
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, simulate
 from pumpdiag_cli.io import manifests, measurementfiles, runfolder, tablefiles
@@ -44,7 +45,7 @@ def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
 
     summary = summary.copy()
     summary["method_label"] = [tables.method_label(m, a) for m, a in zip(summary["method"], summary["alpha_p"])]
-    paper = [TABLE3.get((s, 1.0 if m == "MM" else a)) if m != "SVM" else None
+    paper = [TABLE3.get((s, 1.0 if m == "MM" else a)) if m in ("MM", "SVM-MM") else None
              for s, m, a in zip(summary["scenario"], summary["method"], summary["alpha_p"])]
     summary["paper_eps_d"] = [p[0] if p else np.nan for p in paper]
     summary["paper_eps_i"] = [(p[1] if p[1] is not None else np.nan) if p else np.nan for p in paper]
@@ -54,8 +55,8 @@ def table3(config: Config, summary: pd.DataFrame) -> tuple[pd.DataFrame, str]:
                      tables.fmt_interval(r["eps_d_median"], r["eps_d_lo"], r["eps_d_hi"], r["eps_d_never"], r["seeds"]),
                      tables.fmt_interval(r["eps_i_median"], r["eps_i_lo"], r["eps_i_hi"], r["eps_i_never"], r["seeds"]),
                      f"{r['false_alarm_steps_mean']:.2f}", f"{r['wrong_isolation_steps_mean']:.1f}",
-                     "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_d"]),
-                     "—" if r["method"] == "SVM" else tables.fmt(r["paper_eps_i"])])
+                     "—" if r["method"] not in ("MM", "SVM-MM") else tables.fmt(r["paper_eps_d"]),
+                     "—" if r["method"] not in ("MM", "SVM-MM") else tables.fmt(r["paper_eps_i"])])
     md = tables.markdown_table(
         ["fault", "method", "ε_d median [90 %]", "ε_i median [90 %]", "false-alarm steps",
          "wrong-isolation steps", "paper ε_d", "paper ε_i"], rows)
@@ -132,7 +133,8 @@ def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], l
     for length, members in by_length.items():
         log(f"diagnosing {len(members)} run(s) of {length} steps")
         d = diagnose(config, np.stack([runs[i].y for i in members]), model_set, models[model_set.key],
-                     config.diagnosis.alpha_p, innovations=innovations)
+                     config.diagnosis.alpha_p, innovations=innovations or needs_innovations(config))
+        d = with_methods(config, d)   # the methods of diagnosis.methods (--method) beside MM, SVM, SVM-MM
         truths = [_truth(config, runs[i]) for i in members]
         faults = np.array(["" if t.faults == ("S0",) else t.faults[0] for t in truths], dtype=object)
         times = [_run_time(runs[i]) for i in members]
@@ -210,8 +212,9 @@ def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: 
 def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements: Path | None,
                  units: dict[str, str] | None = None, scenario: str = "single", log: Log = quiet,
                  echo: Log = quiet, fmt: str = "csv", probabilities: str = "all", residuals: bool = False,
-                 figures: bool | str = True) -> Path:
-    """MM, SVM and SVM-MM on measurements from a file, or on fresh simulations of the
+                 figures: bool | str = True, methods: Sequence[str] | None = None) -> Path:
+    """MM, SVM and SVM-MM (or the ``methods`` of ``compare``: ``--method``) on measurements from a file,
+    or on fresh simulations of the
     configured scenarios: ``single`` (Table 3), ``two-fault`` (Table 4), ``unknown`` or ``all``.
 
     ``figures`` (:data:`file_figures.FIGURE_CHOICES`; True the default, False none): for a
@@ -230,6 +233,7 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
         raise InputError(f"--probabilities {probabilities!r}: choose all, decisions or none")
     mode = figure_mode(figures)
     figures = mode != "none"
+    config = configured(config, methods)
     started = start(out, config)
     runs = None
     if measurements is not None:   # check every input before anything is written
@@ -270,10 +274,10 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
                                                  diagnoses=diagnoses, figures=figures, probabilities=False)
             batches = []
             for sc, d in diagnoses:
-                if residuals:   # the bank again (same keyed noise), keeping the innovations
+                if residuals or needs_innovations(config):   # the bank again (same keyed noise), with innovations
                     d = diagnose(config, simulate(config, sc, range(seeds)), single_model_set(config),
                                  models["S0"], config.diagnosis.alpha_p, innovations=True)
-                batches.append(scenario_batch(config, sc, d, seeds))
+                batches.append(scenario_batch(config, sc, with_methods(config, d), seeds))
             write_verdicts(config, out, batches, **options)
             write_tables(config, out, mets)
             extra["cholesky_jitter"] += counts["jitter"]

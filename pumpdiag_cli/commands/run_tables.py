@@ -112,7 +112,8 @@ def batch_block(b: Batch, rows: np.ndarray) -> Batch:
         return None if a is None else a[rows]
 
     d = b.d._replace(p_mm=b.d.p_mm[rows], p_svm=b.d.p_svm[rows], p_fused=b.d.p_fused[rows],
-                     loglik=part(b.d.loglik), residual=part(b.d.residual), white=part(b.d.white), sd=part(b.d.sd))
+                     loglik=part(b.d.loglik), residual=part(b.d.residual), white=part(b.d.white), sd=part(b.d.sd),
+                     others=tuple((m, a, p[rows]) for m, a, p in b.d.others))
     return b._replace(ids={k: np.asarray(v)[rows] for k, v in b.ids.items()}, run=b.run[rows], d=d,
                       time=part(b.time), missing=part(b.missing), absent=part(b.absent), fault=b.fault[rows],
                       true_index=b.true_index[rows], onset=b.onset[rows], ramp_steps=b.ramp_steps[rows],
@@ -175,8 +176,9 @@ def residual_frames(b: Batch, rows: int | None = None) -> Iterator[pd.DataFrame]
 
 
 def verdict_method(config: Config) -> tuple[str, float]:
-    """The method whose verdict is printed: SVM-MM at the first configured α_p."""
-    return "SVM-MM", float(config.diagnosis.alpha_p[0])
+    """The method whose verdict is printed: ``diagnosis.verdict_method``, by default SVM-MM
+    at the first configured α_p (else the first method shown)."""
+    return config.diagnosis.reported()
 
 
 def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None) -> list[str]:

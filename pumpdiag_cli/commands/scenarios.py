@@ -16,7 +16,7 @@ from pumpdiag_cli.commands.run_tables import (
 )
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis import verdict
-from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, single_model_set
+from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, shown_methods, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, scenario_by_name, simulate
 from pumpdiag_cli.io import figurefiles, runfolder
 from pumpdiag_cli.report import plots, tables
@@ -58,6 +58,8 @@ def step_or_none(value: float) -> int | None:
 
 
 def panels(d: Diagnosis, index: int) -> list[tuple[str, np.ndarray]]:
+    if d.shown is not None:   # the methods chosen with --method
+        return [(tables.method_label(m, a), p[index]) for m, a, p in shown_methods(d)]
     panels = [("MM", d.p_mm[index]), ("SVM", d.p_svm[index])]
     return panels + [(f"SVM-MM (α_p = {a:g})", d.p_fused[index, i]) for i, a in enumerate(d.alphas)]
 

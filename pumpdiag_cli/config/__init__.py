@@ -32,13 +32,21 @@ from pumpdiag_cli.config.loading import (  # noqa: F401
     validate,
 )
 from pumpdiag_cli.config.method import (  # noqa: F401
+    ALPHA_METHODS,
     COMPARE_METHODS,
+    DEFAULT_METHODS,
+    DETECTOR_METHODS,
     PROBABILITY_METHODS,
     AlarmConfig,
     ChannelLimit,
+    Chi2Detector,
     CompareConfig,
+    CusumDetector,
+    DetectorsConfig,
+    DetectorThreshold,
     DiagnosisConfig,
     FilterConfig,
+    GlrDetector,
     MonteCarloConfig,
     PrognosisConfig,
     RateChange,
@@ -46,6 +54,8 @@ from pumpdiag_cli.config.method import (  # noqa: F401
     SeverityLimit,
     SvmConfig,
     SweepConfig,
+    method_label,
+    method_names,
 )
 from pumpdiag_cli.config.plant import (  # noqa: F401
     CalibrationConfig,

@@ -81,6 +81,77 @@ class AlarmConfig(Strict):
         return (self.confirm_steps, self.window, self.clear_steps) != (1, 1, 1)
 
 
+COMPARE_METHODS = ("MM", "SVM", "SVM-MM", "IMM", "log-linear", "chi2", "CUSUM", "GLR-mean", "GLR-ramp")
+PROBABILITY_METHODS = COMPARE_METHODS[:5]
+#: The detectors (they alarm from a statistic of the normal filter's innovations and take
+#: the MM's isolation).
+DETECTOR_METHODS = COMPARE_METHODS[5:]
+#: The methods ``diagnose`` shows without ``--method`` (the paper's).
+DEFAULT_METHODS = ("MM", "SVM", "SVM-MM")
+#: Families with one method per ``diagnosis.alpha_p``.
+ALPHA_METHODS = ("SVM-MM", "log-linear")
+#: Other spellings ``--method`` accepts (case aside): GLR is both of its kinds.
+METHOD_ALIASES = {"χ²": ("chi2",), "chi²": ("chi2",), "glr": ("GLR-mean", "GLR-ramp")}
+
+
+def method_names(given: list[str] | tuple[str, ...]) -> list[str]:
+    """``--method`` values as names of :data:`COMPARE_METHODS` (any case; ``GLR`` = both GLRs),
+    each once, in the order given. ValueError naming the bad value and the valid ones."""
+    canonical = {m.lower(): (m,) for m in COMPARE_METHODS} | METHOD_ALIASES
+    out: list[str] = []
+    for name in given:
+        found = canonical.get(str(name).strip().lower())
+        if found is None:
+            raise ValueError(f"--method {name!r}: choose among {', '.join(COMPARE_METHODS)} (GLR: both GLR kinds)")
+        out += [m for m in found if m not in out]
+    return out
+
+
+class DetectorThreshold(Strict):
+    """One detector's alarm threshold; ``threshold`` None = the nominal value for
+    ``diagnosis.target_arl0`` under the filters' own noise model (``calibrate`` sets it from
+    the healthy recording instead)."""
+
+    threshold: Positive | None = None
+
+
+class Chi2Detector(DetectorThreshold):
+    """χ² test: alarm while the windowed NIS Σ_{j<w} ‖z_{k−j}‖² of the scaled whitened
+    innovations exceeds ``threshold`` (nominal: the χ²_{5w} quantile of 1/ARL₀)."""
+
+    window: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 5
+
+
+class CusumDetector(DetectorThreshold):
+    """CUSUM: g ← max(0, g + x − drift) on ± each channel's scaled normalised residual; an
+    alarm when a chart passes ``threshold`` h, then every chart restarts (nominal h:
+    Siegmund's ARL of the 10 charts = ARL₀)."""
+
+    drift: Positive = 0.5
+
+
+class GlrDetector(DetectorThreshold):
+    """Windowed GLR for a change in the innovations' mean (a step or a ramp) up to
+    ``window`` steps ago: alarm while it exceeds ``threshold`` (nominal: the χ²₅ quantile of
+    1/ARL₀ shared by the grid's change ages, a Bonferroni bound)."""
+
+    window: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 100
+
+
+class DetectorsConfig(Strict):
+    """The detectors ``diagnose --method`` runs on recordings (the same statistics as
+    ``compare``'s, one threshold each)."""
+
+    chi2: Chi2Detector = Chi2Detector()
+    cusum: CusumDetector = CusumDetector()
+    glr_mean: GlrDetector = GlrDetector()
+    glr_ramp: GlrDetector = GlrDetector()
+
+    def of(self, method: str) -> DetectorThreshold:
+        """The section of a detector named as in :data:`COMPARE_METHODS` ("GLR-mean" → glr_mean)."""
+        return getattr(self, method.lower().replace("-", "_"))
+
+
 class DiagnosisConfig(Strict):
     """Fusion weights, threshold and floor (SPEC §4, §6), and the optional alarm logic."""
 
@@ -89,11 +160,59 @@ class DiagnosisConfig(Strict):
     floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False, strict=True)] = 0.01
     feedback: Annotated[bool, Field(strict=True)] = True
     alarm: AlarmConfig = AlarmConfig()
+    #: The methods ``diagnose`` shows (``--method``): SVM-MM and log-linear at each α_p; the
+    #: detectors (chi2, CUSUM, GLR-mean, GLR-ramp) take the MM's isolation.
+    methods: Annotated[list[Literal[COMPARE_METHODS]], Field(min_length=1)] = list(DEFAULT_METHODS)
+    #: The method the verdict line reports, as the line labels it ("SVM-MM(0.98)", "CUSUM");
+    #: None = SVM-MM at the first α_p if shown, else the first method shown.
+    verdict_method: str | None = None
+    #: Steps between false alarms the detectors' thresholds aim at (``calibrate`` sets them
+    #: from the healthy recording for it; unset thresholds take their nominal value for it).
+    target_arl0: Annotated[float, Field(ge=10, le=1e9, allow_inf_nan=False)] = 1000.0
+    detectors: DetectorsConfig = DetectorsConfig()
 
     @field_validator("alpha_p")
     @classmethod
     def _no_duplicate_alpha(cls, alphas: list[float]) -> list[float]:
         return no_duplicates(alphas, "value")
+
+    @field_validator("methods")
+    @classmethod
+    def _distinct(cls, methods: list[str]) -> list[str]:
+        return no_duplicates(methods, "method")
+
+    def labels(self) -> list[tuple[str, float]]:
+        """(method, α_p) of every method shown, in ``methods`` order (α-families per α_p;
+        the SVM alone is α 0, every other α 1)."""
+        out: list[tuple[str, float]] = []
+        for m in self.methods:
+            if m in ALPHA_METHODS:
+                out += [(m, float(a)) for a in self.alpha_p]
+            else:
+                out.append((m, 0.0 if m == "SVM" else 1.0))
+        return out
+
+    def reported(self) -> tuple[str, float]:
+        """The (method, α_p) of the verdict line (see ``verdict_method``)."""
+        labels = self.labels()
+        if self.verdict_method is None:
+            first = ("SVM-MM", float(self.alpha_p[0]))
+            return first if first in labels else labels[0]
+        for m, a in labels:
+            if method_label(m, a) == self.verdict_method:
+                return m, a
+        raise ValueError(f"diagnosis.verdict_method {self.verdict_method!r} is not among the methods shown: "
+                         + ", ".join(method_label(m, a) for m, a in labels))
+
+    @model_validator(mode="after")
+    def _verdict_method_is_shown(self) -> DiagnosisConfig:
+        self.reported()
+        return self
+
+
+def method_label(method: str, alpha_p: float) -> str:
+    """How tables and the verdict line name a method: "SVM-MM(0.98)", "log-linear(0.95)", "CUSUM"."""
+    return f"{method}({alpha_p:g})" if method in ALPHA_METHODS else method
 
 
 class MonteCarloConfig(Strict):
@@ -116,10 +235,6 @@ class SweepConfig(Strict):
         if problem:
             raise ValueError(f"start:stop:step: {problem}")
         return self
-
-
-COMPARE_METHODS = ("MM", "SVM", "SVM-MM", "IMM", "log-linear", "chi2", "CUSUM", "GLR-mean", "GLR-ramp")
-PROBABILITY_METHODS = COMPARE_METHODS[:5]
 
 
 class CompareConfig(Strict):

@@ -315,3 +315,33 @@ def isolation(p: np.ndarray, start: np.ndarray, true_index: int, threshold: floa
     first_state = np.argmax(above[np.arange(n_seeds)[:, None], np.maximum(any_step, 0)], axis=-1) + 1
     wrong = np.where(any_step >= 0, (first_state != true_index).astype(float), np.nan)
     return true_step, wrong
+
+
+# ---------------------------------------------------------------- detectors on recordings
+
+def gated_probabilities(p_mm: np.ndarray, alarm: np.ndarray, threshold: float) -> np.ndarray:
+    """A detector's output as probabilities for the verdict code: the MM's, gated by the
+    detector's alarm. p_mm (..., steps, m), alarm (..., steps) bool.
+
+    The gate is on at a step where the detector alarms, and stays on while the MM does not
+    assess the normal state (Eq. 13) since the last step it did: a detection the MM has
+    not yet isolated is "unknown", one it isolates is that fault, and the gate closes once
+    the MM is back at normal without a new alarm (as ``compare`` isolates with the MM from
+    the detection on). Gate off: p_S0 = 1, the faults 0; gate on: p_S0 = 0 (the detector
+    rejected "normal") and the faults keep the MM's probabilities. Vectorised over the
+    leading axes; Eq. 13 on the result gives normal, "unknown" or the MM's fault.
+    """
+    from pumpdiag_cli.diagnosis.probability import assess
+
+    alarm = np.asarray(alarm, dtype=bool)
+    steps = alarm.shape[-1]
+    mm_normal = assess(p_mm, threshold) == 0
+    k = np.arange(steps)
+    last_normal = np.maximum.accumulate(np.where(mm_normal, k, -1), axis=-1)   # −1: not yet
+    count = np.cumsum(alarm, axis=-1)                                         # alarms in [0, k]
+    before = np.take_along_axis(count, np.maximum(last_normal - 1, 0), axis=-1)
+    before = np.where(last_normal >= 1, before, 0)                            # alarms before the last normal step
+    on = alarm | (~mm_normal & (count - before > 0))
+    gated = np.where(on[..., None], p_mm, 0.0)
+    gated[..., 0] = np.where(on, 0.0, 1.0)
+    return gated

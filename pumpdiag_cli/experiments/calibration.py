@@ -20,6 +20,7 @@ from scipy import stats
 
 from pumpdiag_cli.config import Config, PlantConfig, PumpConfig, validate
 from pumpdiag_cli.errors import ConfigError, InputError
+from pumpdiag_cli.experiments.methods import healthy_thresholds
 from pumpdiag_cli.pump.model import effective_gains
 from pumpdiag_cli.units import CHANNELS
 
@@ -65,6 +66,8 @@ class Calibration(NamedTuple):
     sigma: tuple[Estimate, ...]            # relative noise σ of N, M, p_i, p_o, q
     config: Config                         # the calibrated config
     checks: ResidualChecks
+    #: each detector's threshold for ``diagnosis.target_arl0`` from the recording (in ``config``)
+    detectors: dict | None = None
 
 
 def _t(df: int) -> float:
@@ -242,7 +245,47 @@ def calibrate(base: Config, y: np.ndarray, label: str = "the recording", keep_pl
     sigma = tuple(_sigma(y[:, c], complete) for c in range(5))
     config = _calibrated_config(base, k_q.value, k_p.value, {k: v.value for k, v in x0.items()},
                                 np.array([s.value for s in sigma]), label, keep_plant)
+    fits = healthy_thresholds(config, y, SETTLE_STEPS)
+    data = config.model_dump(mode="json")
+    for method, fit in fits.items():
+        data["diagnosis"]["detectors"][method.lower().replace("-", "_")]["threshold"] = float(f"{fit.threshold:.6g}")
+    config = validate(data, "the calibrated config")
     geo_q, geo_p = effective_gains(_geometric(base.pump))
     per = lambda e, g: Estimate(e.value / g, e.lo / g, e.hi / g)  # noqa: E731
     return Calibration(n, k_q, k_p, per(k_q, geo_q), per(k_p, geo_p), x0, sigma, config,
-                       residual_checks(config, y))
+                       residual_checks(config, y), fits)
+
+
+#: Sensors noisier than this (relative σ̂) are better calibrated with a smaller inflation
+#: (docs/studies/calibration.md: for sensors noisier than about 2 %, noise_inflation=3).
+NOISY_SIGMA = 0.02
+NOISY_INFLATION = 3.0
+
+
+def failed_checks(checks: ResidualChecks) -> list[tuple[str, str, float]]:
+    """The residual checks that fail at a family-wise 90 % level: each of the 11 checks (NIS,
+    5 lag-1, 5 trends) at 10 %/11 (Bonferroni), so a model that fits passes all of them 9
+    times in 10, although a check or two is outside its own 90 % band about as often as
+    not. Returns (check, channel or "", value) of each failure: "NIS", "lag-1", "trend"."""
+    alpha = (1 - LEVEL) / 11
+    z90, zc = float(stats.norm.ppf(0.5 + LEVEL / 2)), float(stats.norm.ppf(1 - alpha / 2))
+    out: list[tuple[str, str, float]] = []
+    nis_sd = (checks.nis_band[1] - checks.nis_band[0]) / 2 / z90
+    if abs(checks.nis_mean - 5.0) > zc * nis_sd:
+        out.append(("NIS", "", checks.nis_mean))
+    lag_sd = checks.lag1_band / z90
+    for c, name in enumerate(CHANNELS):
+        if abs(checks.lag1[c]) > zc * lag_sd:
+            out.append(("lag-1", name, float(checks.lag1[c])))
+    for c, name in enumerate(CHANNELS):
+        if checks.trend_p[c] < alpha:
+            out.append(("trend", name, float(checks.trend_t[c])))
+    return out
+
+
+def noisy_channels(cal: Calibration, inflation: float) -> list[tuple[str, float]]:
+    """(channel, σ̂) of the channels noisier than :data:`NOISY_SIGMA` while the inflation is
+    above :data:`NOISY_INFLATION` (the docs' advice applies)."""
+    if inflation <= NOISY_INFLATION:
+        return []
+    return [(name, e.value) for name, e in zip(CHANNELS, cal.sigma) if e.value > NOISY_SIGMA]

@@ -126,6 +126,11 @@ class Diagnosis(NamedTuple):
     residual: np.ndarray | None = None  # (seeds, steps, 5) the normal filter's residuals
     white: np.ndarray | None = None     # (seeds, steps, 5) its whitened innovations (with ``innovations``)
     sd: np.ndarray | None = None        # (seeds, steps, 5) its innovation σ per channel (with ``innovations``)
+    #: ((method, α_p, probabilities (seeds, steps, m)), …) of the other methods of
+    #: ``diagnosis.methods`` (IMM, log-linear, the detectors' gated MM): see :mod:`.methods`
+    others: tuple[tuple[str, float, np.ndarray], ...] = ()
+    #: the (method, α_p) shown, in order; None = :func:`methods`' (MM, SVM, each SVM-MM)
+    shown: tuple[tuple[str, float], ...] | None = None
 
 
 def diagnose(config: Config, y: np.ndarray, model_set: ModelSet, svm_model: Pipeline,
@@ -200,6 +205,15 @@ def methods(diagnosis: Diagnosis) -> list[tuple[str, float, np.ndarray]]:
     out = [("MM", 1.0, diagnosis.p_mm), ("SVM", 0.0, diagnosis.p_svm)]
     out += [("SVM-MM", float(a), diagnosis.p_fused[:, i]) for i, a in enumerate(diagnosis.alphas)]
     return out
+
+
+def shown_methods(diagnosis: Diagnosis) -> list[tuple[str, float, np.ndarray]]:
+    """(method, α_p, probabilities) of the methods shown (``diagnosis.methods``), in order:
+    :func:`methods`' unless another set was chosen."""
+    if diagnosis.shown is None:
+        return methods(diagnosis)
+    every = {(m, a): p for m, a, p in [*methods(diagnosis), *diagnosis.others]}
+    return [(m, a, every[(m, a)]) for m, a in diagnosis.shown]
 
 
 SWEEP_COLUMNS = ("scenario", "alpha_p", "seed", "eps_d", "eps_i", "false_alarm_steps", "wrong_isolation_steps")

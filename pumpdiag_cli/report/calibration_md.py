@@ -5,8 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiments.calibration import LEVEL, SETTLE_STEPS, Calibration, Estimate
+from pumpdiag_cli.config import Config, SeverityLimit
+from pumpdiag_cli.experiments.calibration import (
+    LEVEL,
+    NOISY_INFLATION,
+    NOISY_SIGMA,
+    SETTLE_STEPS,
+    Calibration,
+    Estimate,
+    failed_checks,
+    noisy_channels,
+)
 from pumpdiag_cli.pump.model import effective_gains
 from pumpdiag_cli.report.tables import markdown_table
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS
@@ -16,7 +25,7 @@ def _fmt(e: Estimate, digits: int = 4) -> str:
     return f"{e.value:.{digits}g} [{e.lo:.{digits}g}, {e.hi:.{digits}g}]"
 
 
-def calibration_markdown(base: Config, cal: Calibration, source: str) -> str:
+def calibration_markdown(base: Config, cal: Calibration, source: str, config_path: str = "config.yaml") -> str:
     """calibration.md: the estimates beside the base config's values, and the residual checks."""
 
     b_q, b_p = effective_gains(base.pump)
@@ -70,4 +79,71 @@ def calibration_markdown(base: Config, cal: Calibration, source: str) -> str:
         f"With the operational R ({inflation:g} × σ̂) the mean NIS is {ch.operational_nis_mean:.3f}, far "
         "below 5 by design.", "",
         markdown_table(["check", "value", f"{LEVEL * 100:.0f} % band", "within"], check_rows).rstrip(), "",
-        "![healthy residuals](calibration_residuals.png)", ""])
+        "![healthy residuals](calibration_residuals.png)", "",
+        *_detector_section(cal),
+        "## What to do next", "",
+        *[f"- {line}" for line in next_steps(base, cal, config_path)], ""])
+
+
+def _detector_section(cal: Calibration) -> list[str]:
+    if not cal.detectors:
+        return []
+    d = cal.config.diagnosis
+    rows = [[name, f"{fit.threshold:.4g}", f"{fit.healthy_rate:.2g}", fit.how] for name, fit in cal.detectors.items()]
+    return ["## Detector thresholds", "",
+            f"`diagnose --method` runs the detectors of `compare` (chi2, CUSUM, GLR-mean, GLR-ramp) with the "
+            f"thresholds below, written to `diagnosis.detectors.<name>.threshold`, each for a false-alarm rate of "
+            f"1/ARL₀ alarmed steps per step with ARL₀ = {d.target_arl0:g} steps (`diagnosis.target_arl0`), on the "
+            f"calibrated filters' innovations over this recording (after {SETTLE_STEPS} settling steps). With "
+            f"{cal.steps} steps the recording holds only a few alarms at that rate, so each threshold extrapolates "
+            "the statistic's healthy distribution as the last column says; a load that wanders slowly makes rare "
+            "long excursions that a short recording under-samples: check the false alarms on a second, longer "
+            "healthy recording.", "",
+            markdown_table(["detector", "threshold", "alarm rate on this recording", "how"], rows).rstrip(), ""]
+
+
+def check_verdict(cal: Calibration) -> str:
+    """The residual checks' overall verdict in one line (see :func:`calibration.failed_checks`)."""
+    failed = failed_checks(cal.checks)
+    if not failed:
+        return ("residual checks passed (no check fails at the family-wise 90 % level, each of the 11 at "
+                "10 %/11)")
+    what = ", ".join(f"{check} {ch}".strip() for check, ch, _ in failed)
+    return f"residual checks failed: {what} (each of the 11 at 10 %/11, a family-wise 90 % level)"
+
+
+def advice(base: Config, cal: Calibration) -> list[str]:
+    """What to change where a residual check fails or a channel's noise is high."""
+    out = []
+    for check, channel, value in failed_checks(cal.checks):
+        if check == "NIS":
+            out.append(f"NIS {value:.2f} outside its band around 5: the residuals are "
+                       f"{'larger' if value > 5 else 'smaller'} than the noise σ̂ explains (a load or speed that "
+                       "wanders faster than the filters follow, or a pump that was not steady); diagnose a second "
+                       "healthy recording with this config and count its false alarms before trusting an alarm")
+        elif check == "lag-1":
+            why = ("a slow wander the filters do not follow" if value > 0 else
+                   "the filters follow more of the noise than the pump's own changes")
+            out.append(f"the {channel} residual is not white (lag-1 {value:+.2f}: {why}); expect a false-alarm "
+                       "rate off the detectors' target on other recordings and check it on a longer healthy one")
+        else:
+            out.append(f"the {channel} residual trends (t = {value:+.1f}): the operating point moved during the "
+                       "recording (a warm-up?); calibrate on a steady stretch")
+    inflation = base.calibration.noise_inflation
+    for name, sigma in noisy_channels(cal, inflation):
+        out.append(f"{name} noise {100 * sigma:.1f} %: consider `--set calibration.noise_inflation="
+                   f"{NOISY_INFLATION:g}` (sensors noisier than about {100 * NOISY_SIGMA:g} % isolate better with a "
+                   f"smaller inflation than {inflation:g}; see the calibration study in the docs)")
+    return out
+
+
+def next_steps(base: Config, cal: Calibration, config_path: str) -> list[str]:
+    """The next command, the checks' verdict with advice, and what the user must still set."""
+    lines = [f"next: `pumpdiag diagnose --config {config_path} --measurements <your recording>` "
+             "(add `--method CUSUM` for the detector with the thresholds above)",
+             check_verdict(cal), *advice(base, cal)]
+    if isinstance(base.prognosis.limit, SeverityLimit) and base.prognosis.limit == SeverityLimit():
+        lines.append("still to set: `prognosis.limit`, your failure criterion (the default, severity s = 1, is the "
+                     "catalogued fault size, not a failure), e.g. "
+                     "`--set 'prognosis.limit={channel: q, relative_change: -0.1}'` for a flow 10 % below nominal")
+    return lines

@@ -8,9 +8,10 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from pumpdiag_cli.config import method_label as config_method_label
 from pumpdiag_cli.diagnosis.metrics import single_fault_metrics, summarise
 from pumpdiag_cli.diagnosis.probability import UNKNOWN, assess
-from pumpdiag_cli.experiments.pipeline import Diagnosis, methods
+from pumpdiag_cli.experiments.pipeline import Diagnosis, methods, shown_methods
 from pumpdiag_cli.experiments.simulate import Scenario
 from pumpdiag_cli.units import CHANNELS
 
@@ -18,7 +19,8 @@ METRIC_COLUMNS = ("eps_d", "eps_i", "false_alarm_steps", "wrong_isolation_steps"
 
 
 def method_label(method: str, alpha_p: float) -> str:
-    return f"SVM-MM({alpha_p:g})" if method == "SVM-MM" else method
+    """"SVM-MM(0.98)", "log-linear(0.95)", "MM", "CUSUM" (see :func:`config.method_label`)."""
+    return config_method_label(method, alpha_p)
 
 
 def measurements_frame(scenario: Scenario, seeds: Sequence[int], y: np.ndarray) -> pd.DataFrame:
@@ -206,9 +208,9 @@ def table4_frame(metrics: pd.DataFrame) -> pd.DataFrame:
 # ---------------------------------------------------------------- per-run tables, all runs at once
 
 def method_axis(diagnosis: Diagnosis) -> tuple[list[tuple[str, float]], np.ndarray]:
-    """(method, α_p) of MM, SVM and each SVM-MM, and their probabilities stacked on a method
-    axis: (runs, methods, steps, m)."""
-    ms = methods(diagnosis)
+    """(method, α_p) of the methods shown (MM, SVM and each SVM-MM unless ``--method`` chose
+    others), and their probabilities stacked on a method axis: (runs, methods, steps, m)."""
+    ms = shown_methods(diagnosis)
     return [(m, a) for m, a, _ in ms], np.stack([p for _, _, p in ms], axis=1)
 
 
