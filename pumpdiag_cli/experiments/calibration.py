@@ -262,20 +262,30 @@ NOISY_SIGMA = 0.02
 NOISY_INFLATION = 3.0
 
 
+#: Practical tolerances of the overall verdict: even on data of the model itself the
+#: filters' random-walk Q (the pump's state is steady) takes the NIS a few per cent below 5
+#: and the lag-1 autocorrelations to about −0.05 (measured: 4.77–4.81 and −0.07…−0.01 over
+#: 3,000 steps), which a long recording shows as significant.
+NIS_TOLERANCE = 0.10
+LAG1_TOLERANCE = 0.10
+
+
 def failed_checks(checks: ResidualChecks) -> list[tuple[str, str, float]]:
-    """The residual checks that fail at a family-wise 90 % level: each of the 11 checks (NIS,
-    5 lag-1, 5 trends) at 10 %/11 (Bonferroni), so a model that fits passes all of them 9
-    times in 10, although a check or two is outside its own 90 % band about as often as
-    not. Returns (check, channel or "", value) of each failure: "NIS", "lag-1", "trend"."""
+    """The residual checks that fail the overall verdict: each of the 11 checks (NIS, 5
+    lag-1, 5 trends) outside its band at 10 %/11 (Bonferroni: a family-wise 90 % level, so
+    a model that fits passes all of them 9 times in 10, although a check or two is outside
+    its own 90 % band about as often as not), and for the NIS and lag-1 also beyond
+    :data:`NIS_TOLERANCE` (relative) and :data:`LAG1_TOLERANCE`. Returns (check, channel or
+    "", value) of each failure: "NIS", "lag-1", "trend"."""
     alpha = (1 - LEVEL) / 11
     z90, zc = float(stats.norm.ppf(0.5 + LEVEL / 2)), float(stats.norm.ppf(1 - alpha / 2))
     out: list[tuple[str, str, float]] = []
     nis_sd = (checks.nis_band[1] - checks.nis_band[0]) / 2 / z90
-    if abs(checks.nis_mean - 5.0) > zc * nis_sd:
+    if abs(checks.nis_mean - 5.0) > max(zc * nis_sd, 5.0 * NIS_TOLERANCE):
         out.append(("NIS", "", checks.nis_mean))
     lag_sd = checks.lag1_band / z90
     for c, name in enumerate(CHANNELS):
-        if abs(checks.lag1[c]) > zc * lag_sd:
+        if abs(checks.lag1[c]) > max(zc * lag_sd, LAG1_TOLERANCE):
             out.append(("lag-1", name, float(checks.lag1[c])))
     for c, name in enumerate(CHANNELS):
         if checks.trend_p[c] < alpha:

@@ -106,10 +106,11 @@ def check_verdict(cal: Calibration) -> str:
     """The residual checks' overall verdict in one line (see :func:`calibration.failed_checks`)."""
     failed = failed_checks(cal.checks)
     if not failed:
-        return ("residual checks passed (no check fails at the family-wise 90 % level, each of the 11 at "
-                "10 %/11)")
+        return ("residual checks passed (none outside its band at a family-wise 90 % level, each of the 11 at "
+                "10 %/11, and beyond NIS 5 ± 10 % or lag-1 ± 0.1)")
     what = ", ".join(f"{check} {ch}".strip() for check, ch, _ in failed)
-    return f"residual checks failed: {what} (each of the 11 at 10 %/11, a family-wise 90 % level)"
+    return (f"residual checks failed: {what} (each of the 11 at 10 %/11, a family-wise 90 % level, and beyond "
+            "NIS 5 ± 10 % or lag-1 ± 0.1)")
 
 
 def advice(base: Config, cal: Calibration) -> list[str]:
