@@ -8,6 +8,7 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import default_svm
 from typer.testing import CliRunner
 
 import pumpdiag_cli as pdg
@@ -19,8 +20,6 @@ from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import run_fast_bank
 from pumpdiag_cli.pump.model import measurement_model
 from pumpdiag_cli.units import CHANNELS
-
-from helpers import default_svm
 
 runner = CliRunner()
 #: Fast diagnoses: one small SVM, no two-fault sets, no severity.
