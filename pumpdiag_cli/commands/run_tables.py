@@ -137,7 +137,8 @@ def batch_block(b: Batch, rows: np.ndarray) -> Batch:
     fit = None if b.fit is None else b.fit._replace(
         **{k: getattr(b.fit, k)[rows] for k in b.fit._fields if k != "expected"})
     d = b.d._replace(p_mm=b.d.p_mm[rows], p_svm=b.d.p_svm[rows], p_fused=b.d.p_fused[rows],
-                     loglik=part(b.d.loglik), residual=part(b.d.residual), white=part(b.d.white), sd=part(b.d.sd))
+                     loglik=part(b.d.loglik), residual=part(b.d.residual), white=part(b.d.white), sd=part(b.d.sd),
+                     others=tuple((m, a, p[rows]) for m, a, p in b.d.others))
     return b._replace(ids={k: np.asarray(v)[rows] for k, v in b.ids.items()}, run=b.run[rows], d=d,
                       time=part(b.time), missing=part(b.missing), absent=part(b.absent), fault=b.fault[rows],
                       true_index=b.true_index[rows], onset=b.onset[rows], ramp_steps=b.ramp_steps[rows],

@@ -30,8 +30,9 @@ LINE_HELD = 5
 
 
 def verdict_method(config: Config) -> tuple[str, float]:
-    """The method whose verdict is printed: SVM-MM at the first configured α_p."""
-    return "SVM-MM", float(config.diagnosis.alpha_p[0])
+    """The method whose verdict is printed: ``diagnosis.verdict_method``, by default SVM-MM
+    at the first configured α_p (else the first method shown)."""
+    return config.diagnosis.reported()
 
 
 def held_text(held: list[dict] | None, steps: int | None = None) -> str:
