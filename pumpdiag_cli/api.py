@@ -65,15 +65,13 @@ def read_measurements(data: Data, units: Mapping[str, str] | None = None, *, con
     ``config`` each channel is checked against its operating point (a factor 2 off is refused,
     10 % passed to ``warn``)."""
     from pumpdiag_cli.io import measurementfiles
-    from pumpdiag_cli.io.ingest import validate_measurements
-    from pumpdiag_cli.pump.model import nominal_measurement
+    from pumpdiag_cli.io.ingest import config_checks, validate_measurements
 
     if isinstance(data, (list, tuple)) and all(isinstance(r, Run) for r in data):
         return list(data)
     wanted = {**(config.input_units if config is not None else {}), **(units or {})}
     if isinstance(data, pd.DataFrame):
-        nominal = nominal_measurement(config.pump) if config is not None else None
-        return validate_measurements(data, "the table", wanted, nominal=nominal, warn=warn)
+        return validate_measurements(data, "the table", wanted, warn=warn, **config_checks(config))
     if isinstance(data, (str, Path)):
         return measurementfiles.read_measurements(Path(data), wanted, config=config, warn=warn)
     raise InputError(f"measurements: expected a file path, a DataFrame or runs, not {type(data).__name__}")
@@ -175,7 +173,7 @@ def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None
     or taken from the cache when omitted). ``probabilities`` is ``all``, ``decisions`` (the
     steps where a state changes) or ``none``. Writes no file."""
     from pumpdiag_cli.commands.diagnose import diagnose_runs, time_unit
-    from pumpdiag_cli.commands.run_tables import batch_verdicts, summary_json, verdict_lines
+    from pumpdiag_cli.commands.run_tables import batch_verdicts, sensor_notes, summary_json, verdict_lines
     from pumpdiag_cli.commands.severity_files import severity_frames
 
     if probabilities not in ("all", "decisions", "none"):
@@ -198,8 +196,8 @@ def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None
         verdicts=verdicts, alarms=joined([r.alarms for r in results]),
         probabilities=joined([r.probabilities for r in results]),
         metrics=joined([r.metrics for r in results]).drop(columns=["unknown_steps"], errors="ignore"),
-        severity=sev, prognosis=prog, summary=json.loads(summary_json(config, verdicts, unit)),
-        lines=verdict_lines(config, verdicts, unit))
+        severity=sev, prognosis=prog, summary=json.loads(summary_json(config, verdicts, unit, sensor_notes(batches))),
+        lines=verdict_lines(config, verdicts, unit, sensor_notes(batches)))
 
 
 def sweep(config: Config, *, alphas: Sequence[float] | None = None, seeds: int | None = None,

@@ -11,7 +11,7 @@ import pandas as pd
 from pumpdiag_cli.commands.common import Log, quiet
 from pumpdiag_cli.config import Config, dump_config
 from pumpdiag_cli.errors import InputError
-from pumpdiag_cli.experiments.calibration import Calibration, calibrate
+from pumpdiag_cli.experiments.calibration import Calibration, calibrate, nis_within
 from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder, tablefiles
 from pumpdiag_cli.io.ingest import Run
 from pumpdiag_cli.pump.faults import NORMAL
@@ -81,12 +81,23 @@ def run_calibrate(*, config: Config, out: Path, measurements: Path, units: dict[
     for every command's --config), calibration.md/.csv, the residual figure and the manifest.
     Every refusal comes before anything is written."""
     started = manifests.now()
-    runs = measurementfiles.read_measurements(measurements, {**config.input_units, **(units or {})})
+    # the operating-point check diagnose makes, and the damaged-sensor checks (warnings to the log)
+    runs = measurementfiles.read_measurements(measurements, {**config.input_units, **(units or {})},
+                                              config=config, warn=log)
     chosen = select_run(runs, run, str(measurements))
     label = f"{measurements}" + (f": run {run_id(chosen, runs)}" if len(runs) > 1 else "")
     check_truth(chosen, label)
     cal = calibrate(config, chosen.y, label)
     log(f"calibrated on {cal.steps} steps: k_q {cal.flow_gain.value:.5g}, k_p {cal.pressure_gain.value:.5g}")
+    if sum(cal.excluded):
+        log(f"warning: {label}: set aside before estimating (spikes, stuck or impossible samples): "
+            + ", ".join(f"{c} {e}" for c, e in zip(CHANNELS, cal.excluded) if e))
+    if not nis_within(cal.checks):
+        lo, hi = cal.checks.nis_band
+        log(f"warning: {label}: the calibrated normal filter's residual check fails: mean NIS "
+            f"{cal.checks.nis_mean:.3g} outside its band [{lo:.3g}, {hi:.3g}] (χ²₅); the recording's noise is not "
+            "what the calibrated config assumes (a damaged or filtered sensor, or not one operating point), so "
+            "expect false alarms: see calibration.md")
     runfolder.write_text(out / "calibration.md", calibration_markdown(config, cal, label))
     tablefiles.write_csv(out / "calibration.csv", estimates_frame(cal))
     runfolder.write_text(out / "base_config.yaml", dump_config(config))

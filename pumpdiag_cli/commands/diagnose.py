@@ -21,6 +21,7 @@ from pumpdiag_cli.commands.run_tables import (
     fault_names,
     probability_frames,
     residual_frames,
+    sensor_notes,
     summary_json,
     verdict_lines,
     verdict_method,
@@ -152,7 +153,8 @@ def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], l
             fault=faults,
             true_index=np.array([(d.states.index(f) if f in d.states else -1) if f else -2 for f in faults]),
             onset=np.array([t.onsets[0] for t in truths]), ramp_steps=np.array([t.ramp_steps for t in truths]),
-            time_labels=np.stack(labels) if all(lab is not None for lab in labels) else None))
+            time_labels=np.stack(labels) if all(lab is not None for lab in labels) else None,
+            sensor=tuple(runs[i].sensor for i in members)))
     return batches
 
 
@@ -242,14 +244,15 @@ def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: 
     :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``."""
     results = [blocked_verdicts(config, b) for b in batches]
     summary = pd.concat([r.summary for r in results], ignore_index=True)
-    runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit))
+    sensor = sensor_notes(batches)
+    runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit, sensor))
     tablefiles.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
     if probabilities != "none":   # streamed, CHUNK_ROWS at a time
         tablefiles.write_table_chunks(out, "probabilities", (f for b in batches for f in
                                                      probability_frames(config, b, probabilities, CHUNK_ROWS)), fmt)
     if residuals:
         tablefiles.write_table_chunks(out, "residuals", (f for b in batches for f in residual_frames(b, CHUNK_ROWS)), fmt)
-    for line in verdict_lines(config, summary, time_unit):
+    for line in verdict_lines(config, summary, time_unit, sensor):
         echo(line)
     return results
 

@@ -45,6 +45,7 @@ class Batch(NamedTuple):
     onset: np.ndarray            # (runs,) k₀
     ramp_steps: np.ndarray       # (runs,) T
     time_labels: np.ndarray | None = None  # (runs, steps) the file's ISO-8601 times as written
+    sensor: tuple[tuple[str, ...], ...] | None = None  # per run: samples marked missing, and why
 
 
 class Verdicts(NamedTuple):
@@ -116,7 +117,8 @@ def batch_block(b: Batch, rows: np.ndarray) -> Batch:
     return b._replace(ids={k: np.asarray(v)[rows] for k, v in b.ids.items()}, run=b.run[rows], d=d,
                       time=part(b.time), missing=part(b.missing), absent=part(b.absent), fault=b.fault[rows],
                       true_index=b.true_index[rows], onset=b.onset[rows], ramp_steps=b.ramp_steps[rows],
-                      time_labels=part(b.time_labels))
+                      time_labels=part(b.time_labels),
+                      sensor=None if b.sensor is None else tuple(b.sensor[int(i)] for i in rows))
 
 
 def blocked_verdicts(config: Config, b: Batch, runs: int = VERDICT_RUNS) -> Verdicts:
@@ -179,9 +181,16 @@ def verdict_method(config: Config) -> tuple[str, float]:
     return "SVM-MM", float(config.diagnosis.alpha_p[0])
 
 
-def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None) -> list[str]:
+def sensor_notes(batches) -> dict[str, tuple[str, ...]]:
+    """Run id → what its sensors' checks marked missing (only runs with a note)."""
+    return {str(r): n for b in batches if b.sensor is not None for r, n in zip(b.run, b.sensor) if n}
+
+
+def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None,
+                  sensor: dict[str, tuple[str, ...]] | None = None) -> list[str]:
     """One line per run: first alarm, isolated fault (key, name) and when, final state with
-    its probability, the number of alarm episodes; with truth, ε_d and ε_i."""
+    its probability, the number of alarm episodes; with truth, ε_d and ε_i; what a damaged
+    sensor had marked missing (``sensor``: run id → notes)."""
     method, alpha = verdict_method(config)
     rows = summary[(summary["method"] == method) & (summary["alpha_p"] == alpha)]
     run = rows["run"] if "run" in rows else rows["scenario"] + "_" + rows["seed"].astype(str)
@@ -207,12 +216,17 @@ def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None) 
                 f"final {r.final_state} (p = {r.final_p:.3f}); {r.episodes} alarm episode(s)")
         if "eps_d" in rows and r.fault:
             line += f"; true {r.fault}: ε_d {tables.fmt(r.eps_d)}, ε_i {tables.fmt(r.eps_i)}"
+        notes = (sensor or {}).get(str(run.iloc[i]))
+        if notes:
+            line += "; sensor: " + ", ".join(notes)
         lines.append(line + f" [{tables.method_label(method, alpha)}]")
     return lines
 
 
-def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None) -> str:
-    """summary.json: settings, then per run its fault (if known) and each method's verdict.
+def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None,
+                 sensor: dict[str, tuple[str, ...]] | None = None) -> str:
+    """summary.json: settings, then per run its fault (if known) and each method's verdict,
+    and for a run whose sensor checks marked samples missing, its ``sensor`` notes.
 
     The text is what ``json.dumps(doc, indent=1, ensure_ascii=False)`` gives for the nested
     document (runs in order of first appearance, each with its ``methods`` and then its
@@ -247,6 +261,9 @@ def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None) -
         text += '   "methods": [\n' + ",\n".join(records[i] for i in rows) + "\n   ]"
         if fault is not None:   # the run's true fault ("" → null), after its methods
             text += ',\n   "fault": ' + ("null" if fault[last] == '""' else fault[last])
+        notes = (sensor or {}).get(str(summary[id_cols[0]].iloc[first])) if id_cols == ["run"] else None
+        if notes:
+            text += ',\n   "sensor": [\n' + ",\n".join(f"    {_json_scalar(n)}" for n in notes) + "\n   ]"
         runs.append(text + "\n  }")
     return head[:-2] + ',\n "runs": [\n' + ",\n".join(runs) + "\n ]\n}\n"
 

@@ -88,7 +88,18 @@ class DiagnosisConfig(Strict):
     threshold: OpenProbability = 0.95
     floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False, strict=True)] = 0.01
     feedback: Annotated[bool, Field(strict=True)] = True
+    #: A channel holding this many identical samples in a row (or pinned at its run's
+    #: maximum or minimum this often) is a stuck (clipped) sensor: those samples are marked
+    #: missing. 0 turns the check off; 10 never fires on noisy data (1 % noise or more).
+    stuck_steps: Annotated[int, Field(ge=0, le=1_000_000, strict=True)] = 10
     alarm: AlarmConfig = AlarmConfig()
+
+    @field_validator("stuck_steps")
+    @classmethod
+    def _stuck_is_a_stretch(cls, k: int) -> int:
+        if 0 < k < 3:
+            raise ValueError("must be 0 (off) or at least 3: two equal samples in a row are no stuck sensor")
+        return k
 
     @field_validator("alpha_p")
     @classmethod

@@ -20,6 +20,7 @@ from scipy import stats
 
 from pumpdiag_cli.config import Config, PlantConfig, PumpConfig, validate
 from pumpdiag_cli.errors import ConfigError, InputError
+from pumpdiag_cli.experiments.sensors import sensor_masks, spikes
 from pumpdiag_cli.pump.model import effective_gains
 from pumpdiag_cli.units import CHANNELS
 
@@ -32,6 +33,11 @@ SETTLE_STEPS = 20
 #: |t| above which a drift or step of a gain is more than its noise allows.
 DRIFT_T = 4.0
 STEP_T = 5.0
+#: Effective efficiencies (over the configured geometry) a real pump can have: outside,
+#: the recording's columns or units, or the config's geometry, are not this pump's.
+EFFICIENCY_RANGE = (0.5, 1.05)
+#: A gain sample this many robust σ off the ratio line is left out of the gain's estimate.
+GAIN_TRIM_Z = 6.0
 
 
 class Estimate(NamedTuple):
@@ -65,6 +71,12 @@ class Calibration(NamedTuple):
     sigma: tuple[Estimate, ...]            # relative noise σ of N, M, p_i, p_o, q
     config: Config                         # the calibrated config
     checks: ResidualChecks
+    excluded: tuple[int, ...] = (0,) * 5   # samples of each channel set aside (spikes, stuck, impossible)
+
+
+def nis_within(checks: ResidualChecks) -> bool:
+    """Whether the calibrated normal filter's mean NIS lies in its χ²₅ band (False for NaN)."""
+    return bool(checks.nis_band[0] <= checks.nis_mean <= checks.nis_band[1])
 
 
 def _t(df: int) -> float:
@@ -81,7 +93,15 @@ def _batch_mean(values: np.ndarray) -> Estimate:
 
 
 def _ratio(num: np.ndarray, den: np.ndarray) -> Estimate:
-    """Σnum/Σden with a batch-means interval from the linearised residual num − k·den."""
+    """Σnum/Σden with a batch-means interval from the linearised residual num − k·den; the
+    pairs whose residual lies beyond :data:`GAIN_TRIM_Z` robust σ (1.4826 × MAD) of the
+    median ratio's are left out first, so a few outliers do not bias the gain."""
+    k0 = float(np.median(num / den))
+    e = num - k0 * den
+    mad = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+    if mad > 0:
+        keep = np.abs(e - np.median(e)) <= GAIN_TRIM_Z * mad
+        num, den = num[keep], den[keep]
     k = float(num.sum() / den.sum())
     spread = _batch_mean(num - k * den)
     half = (spread.hi - spread.value) / float(den.mean())
@@ -115,8 +135,12 @@ def check_healthy(y: np.ndarray, config: Config, label: str) -> None:
     """
     limit = config.calibration.max_gain_change
     for name, r in _gain_series(y).items():
+        finite = np.isfinite(r) & (r != 0)
+        r = r[finite]   # a zero N or M (a dropout) makes its ratio infinite: it carries no gain
+        n = len(r)
+        if n < 20:
+            raise InputError(f"{label}: {name} is finite on {n} steps only: too few to check that the pump is healthy")
         rel = r / r.mean()
-        n = len(rel)
         t = np.linspace(0.0, 1.0, n)
         tc = t - t.mean()
         slope = float(tc @ (rel - rel.mean()) / (tc @ tc))
@@ -134,8 +158,12 @@ def check_healthy(y: np.ndarray, config: Config, label: str) -> None:
         rss_step = float(rss_step_all[best])
         s_step = math.sqrt(rss_step / (n - 2))
         t_step = float(jump[best]) / (s_step * math.sqrt(1.0 / k[best] + 1.0 / (n - k[best])))
-        drifting = abs(slope) > limit and abs(slope) > DRIFT_T * se_slope
-        stepping = abs(jump[best]) > limit and abs(t_step) > STEP_T
+        if not all(math.isfinite(v) for v in (slope, se_slope, float(jump[best]), t_step)):
+            # a NaN statistic is a failed check, never a pass (NaN > limit is False)
+            raise InputError(f"{label}: {name}: the drift and step statistics cannot be computed; "
+                             "check the recording for broken or constant channels")
+        drifting = not (abs(slope) <= limit or abs(slope) <= DRIFT_T * se_slope)
+        stepping = not (abs(jump[best]) <= limit or abs(t_step) <= STEP_T)
         if stepping and (rss_step < rss_lin or not drifting):
             raise InputError(f"{label}: {name} steps by {100 * jump[best]:+.1f} % at step {int(k[best])} of "
                              f"{n}: not a healthy recording (a gain may change by at most "
@@ -225,12 +253,20 @@ def calibrate(base: Config, y: np.ndarray, label: str = "the recording", keep_pl
     (what the SVM trains on) and the filters' R = ``calibration.noise_inflation`` × σ̂.
     ``keep_plant``: the calibrated config's plant is the base's plant, always (a simulation
     study calibrating on a plant it then diagnoses)."""
-    y = np.asarray(y, dtype=float)
+    y = np.array(y, dtype=float)
+    # samples no working sensor gives, and single-sample spikes, are set aside before estimating
+    damaged = sensor_masks(y, np.zeros(len(y), dtype=np.intp), None, base.diagnosis.stuck_steps).any | spikes(y)
+    excluded = tuple(int(v) for v in damaged.sum(axis=0))
+    y[damaged] = np.nan
     complete = ~np.isnan(y).any(axis=1)
     n = int(complete.sum())
     need = base.calibration.min_steps
     if n < need:
-        extra = f" ({len(y) - n} of its {len(y)} steps miss a channel)" if n < len(y) else ""
+        extra = f" ({len(y) - n} of its {len(y)} steps miss a channel" if n < len(y) else ""
+        if extra and sum(excluded):
+            extra += (f"; {sum(excluded)} samples set aside as spikes, stuck or impossible: "
+                      + ", ".join(f"{c} {e}" for c, e in zip(CHANNELS, excluded) if e))
+        extra += ")" if extra else ""
         raise InputError(f"{label}: {n} complete steps{extra}, fewer than the {need} calibration needs "
                          "(calibration.min_steps)")
     yc = y[complete]
@@ -244,5 +280,19 @@ def calibrate(base: Config, y: np.ndarray, label: str = "the recording", keep_pl
                                 np.array([s.value for s in sigma]), label, keep_plant)
     geo_q, geo_p = effective_gains(_geometric(base.pump))
     per = lambda e, g: Estimate(e.value / g, e.lo / g, e.hi / g)  # noqa: E731
-    return Calibration(n, k_q, k_p, per(k_q, geo_q), per(k_p, geo_p), x0, sigma, config,
-                       residual_checks(config, y))
+    eta_v, eta_hm = per(k_q, geo_q), per(k_p, geo_p)
+    _check_efficiencies(eta_v.value, eta_hm.value, label)
+    return Calibration(n, k_q, k_p, eta_v, eta_hm, x0, sigma, config, residual_checks(config, y), excluded)
+
+
+def _check_efficiencies(eta_v: float, eta_hm: float, label: str) -> None:
+    """Refuse effective efficiencies no real pump has over the configured geometry."""
+    lo, hi = EFFICIENCY_RANGE
+    bad = [(name, v) for name, v in (("volumetric", eta_v), ("hydromechanical", eta_hm)) if not lo < v <= hi]
+    if not bad:
+        return
+    shown = ", ".join(f"{name} efficiency {v:.3g}" for name, v in bad)
+    raise InputError(f"{label}: the recording gives an effective {shown} over the config's geometry, outside "
+                     f"({lo:g}, {hi:g}] that a real pump has: are two columns swapped (does the header name M and "
+                     "q the wrong way round?), is a channel in another unit (pass --units, e.g. q=gpm), or is "
+                     "the config's pump geometry not this pump's?")

@@ -15,16 +15,18 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Callable, Mapping
+import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from pumpdiag_cli.config import check_safe_name
+from pumpdiag_cli.config import Config, check_safe_name
 from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.io.plausibility import check_plausible, mark_sensor_faults
 from pumpdiag_cli.pump.faults import NORMAL
-from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UNIT_FACTORS, UnitError, factor
+from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UnitError, factor
 
 OPTIONAL = ("time", "step", "run", "scenario", "seed", "true_state", "ramp")
 #: Columns read as text, never as numbers.
@@ -33,10 +35,12 @@ ID_COLUMNS = ("run", "scenario", "seed", "true_state")
 _SEP = "\x1f"
 #: Fewest steps a run needs: the filters settle over the first tens of steps.
 MIN_STEPS = 30
-#: A channel's median this many times off the configured operating point is refused.
-REFUSE_FACTOR = 2.0
-#: A channel's median more than this far off (relative) gives a warning.
-WARN_RELATIVE = 0.10
+#: Identical consecutive samples that make a stretch "stuck" without a config (its
+#: ``diagnosis.stuck_steps``).
+STUCK_STEPS = 10
+#: Consecutive rows repeating earlier rows exactly (all five channels) that count as a
+#: logger's retry rather than chance.
+REPEAT_ROWS = 3
 
 
 @dataclass(frozen=True)
@@ -53,16 +57,35 @@ class Run:
     time_labels: np.ndarray | None = None   # (steps,) each time as the file holds it (text for a CSV)
     onset: int | None = None        # first step whose true_state is not S0 (k₀)
     ramp_steps: int | None = None   # T, from the ramp column; None: the config's schedule.ramp_steps
+    sensor: tuple[str, ...] = ()    # what was marked missing, and why ("q stuck 150–399 (marked missing)")
+
+
+def config_checks(config: Config | None) -> dict:
+    """The keyword arguments of :func:`validate_measurements` that a config sets: its
+    operating point, its states and ``diagnosis.stuck_steps``."""
+    if config is None:
+        return {}
+    from pumpdiag_cli.pump.model import nominal_measurement
+
+    states = [NORMAL, *config.faults, *(f"{a}+{b}" for a in config.faults for b in config.faults if a != b),
+              *config.scenarios.unknown]
+    return {"nominal": nominal_measurement(config.pump), "states": states,
+            "stuck_steps": config.diagnosis.stuck_steps}
 
 
 def validate_measurements(frame: pd.DataFrame, source: str, units: Mapping[str, str] | None = None, *,
                           nominal: np.ndarray | None = None,
-                          warn: Callable[[str], None] | None = None) -> list[Run]:
+                          warn: Callable[[str], None] | None = None, states: Sequence[str] | None = None,
+                          stuck_steps: int = STUCK_STEPS) -> list[Run]:
     """Check a measurement table and split it into runs, converting units (SPEC §1).
 
-    With ``nominal`` (the config's operating point y₀, internal units), each channel's
-    median over the healthy steps is compared with it: more than a factor 2 off is refused
-    (with the unit it probably is in), more than 10 % off is passed to ``warn``.
+    Samples no working sensor gives (more than 100× off the operating point, stuck for
+    ``stuck_steps`` identical samples, clipped at a bound) are marked missing, noted in the
+    run's ``sensor`` and passed to ``warn`` (:mod:`.plausibility`). With ``nominal`` (the
+    config's operating point y₀, internal units), each channel's median over the healthy
+    steps, and over every 100-step window, is compared with it: more than a factor 2 off is
+    refused (with the unit it probably is in), more than 10 % off is passed to ``warn``. With
+    ``states``, every ``true_state`` must be one of them.
     """
     if frame.empty:
         raise InputError(f"{source}: the file has no data rows")
@@ -78,7 +101,7 @@ def validate_measurements(frame: pd.DataFrame, source: str, units: Mapping[str, 
         spare = [c for c in columns if c not in CHANNELS and c not in OPTIONAL]
         hints = []
         for c in missing:
-            close = difflib.get_close_matches(c, spare, n=1, cutoff=0.5)
+            close = [s for s in spare if s.lower() == c.lower()] or difflib.get_close_matches(c, spare, n=1, cutoff=0.5)
             hints.append(f"{c} (did you mean {close[0]!r}?)" if close else c)
         sep = next((s for s in (";", "\t", "|") if len(columns) == 1 and s in columns[0]), None)
         note = f" (the header looks {sep!r}-separated; the file must be comma-separated)" if sep else ""
@@ -103,22 +126,29 @@ def validate_measurements(frame: pd.DataFrame, source: str, units: Mapping[str, 
     multi = "run" in ids or "seed" in ids
     labels = [f"{source}: run {n.replace(_SEP, ' seed ')}" if multi else f"{source}: run measurements" for n in names]
     times = {col: _times(frame[col], col, source) for col in ("time", "step") if col in frame}
-    for col, (t, _) in times.items():
-        _check_monotonic(t, codes, order, col, source)
+    for col, (t, lab) in times.items():
+        _check_monotonic(t, codes, order, col, source, lab)
+    if not times:
+        _check_repeats(y, codes, order, source)
     counts = np.diff(bounds)
     short = np.flatnonzero(counts < MIN_STEPS)
     if len(short):
         raise InputError(f"{labels[short[0]]}: {counts[short[0]]} steps, fewer than the {MIN_STEPS} the filters need to settle")
     _check_channels_per_run(y[order], bounds, labels)
     true_state = ids.get("true_state")
+    if true_state is not None and states is not None:
+        _check_states(true_state, states, source)
     if true_state is not None:
         normal = np.logical_or.reduceat(true_state[order] == NORMAL, bounds[:-1])
         if not normal.all():
             raise InputError(f"{labels[int(np.argmin(normal))]}: column true_state never shows the normal state "
                              f"{NORMAL}, so there is no onset to measure from")
     ramp = _ramp(frame["ramp"], source) if "ramp" in frame else None
-    if nominal is not None:
-        _check_plausible(y, true_state, codes, labels if multi else None, nominal, units, scales, source, warn)
+    if nominal is not None:   # medians: a few impossible samples do not move them
+        healthy = np.ones(len(y), dtype=bool) if true_state is None else true_state == NORMAL
+        check_plausible(y, healthy, codes, order, bounds, labels if multi else None, nominal, units, scales,
+                        source, warn)
+    y, notes = mark_sensor_faults(y, codes, bounds, order, nominal, stuck_steps, labels, warn)
     time_col = "time" if "time" in times else None
     runs = []
     for r, name in enumerate(names):
@@ -131,7 +161,7 @@ def validate_measurements(frame: pd.DataFrame, source: str, units: Mapping[str, 
         runs.append(Run(run=run_id, scenario=scenario, seed=seed or "0", y=y[idx], true_state=ts, ramp=rp,
                         time=times[time_col][0][idx] if time_col else None,
                         time_labels=times[time_col][1][idx] if time_col else None,
-                        onset=onset, ramp_steps=ramp_steps))
+                        onset=onset, ramp_steps=ramp_steps, sensor=notes[r]))
     return runs
 
 
@@ -233,6 +263,10 @@ def _times(raw: pd.Series, column: str, source: str) -> tuple[np.ndarray, np.nda
     """(values as float, the file's labels): numbers, or for ``time`` ISO-8601 timestamps
     (seconds since 1970-01-01 UTC; a timestamp without a zone is taken as UTC)."""
     labels = raw.to_numpy(dtype=object)   # as the file holds them: text for a CSV
+    if pd.api.types.is_timedelta64_dtype(raw.dtype):   # a Parquet duration: seconds, not its ns
+        _refuse_times(raw.isna().to_numpy(), raw, column, source, iso=False)
+        seconds = (raw / pd.Timedelta(seconds=1)).to_numpy(dtype=float)
+        return seconds, seconds.astype(object)
     if pd.api.types.is_datetime64_any_dtype(raw.dtype) and column == "time":
         stamps = pd.to_datetime(raw, utc=True)
         labels = np.array([v.isoformat() if not pd.isna(v) else "" for v in raw], dtype=object)
@@ -259,7 +293,12 @@ def _refuse_times(failed: np.ndarray, raw: pd.Series, column: str, source: str, 
         raise InputError(f"{source}: row {first + 1}, column {column}: {what}")
 
 
-def _check_monotonic(t: np.ndarray, codes: np.ndarray, order: np.ndarray, column: str, source: str) -> None:
+#: An ISO-8601 time that names its zone (Z or an offset).
+_ZONED = re.compile(r"(Z|[+-]\d\d(:?\d\d)?)$")
+
+
+def _check_monotonic(t: np.ndarray, codes: np.ndarray, order: np.ndarray, column: str, source: str,
+                     labels: np.ndarray | None = None) -> None:
     """Within each run, ``t`` must strictly increase."""
     ts = t[order]
     same = codes[order][1:] == codes[order][:-1]
@@ -268,9 +307,63 @@ def _check_monotonic(t: np.ndarray, codes: np.ndarray, order: np.ndarray, column
         if bad.any():
             i = int(np.argmax(bad)) + 1
             row = int(order[i]) + 1
+            label = labels[order[i]] if labels is not None else None
+            hint = ""
+            if isinstance(label, str) and not _is_number(label) and not _ZONED.search(label.strip()):
+                hint = (f" ({label.strip()!r} names no time zone: local times repeat an hour when daylight saving "
+                        "ends; write the times with their offset, like 2024-10-27T02:30:00+01:00, or in UTC)")
             if what == "duplicate":
-                raise InputError(f"{source}: row {row}, column {column}: duplicate {column} {ts[i]:g}")
-            raise InputError(f"{source}: row {row}, column {column}: {column} goes backwards (not monotonic)")
+                raise InputError(f"{source}: row {row}, column {column}: duplicate {column} {ts[i]:g}{hint}")
+            raise InputError(f"{source}: row {row}, column {column}: {column} goes backwards (not monotonic){hint}")
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_repeats(y: np.ndarray, codes: np.ndarray, order: np.ndarray, source: str) -> None:
+    """Without a time column, :data:`REPEAT_ROWS` or more consecutive rows of a run that
+    repeat earlier rows exactly (every channel) are a logger's retry, not new steps."""
+    ys = y[order]
+    complete = ~np.isnan(ys).any(axis=1)
+    frame = pd.DataFrame(ys).assign(run=codes[order])
+    repeat = frame.duplicated(keep="first").to_numpy() & complete
+    if repeat.sum() < REPEAT_ROWS:
+        return
+    d = np.diff(np.concatenate([[0], repeat.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    long = np.flatnonzero(ends - starts >= REPEAT_ROWS)
+    if not len(long):
+        return
+    a, b = int(starts[long[0]]), int(ends[long[0]]) - 1
+    first = frame.groupby(list(frame.columns), sort=False).ngroup().to_numpy()
+    source_row = int(np.flatnonzero(first == first[a])[0])
+    rows = order[[a, b, source_row]] + 1
+    more = f" (and {len(long) - 1} more such block(s))" if len(long) > 1 else ""
+    raise InputError(f"{source}: rows {rows[0]}–{rows[1]} repeat rows {rows[2]}–{rows[2] + b - a} exactly (every "
+                     f"channel){more}: a logger's retry written twice? Remove the repeated rows, or add a time "
+                     "column so that repeats are found by their time")
+
+
+def _check_states(true_state: np.ndarray, states: Sequence[str], source: str) -> None:
+    """Every ``true_state`` is a state of the config (S0, a catalogue key, a pair, an unknown fault)."""
+    valid = set(states)
+    codes, uniques = pd.factorize(true_state)
+    bad = [i for i, u in enumerate(uniques) if u not in valid]
+    if not bad:
+        return
+    value = uniques[bad[0]]
+    row = int(np.argmax(codes == bad[0])) + 1
+    norm = {re.sub(r"(?<=[A-Z])0+(?=\d)", "", s.upper()): s for s in states}
+    close = norm.get(re.sub(r"(?<=[A-Z])0+(?=\d)", "", str(value).strip().upper()))
+    hint = f"; did you mean {close}?" if close else ""
+    shown = [s for s in states if "+" not in s]
+    raise InputError(f"{source}: row {row}, column true_state: {value!r} is not a state of the config{hint} "
+                     f"(states: {', '.join(shown)}, and pairs like {shown[1] if len(shown) > 1 else 'S1'}+…)")
 
 
 def _check_channels_per_run(y: np.ndarray, bounds: np.ndarray, labels: list[str]) -> None:
@@ -340,50 +433,3 @@ def _truth(true_state: np.ndarray | None, ramp: np.ndarray | None, idx: np.ndarr
         slope = (after[rising[-1]] - after[rising[0]]) / (rising[-1] - rising[0])
         return onset, max(int(round(1.0 / slope)), 1)
     return onset, None
-
-
-# ---------------------------------------------------------------- plausibility
-
-def _check_plausible(y: np.ndarray, true_state: np.ndarray | None, codes: np.ndarray, labels: list[str] | None,
-                     nominal: np.ndarray, units: Mapping[str, str], scales: Mapping[str, float], source: str,
-                     warn: Callable[[str], None] | None) -> None:
-    """Each run's channel medians (healthy steps where the file says) against y₀."""
-    rows = np.ones(len(y), dtype=bool) if true_state is None else true_state == NORMAL
-    medians = pd.DataFrame(y[rows]).groupby(codes[rows], sort=True).median().to_numpy()
-    run_of = np.unique(codes[rows])
-    nominal = np.asarray(nominal, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = medians / nominal
-    far = (ratio > REFUSE_FACTOR) | (ratio < 1.0 / REFUSE_FACTOR)
-    if far.any():
-        r, c = (int(v) for v in np.argwhere(far)[0])
-        name = CHANNELS[c]
-        unit = units.get(name, INTERNAL_UNITS[name])
-        in_file = medians[r, c] / scales[name]
-        where = f"{labels[run_of[r]].split(': ', 1)[1]}, " if labels else ""
-        raise InputError(f"{source}: {where}{name}: median {in_file:.4g} is "
-                         f"{ratio[r, c]:.3g}× the configured {nominal[c]:.4g} {INTERNAL_UNITS[name]}"
-                         + _unit_hint(name, in_file, unit, nominal[c]))
-    if warn is None:
-        return
-    off = np.abs(ratio - 1.0)
-    for c, name in enumerate(CHANNELS):
-        worst = int(np.nanargmax(off[:, c])) if np.isfinite(off[:, c]).any() else None
-        if worst is not None and off[worst, c] > WARN_RELATIVE:
-            warn(f"warning: {source}: {name}: median {medians[worst, c]:.4g} {INTERNAL_UNITS[name]} is "
-                 f"{100 * (ratio[worst, c] - 1):+.0f} % off the configured {nominal[c]:.4g}: the pump may not "
-                 "match the model; consider `pumpdiag calibrate` on a healthy recording")
-
-
-def _unit_hint(channel: str, in_file: float, unit: str, nominal: float) -> str:
-    """': is it in bar? pass --units p_o=bar' when another unit of the channel fits."""
-    best, best_off = None, math.log(1.5)
-    for name, f in UNIT_FACTORS[channel].items():
-        if f == UNIT_FACTORS[channel].get(unit) or in_file <= 0:
-            continue
-        off = abs(math.log(in_file * f / nominal))
-        if off < best_off:
-            best, best_off = name, off
-    if best is None:
-        return ": check the channel, its unit (--units) and the config's pump section"
-    return f": is it in {best}? pass --units {channel}={best}"

@@ -29,7 +29,7 @@ def read_measurements(path: Path, units: dict[str, str] | None = None, *, config
     """
     import pandas as pd
 
-    from pumpdiag_cli.io.ingest import validate_measurements
+    from pumpdiag_cli.io.ingest import config_checks, validate_measurements
 
     path = Path(path)
     if not path.is_file():
@@ -45,15 +45,12 @@ def read_measurements(path: Path, units: dict[str, str] | None = None, *, config
         raise InputError(f"{path}: reading Parquet needs pyarrow (pip install 'pumpdiag[parquet]')") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError, OSError) as exc:
         raise InputError(f"{path}: cannot be read as a table: {exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
-    nominal = None
     if config is not None:
         from pumpdiag_cli.experiments import limits
-        from pumpdiag_cli.pump.model import nominal_measurement
 
-        nominal = nominal_measurement(config.pump)
         limits.check_memory(limits.diagnose_bytes(config, 1, steps=len(frame)), available_memory(),
                             f"{path}: diagnosing {len(frame):,} steps", "split the file into shorter runs")
-    return validate_measurements(frame, str(path), units, nominal=nominal, warn=warn)
+    return validate_measurements(frame, str(path), units, warn=warn, **config_checks(config))
 
 
 #: Columns a CSV holds as text: ids, and times (which may be ISO-8601 timestamps).

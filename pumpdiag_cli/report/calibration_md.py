@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from pumpdiag_cli.config import Config
-from pumpdiag_cli.experiments.calibration import LEVEL, SETTLE_STEPS, Calibration, Estimate
+from pumpdiag_cli.experiments.calibration import LEVEL, SETTLE_STEPS, Calibration, Estimate, nis_within
 from pumpdiag_cli.pump.model import effective_gains
 from pumpdiag_cli.report.tables import markdown_table
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS
@@ -44,7 +44,7 @@ def calibration_markdown(base: Config, cal: Calibration, source: str) -> str:
     ch = cal.checks
     check_rows = [["NIS of the normal filter (R at the data's σ̂)", f"{ch.nis_mean:.3f}",
                    f"[{ch.nis_band[0]:.3f}, {ch.nis_band[1]:.3f}] (χ²₅ mean over the steps)",
-                   "yes" if ch.nis_band[0] <= ch.nis_mean <= ch.nis_band[1] else "**no**"]]
+                   "yes" if nis_within(ch) else "**no**"]]
     for c, name in enumerate(CHANNELS):
         check_rows.append([f"lag-1 autocorrelation of the {name} residual", f"{ch.lag1[c]:+.3f}",
                            f"± {ch.lag1_band:.3f}", "yes" if abs(ch.lag1[c]) <= ch.lag1_band else "**no**"])
@@ -52,9 +52,12 @@ def calibration_markdown(base: Config, cal: Calibration, source: str) -> str:
         check_rows.append([f"linear trend of the {name} residual", f"t = {ch.trend_t[c]:+.2f}",
                            f"p = {ch.trend_p[c]:.3f}", "yes" if ch.trend_p[c] >= 1 - LEVEL else "**no**"])
     inflation = base.calibration.noise_inflation
+    aside = ", ".join(f"{c} {e}" for c, e in zip(CHANNELS, cal.excluded) if e)
+    aside = (f" Set aside before estimating, as spikes (beyond 6 robust σ of a running median), stuck or "
+             f"clipped stretches or impossible samples: {aside}." if aside else "")
     return "\n".join([
         "# Calibration from a healthy recording", "",
-        f"{source}: {cal.steps} complete steps. Estimates with their central {LEVEL * 100:.0f} % interval "
+        f"{source}: {cal.steps} complete steps.{aside} Estimates with their central {LEVEL * 100:.0f} % interval "
         "(batch means over 20 batches, so a slowly wandering load does not narrow them falsely), beside "
         "the base config's values. Healthy data at one operating point identify the two effective gains, "
         "not the plunger diameter, radius, count, swash angle and efficiencies separately: the calibrated "

@@ -77,6 +77,7 @@ diagnosis:
   threshold: 0.95
   floor: 0.01
   feedback: true
+  stuck_steps: 10
   alarm:
     confirm_steps: 1
     window_steps: null
