@@ -185,14 +185,15 @@ def iterate_recursion(loglik, floor, p_svm, alpha, feedback=True, start=None, pr
     else:
         current = np.moveaxis(np.broadcast_to(np.asarray(prior, dtype=float), (*lead, m)), -1, 0)
     start = None if start is None else np.broadcast_to(start, lead)
-    # α_p = 1 is the plain MM whatever the SVM says: 1·p + 0·NaN would be NaN.
+    # α_p = 1 is the plain MM whatever the SVM says: 1·p + 0·NaN would be NaN; a NaN p_SVM
+    # (a step where the SVM has no evidence, e.g. a channel missing) leaves the MM's update.
     plain = (a == 1.0) if not np.isfinite(p_svm).all() else None
     with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(steps):
             post = _floor_first(_bayes_first(np.log(current) + ll[k]), floor, normalised=True)
             fused = a * post + (1.0 - a) * svm[k]
             if plain is not None:
-                fused = np.where(plain, post, fused)
+                fused = np.where(plain | np.isnan(svm[k]), post, fused)
             current = fused if feedback else post
             if start is not None and (k <= start).any():
                 waiting = k <= start

@@ -168,7 +168,8 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
                     for i in range(m):
                         for l in range(L):
                             post[i, l] = floor if clamped[i, l] > 0.0 and low[l] > 0.0 else post[i, l]
-            # Eq. 12 (α_p = 1 is the plain MM whatever the SVM says: 1·p + 0·NaN is NaN),
+            # Eq. 12 (α_p = 1 is the plain MM whatever the SVM says: 1·p + 0·NaN is NaN;
+            # a step whose p_SVM is NaN, the SVM having no evidence, is the MM's update),
             # the next prior and the metrics, in one lane loop per model
             counting = metrics and k >= onset
             for i in range(m):
@@ -179,7 +180,7 @@ def _recursion(loglik, p_svm, alphas, floor, feedback, prior, keep, p_mm, p_fuse
                 for l in range(L):
                     p = src[i, l]
                     mix = alpha[l] * p + beta[l] * q
-                    fused = p if plain[l] > 0.0 else mix
+                    fused = p if (plain[l] > 0.0 or q != q) else mix   # q NaN: no SVM evidence
                     out[i, l] = fused
                     cur[i, l] = fused if feedback else p
                 if metrics and not counting:

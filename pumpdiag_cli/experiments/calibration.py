@@ -35,7 +35,7 @@ DRIFT_T = 4.0
 STEP_T = 5.0
 #: Effective efficiencies (over the configured geometry) a real pump can have: outside,
 #: the recording's columns or units, or the config's geometry, are not this pump's.
-EFFICIENCY_RANGE = (0.5, 1.05)
+EFFICIENCY_RANGE = (0.6, 1.05)
 #: A gain sample this many robust σ off the ratio line is left out of the gain's estimate.
 GAIN_TRIM_Z = 6.0
 
@@ -123,7 +123,8 @@ def _sigma(y: np.ndarray, complete: np.ndarray) -> Estimate:
 
 def _gain_series(y: np.ndarray) -> dict[str, np.ndarray]:
     n, m, p_i, p_o, q = y.T
-    return {"q/N": q / n, "(p_o − p_i)/M": (p_o - p_i) / m}
+    with np.errstate(divide="ignore", invalid="ignore"):   # a zero N or M: an infinite ratio, left out
+        return {"q/N": q / n, "(p_o − p_i)/M": (p_o - p_i) / m}
 
 
 def check_healthy(y: np.ndarray, config: Config, label: str) -> None:
@@ -292,7 +293,7 @@ def _check_efficiencies(eta_v: float, eta_hm: float, label: str) -> None:
     if not bad:
         return
     shown = ", ".join(f"{name} efficiency {v:.3g}" for name, v in bad)
-    raise InputError(f"{label}: the recording gives an effective {shown} over the config's geometry, outside "
+    raise InputError(f"{label}: an effective {shown} over the config's geometry, outside "
                      f"({lo:g}, {hi:g}] that a real pump has: are two columns swapped (does the header name M and "
                      "q the wrong way round?), is a channel in another unit (pass --units, e.g. q=gpm), or is "
                      "the config's pump geometry not this pump's?")

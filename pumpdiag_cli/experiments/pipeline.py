@@ -142,10 +142,23 @@ def diagnose(config: Config, y: np.ndarray, model_set: ModelSet, svm_model: Pipe
     p_svm = posterior(svm_model, svm_features(config, bank.residual_normal), model_set.size)
     alphas = np.asarray(alphas, dtype=float)
     d = config.diagnosis
-    rec = mm_recursion(bank.loglik, d.floor, p_svm, np.concatenate([[1.0], alphas]), d.feedback)
+    rec = mm_recursion(bank.loglik, d.floor, without_missing(p_svm, y), np.concatenate([[1.0], alphas]), d.feedback)
     return Diagnosis(model_set.states, alphas, rec.p_fused[:, 0], p_svm, rec.p_fused[:, 1:],
                      bank.jitter, bank.missing_steps, bank.loglik, bank.residual_normal, bank.white_normal,
                      bank.sd_normal)
+
+
+def without_missing(p_svm: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """p^SVM as the fusion takes it: NaN (no evidence) on every step that misses a channel.
+    The SVM classifies the whole residual vector, and the filters' residual of a missing
+    channel is 0, which it reads as "this channel is normal" (a stuck flow sensor, marked
+    missing, would be isolated as the fault that leaves q alone). The MM handles a missing
+    channel itself (a prediction-only update), and on a NaN step Eq. 12 keeps the MM's
+    update (:func:`probability.iterate_recursion`). Data without missing samples are unchanged."""
+    gap = np.isnan(y).any(axis=-1)
+    if not gap.any():
+        return p_svm
+    return np.where(gap[..., None], np.nan, p_svm)
 
 
 class DiagnosisBlock(NamedTuple):
@@ -188,7 +201,8 @@ def diagnose_blocks(config: Config, y: np.ndarray | Iterable[np.ndarray], model_
         if config.svm.residual_window > 1:
             tail = residual[:, -(config.svm.residual_window - 1):]
         p_svm = posterior(svm_model, features, model_set.size)
-        rec = mm_recursion(bank.loglik, d.floor, p_svm, np.concatenate([[1.0], alphas]), d.feedback, prior=prior)
+        rec = mm_recursion(bank.loglik, d.floor, without_missing(p_svm, block), np.concatenate([[1.0], alphas]),
+                           d.feedback, prior=prior)
         state, prior = bank.state, rec.prior
         yield DiagnosisBlock(start, Diagnosis(model_set.states, alphas, rec.p_fused[:, 0], p_svm, rec.p_fused[:, 1:],
                                               bank.jitter, bank.missing_steps, bank.loglik))

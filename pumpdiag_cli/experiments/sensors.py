@@ -105,7 +105,8 @@ def sensor_masks(y: np.ndarray, codes: np.ndarray, reference: np.ndarray | None,
     ref = run_medians(y, codes) if reference is None else np.asarray(reference, dtype=float)
     impossible = impossible_samples(y, ref)
     rest = np.where(impossible, np.nan, y)
-    return SensorMasks(impossible, stuck_samples(rest, codes, k), clipped_samples(rest, codes, k))
+    clipped = clipped_samples(rest, codes, k)
+    return SensorMasks(impossible, stuck_samples(rest, codes, k) & ~clipped, clipped)   # a run at the bound is clipping
 
 
 def spikes(y: np.ndarray) -> np.ndarray:

@@ -67,6 +67,7 @@ def _read_csv(path: Path) -> pd.DataFrame:
     import pandas as pd
 
     raw = path.read_bytes()
+    _check_format(raw, path)
     _check_field_counts(raw, path)
     del raw   # the file's bytes are not needed while pandas parses it (hundreds of MB for 10,000 runs)
     frame = pd.read_csv(path, skipinitialspace=True, index_col=False,
@@ -76,6 +77,39 @@ def _read_csv(path: Path) -> pd.DataFrame:
     if len(header) == frame.shape[1] and len(set(names)) < len(names):
         frame.columns = names  # pandas renames a repeated q to q.1; let validation refuse it
     return frame
+
+
+def _check_format(raw: bytes, path: Path) -> None:
+    """Refuse, saying what it is, a file that is not a plain UTF-8 comma-separated table."""
+    head = raw[:4]
+    if head[:2] == b"\x1f\x8b":
+        raise InputError(f"{path}: the file is gzip-compressed (it starts with the bytes 1f 8b); decompress it "
+                         "(gunzip) or name it .csv.gz")
+    if head == b"PAR1":
+        raise InputError(f"{path}: the file is a Parquet file (it starts with PAR1); name it .parquet")
+    if head[:2] in (b"\xff\xfe", b"\xfe\xff") or b"\x00" in raw[:4096]:
+        raise InputError(f"{path}: the file is UTF-16 encoded (a byte-order mark or NUL bytes); save it as "
+                         "UTF-8 (in Excel: CSV UTF-8)")
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise InputError(f"{path}: line {line} is not UTF-8 (byte {raw[exc.start]:#04x}, perhaps Latin-1 or "
+                         "Windows-1252 text); save the file as UTF-8") from None
+    if b"\r" in raw and b"\n" not in raw:
+        raise InputError(f"{path}: the lines end with a carriage return only (CR, old Mac style); save the file "
+                         "with LF or CRLF line endings")
+    first = raw.split(b"\n", 1)[0].strip().lower()
+    if first.startswith(b"sep="):
+        raise InputError(f"{path}: line 1 {first.decode()!r} is Excel's separator hint, not the header; "
+                         "delete that line (the header must be the first line)")
+    starts = np.concatenate([[0], np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == ord("\n")) + 1])
+    starts = starts[starts < len(raw)]
+    comment = np.frombuffer(raw, dtype=np.uint8)[starts] == ord("#")
+    if comment.any():
+        line = int(np.argmax(comment)) + 1
+        raise InputError(f"{path}: line {line} is a comment (it starts with #); a measurement file holds no "
+                         "comments: delete the comment lines")
 
 
 def _field_counts(raw: bytes) -> tuple[np.ndarray, np.ndarray]:
@@ -124,7 +158,10 @@ def _check_field_counts(raw: bytes, path: Path) -> None:
         return
     row = int(bad[0]) + 1
     got = int(counts[row])
-    text = raw.split(b"\n")[int(lines[row]) - 1].decode("utf-8", errors="replace").strip()
+    whole = raw.split(b"\n")[int(lines[row]) - 1].decode("utf-8", errors="replace")
+    text = whole.strip()
+    if not text:
+        raise InputError(f"{path}: line {int(lines[row])} holds only spaces or tabs; delete the blank lines")
     if got == n + 1 and len(bad) == len(counts) - 1 and all(c == n + 1 for c in counts[1:]) and text.endswith(","):
         hint = ": every row ends with a comma (a trailing comma adds an empty field); remove it"
     elif got > n and re.search(r"(?<![\d.])\d{1,3}(?:,\d{3})+\.\d", text):

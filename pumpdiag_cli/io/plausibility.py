@@ -50,7 +50,7 @@ def mark_sensor_faults(y: np.ndarray, codes: np.ndarray, bounds: np.ndarray, ord
         lo, hi = int(bounds[r]), int(bounds[r + 1])
         for c, name in enumerate(CHANNELS):
             unit = INTERNAL_UNITS[name]
-            imp, stuck, clip = masks.impossible[lo:hi, c], masks.stuck[lo:hi, c], masks.clipped[lo:hi, c] & ~masks.stuck[lo:hi, c]
+            imp, stuck, clip = masks.impossible[lo:hi, c], masks.stuck[lo:hi, c], masks.clipped[lo:hi, c]
             if imp.any():
                 notes[r].append(f"{name}: {int(imp.sum())} impossible sample(s) at {steps_text(imp)} (marked missing)")
                 _warn(warn, f"warning: {labels[r]}: {name}: {int(imp.sum())} sample(s) more than 100× off the "
@@ -80,7 +80,8 @@ def _warn(warn: Warn, message: str) -> None:
 def check_plausible(y: np.ndarray, healthy: np.ndarray, codes: np.ndarray, order: np.ndarray,
                     bounds: np.ndarray, labels: list[str] | None, nominal: np.ndarray,
                     units: Mapping[str, str], scales: Mapping[str, float], source: str, warn: Warn) -> None:
-    """Each run's channel medians (over ``healthy`` rows) against y₀, then every window's."""
+    """Each run's channel medians (over ``healthy`` rows) and every window's against y₀:
+    a channel that changes within a run is named at the step it changes."""
     rows = healthy
     medians = pd.DataFrame(y[rows]).groupby(codes[rows], sort=True).median().to_numpy()
     run_of = np.unique(codes[rows])
@@ -88,10 +89,12 @@ def check_plausible(y: np.ndarray, healthy: np.ndarray, codes: np.ndarray, order
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = medians / nominal
     far = (ratio > REFUSE_FACTOR) | (ratio < 1.0 / REFUSE_FACTOR)
+    _check_swapped(medians, ratio, run_of, labels, nominal, source)
 
     def where(r: int) -> str:
         return f"{labels[r].split(': ', 1)[1]}, " if labels else ""
 
+    _check_windows(y, codes, order, bounds, labels, nominal, units, scales, source)
     if far.any():
         r, c = (int(v) for v in np.argwhere(far)[0])
         name = CHANNELS[c]
@@ -100,7 +103,6 @@ def check_plausible(y: np.ndarray, healthy: np.ndarray, codes: np.ndarray, order
         raise InputError(f"{source}: {where(run_of[r])}{name}: median {in_file:.4g} is "
                          f"{ratio[r, c]:.3g}× the configured {nominal[c]:.4g} {INTERNAL_UNITS[name]}"
                          + unit_hint(name, in_file, unit, nominal[c]))
-    _check_windows(y, codes, order, bounds, labels, nominal, units, scales, source)
     if warn is None:
         return
     off = np.abs(ratio - 1.0)
@@ -120,6 +122,26 @@ def check_plausible(y: np.ndarray, healthy: np.ndarray, codes: np.ndarray, order
                  "pump may not match the model; consider `pumpdiag calibrate` on a healthy recording")
 
 
+def _check_swapped(medians: np.ndarray, ratio: np.ndarray, run_of: np.ndarray, labels: list[str] | None,
+                   nominal: np.ndarray, source: str) -> None:
+    """Two channels each over 25 % off their own y₀ and each within 15 % of the other's are
+    swapped columns (a header naming M and q the wrong way
+    round gives 2× and 0.5×, which the factor-2 check alone lets through)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fits = np.abs(medians[:, :, None] / nominal[None, None, :] - 1.0) < 0.15   # [run, a, b]: a fits b's y₀
+    off = np.abs(np.log(np.abs(ratio))) > np.log(1.25)
+    swapped = fits & np.swapaxes(fits, 1, 2) & off[:, :, None] & off[:, None, :]
+    if not swapped.any():
+        return
+    r, a, b = (int(v) for v in np.argwhere(swapped)[0])
+    where = f"{labels[run_of[r]].split(': ', 1)[1]}, " if labels else ""
+    raise InputError(f"{source}: {where}{CHANNELS[a]} and {CHANNELS[b]} look swapped: {CHANNELS[a]}'s median "
+                     f"{medians[r, a]:.4g} fits {CHANNELS[b]}'s configured {nominal[b]:.4g} "
+                     f"{INTERNAL_UNITS[CHANNELS[b]]} and {CHANNELS[b]}'s median {medians[r, b]:.4g} fits "
+                     f"{CHANNELS[a]}'s {nominal[a]:.4g} {INTERNAL_UNITS[CHANNELS[a]]}: does the header name them the "
+                     "wrong way round?")
+
+
 def _check_windows(y: np.ndarray, codes: np.ndarray, order: np.ndarray, bounds: np.ndarray,
                    labels: list[str] | None, nominal: np.ndarray, units: Mapping[str, str],
                    scales: Mapping[str, float], source: str) -> None:
@@ -133,6 +155,12 @@ def _check_windows(y: np.ndarray, codes: np.ndarray, order: np.ndarray, bounds: 
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = med / nominal
     far = (ratio > REFUSE_FACTOR) | (ratio < 1.0 / REFUSE_FACTOR)
+    if not far.any():
+        return
+    # a change within the run: windows off beside windows near y₀ (a channel off as a whole,
+    # or hovering about a factor 2, is the run median's to name)
+    near = (ratio < SCALE_WARN) & (ratio > 1.0 / SCALE_WARN)
+    far &= pd.DataFrame(near).groupby(codes).transform("any").to_numpy(dtype=bool)
     if not far.any():
         return
     ys, fs, ss = y[order], far[order], step[order]
