@@ -279,7 +279,7 @@ BAD_MEASUREMENTS = {
     "ragged-rows": (lambda f: "time,N,M,p_i,p_o,q\n1,2,3,4,5,6\n1,2,3,4,5,6,7,8\n", [],
                     ["row 2 (line 3) has 8 fields but the header has 6"], True),
     "not-utf8": (lambda f: "time,N,M,p_i,p_o,q\n\xe9,1,2,3,4,5\n".encode("latin-1"), [],
-                 ["cannot be read as a table", "UnicodeDecodeError"], True),
+                 ["line 2 is not UTF-8", "0xe9", "save the file as UTF-8"], True),
 }
 
 
@@ -926,7 +926,9 @@ def test_D11_the_plain_mm_never_depends_on_the_svm():
     rec = mm_recursion(loglik, 0.01, p_svm, np.array([1.0, 0.95]))
     plain = mm_recursion(loglik, 0.01)
     np.testing.assert_array_equal(rec.p_fused[:, 0], plain.p_fused[:, 0])
-    assert np.isfinite(rec.p_fused[:, 0]).all() and np.isnan(rec.p_fused[:, 1]).all()
+    # a NaN p_SVM is "no SVM evidence" (a step missing a channel): Eq. 12 keeps the MM's update
+    assert np.isfinite(rec.p_fused).all()
+    np.testing.assert_allclose(rec.p_fused[:, 1], plain.p_fused[:, 0], rtol=0, atol=1e-15)
 
 
 def test_D12_unusable_out_and_values_are_exit_2_up_front(tmp_path, s1_y):
