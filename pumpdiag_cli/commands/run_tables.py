@@ -54,6 +54,7 @@ class Batch(NamedTuple):
     ramp_steps: np.ndarray       # (runs,) T
     time_labels: np.ndarray | None = None  # (runs, steps) the file's ISO-8601 times as written
     fit: model_fit.ModelFit | None = None  # the model-fit check of each run (see :func:`batch_fit`)
+    sensor: tuple[tuple[str, ...], ...] | None = None  # per run: samples marked missing, and why
 
 
 class Verdicts(NamedTuple):
@@ -142,7 +143,8 @@ def batch_block(b: Batch, rows: np.ndarray) -> Batch:
     return b._replace(ids={k: np.asarray(v)[rows] for k, v in b.ids.items()}, run=b.run[rows], d=d,
                       time=part(b.time), missing=part(b.missing), absent=part(b.absent), fault=b.fault[rows],
                       true_index=b.true_index[rows], onset=b.onset[rows], ramp_steps=b.ramp_steps[rows],
-                      time_labels=part(b.time_labels), fit=fit)
+                      time_labels=part(b.time_labels), fit=fit,
+                      sensor=None if b.sensor is None else tuple(b.sensor[int(i)] for i in rows))
 
 
 def blocked_verdicts(config: Config, b: Batch, runs: int = VERDICT_RUNS) -> Verdicts:
@@ -275,3 +277,8 @@ def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | N
         return parts[0]
     return model_fit.ModelFit(*(parts[0].expected if k == "expected" else np.concatenate([getattr(q, k) for q in parts])
                                 for k in model_fit.ModelFit._fields))
+
+
+def sensor_notes(batches) -> dict[str, tuple[str, ...]]:
+    """Run id → what its sensors' checks marked missing (only runs with a note)."""
+    return {str(r): n for b in batches if b.sensor is not None for r, n in zip(b.run, b.sensor) if n}
