@@ -84,11 +84,13 @@ def _short(value: float) -> str:
     return f"{value:.0f}" if value >= 10 else f"{value:.1f}"
 
 
-def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None, steps: dict | None = None) -> list[str]:
+def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None,
+                  sensor: dict[str, tuple[str, ...]] | None = None) -> list[str]:
     """One line per run: the first alarm, the first fault isolated and when, the faults held
     in order, the final state with its probability (labelled where it is the floor's cap)
     and the evidence for it, alarms (stretches away from normal) and changes within them,
-    the model-fit check; with truth, ε_d, ε_i and the wrong-isolation steps."""
+    the model-fit check; with truth, ε_d, ε_i and the wrong-isolation steps; what a damaged
+    sensor had marked missing (``sensor``: run id → notes)."""
     method, alpha = verdict_method(config)
     rows = summary[(summary["method"] == method) & (summary["alpha_p"] == alpha)]
     run = rows["run"] if "run" in rows else rows["scenario"] + "_" + rows["seed"].astype(str)
@@ -111,6 +113,7 @@ def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None, 
     length = column("run_steps", None)
     for i, r in enumerate(rows.itertuples(index=False)):
         state = getattr(r, "first_isolated_state", None)
+        state = state if isinstance(state, str) else None   # None or NaN: none isolated
         if "first_isolated_state" in rows:
             iso = (f"first isolated {state} {names.get(state, '')} at {when(r.first_isolated_step, fi_t[i], fi_at[i])}"
                    if state else "first isolated none")
@@ -136,6 +139,9 @@ def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None, 
             line += f"; true {r.fault}: ε_d {eps_d}, ε_i {tables.fmt(r.eps_i)}"
             if not np.isnan(r.wrong_isolation_steps):
                 line += f", wrong isolation {int(r.wrong_isolation_steps)} steps"
+        notes = (sensor or {}).get(str(run.iloc[i]))
+        if notes:
+            line += "; sensor: " + ", ".join(notes)
         lines.append(line + f" [{tables.method_label(method, alpha)}]")
     return lines
 
@@ -164,8 +170,10 @@ def fit_warning(summary: pd.DataFrame, source: str = "this file") -> str | None:
             f"  To fix: {CALIBRATE_ADVICE}, then diagnose with the calibrated config (--config).")
 
 
-def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None) -> str:
-    """summary.json: settings, then per run its methods, model fit and fault (if known).
+def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None,
+                 sensor: dict[str, tuple[str, ...]] | None = None) -> str:
+    """summary.json: settings, then per run its methods, model fit and fault (if known), and
+    for a run whose sensor checks marked samples missing, its ``sensor`` notes.
 
     The text is what ``json.dumps(doc, indent=1, ensure_ascii=False)`` gives for the nested
     document (runs in order of first appearance, each with its ``methods``, then its
@@ -205,6 +213,9 @@ def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None) -
         text += "".join(f',\n   {_json_scalar(k)}: {cells[k][first]}' for k in run_keys)
         if fault is not None:   # the run's true fault ("" → null), after its methods
             text += ',\n   "fault": ' + ("null" if fault[last] == '""' else fault[last])
+        notes = (sensor or {}).get(str(summary[id_cols[0]].iloc[first])) if id_cols == ["run"] else None
+        if notes:
+            text += ',\n   "sensor": [\n' + ",\n".join(f"    {_json_scalar(n)}" for n in notes) + "\n   ]"
         runs.append(text + "\n  }")
     return head[:-2] + ',\n "runs": [\n' + ",\n".join(runs) + "\n ]\n}\n"
 
