@@ -27,6 +27,17 @@ from typing import Annotated, Optional
 import typer
 
 from pumpdiag_cli.cli import figure_options as fig
+from pumpdiag_cli.cli.checks import (
+    _check_file,
+    _check_pairs,
+    _check_scenario,
+    _check_size,
+    _config,
+    _jobs,
+    _parse_units,
+    _resumed_folder,
+    _sweep_faults,
+)
 from pumpdiag_cli.cli.session import Session, call_command, execute, open_session
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.version import __version__
@@ -95,85 +106,12 @@ SchedulerOpt = Annotated[Optional[str], typer.Option(help="Dask scheduler addres
 
 # ---------------------------------------------------------------- checks before the heavy imports
 
-def _config(session: Session, config: Path | None, overrides: list[str] | None):
-    from pumpdiag_cli.config import load_config
-
-    cfg = load_config(config, overrides or [])
-    session.debug(f"config {config or 'built-in (the paper)'}" + (f" with --set {' '.join(overrides)}" if overrides else ""))
-    return cfg
-
-
-def _check_size(cfg, seeds: int, what: str, sweep_alphas: int | None = None, jobs: int = 1) -> None:
-    """Refuse, before any work, a seed count beyond the bounds or this machine's memory."""
-    from pumpdiag_cli.experiments import limits
-    from pumpdiag_cli.experiments.limits import available_memory
-
-    limits.check_seeds(seeds, what)
-    if sweep_alphas is None:
-        limits.check_memory(limits.diagnose_bytes(cfg, seeds), available_memory(), f"{what} {seeds:,}",
-                            "use fewer seeds, or sweep-alpha, which runs seeds in chunks")
-    else:
-        limits.check_memory(limits.sweep_bytes(cfg, seeds, sweep_alphas, jobs), available_memory(),
-                            f"{what} {seeds:,} × {sweep_alphas} α_p values", "use fewer seeds or α_p values")
-
-
-def _check_scenario(cfg, name: str, pairs: bool = True) -> None:
-    """``--fault``: a catalogue fault, an unknown-fault key, or (where ``pairs``) F+G."""
-    parts = name.split("+")
-    known = set(cfg.faults)
-    if pairs and len(parts) == 2 and all(p in known for p in parts) and parts[0] != parts[1]:
-        return
-    if len(parts) == 1 and (name in known or name in cfg.scenarios.unknown):
-        return
-    choices = ", ".join([*cfg.faults, *cfg.scenarios.unknown, "all"])
-    raise InputError(f"--fault {name!r}: not a scenario; choose from {choices}"
-                     + (" or a pair like S1+S2" if pairs else ""))
-
-
-def _check_file(path: Path | None, what: str) -> None:
-    """A missing input file is refused before anything heavy is imported (io checks again)."""
-    if path is not None and not path.is_file():
-        raise InputError(f"{what} {'is not a file' if path.exists() else 'not found'}: {path}")
-
-
-def _parse_units(units: list[str] | None) -> dict[str, str]:
-    parsed = {}
-    for item in units or []:
-        channel, sep, unit = item.partition("=")
-        if not sep or not channel.strip() or not unit.strip():
-            raise InputError(f"--units {item!r}: expected CHANNEL=UNIT, like p_o=bar")
-        parsed[channel.strip()] = unit.strip()
-    return parsed
-
-
 def _sweep_options(jobs: int, backend, scheduler: str | None, model: Path | None) -> int:
     """The checks every chunked command (sweep-alpha, sweep, compare) makes first; the workers."""
     if scheduler and backend is not BackendChoice.dask:
         raise InputError("--scheduler goes with --backend dask")
     _check_file(model, "model file")
     return _jobs(jobs)
-
-
-def _resumed_folder(out: Path | None, what: str) -> Path:
-    """``--resume``'s folder: it must be given (it holds the plan to continue)."""
-    if out is None:
-        raise InputError(f"--resume needs --out: the folder of the {what} to continue")
-    return out
-
-
-def _sweep_faults(cfg, fault: str | None) -> list[str]:
-    """``--fault`` of a sweep over single faults: one catalogue or unknown fault, or all."""
-    faults = list(cfg.faults) if fault in (None, "all") else [fault]
-    for name in faults:
-        _check_scenario(cfg, name, pairs=False)
-    return faults
-
-
-def _jobs(jobs: int) -> int:
-    """``--jobs``: a positive count, or -1 for every CPU (resolved and capped by the sweep engine)."""
-    if jobs == 0:
-        raise InputError("--jobs 0: give a positive number of workers, or -1 for all cores")
-    return jobs
 
 
 # ---------------------------------------------------------------- commands
@@ -215,7 +153,7 @@ def simulate(
         faults = list(cfg.faults) if fault == "all" else [fault]
         for name in faults:
             _check_scenario(cfg, name)
-        _check_size(cfg, seeds or cfg.monte_carlo.seeds, "--seeds")
+        _check_size(s, cfg, seeds or cfg.monte_carlo.seeds, "--seeds" if seeds else "monte_carlo.seeds")
         from pumpdiag_cli.commands.simulate import run_simulate
 
         call_command(run_simulate, s, config=cfg, out=s.folder(out, force), faults=faults, seeds=seeds or cfg.monte_carlo.seeds, formats=fig.choice(figures, no_figures, figure_format)[1])
@@ -263,7 +201,8 @@ def diagnose(
         _check_file(measurements, "measurement file")
         _check_file(model, "model file")
         if measurements is None:
-            _check_size(cfg, cfg.monte_carlo.seeds, "monte_carlo.seeds")
+            _check_pairs(cfg, scenario.value)
+            _check_size(s, cfg, cfg.monte_carlo.seeds, "monte_carlo.seeds")
         from pumpdiag_cli.commands.diagnose import run_diagnose
 
         mode, formats = fig.choice(figures, no_figures, figure_format)
@@ -313,7 +252,8 @@ def sweep_alpha(
         mode, formats = fig.choice(figures, no_figures, figure_format)
         if not resume:
             alpha_list, n_seeds = parse_alphas(alphas, cfg), seeds or cfg.sweep.seeds
-            _check_size(cfg, n_seeds, "--seeds", sweep_alphas=len(alpha_list), jobs=workers)
+        _check_size(s, cfg, n_seeds, "the plan's seeds" if resume else "--seeds" if seeds else "sweep.seeds",
+                    "sweep-alpha", alphas=len(alpha_list), jobs=workers)
         call_command(run_sweep, s, config=cfg, out=s.folder(out, force, resume), alphas=alpha_list, seeds=n_seeds, faults=faults,
               jobs=workers, backend=backend.value, scheduler=scheduler, resume=resume, model=model,
               keep_chunks=keep_chunks, figures=mode != "none", formats=formats)
@@ -372,10 +312,12 @@ def sweep(
 
     def body(s: Session):
         workers = _sweep_options(jobs, backend, scheduler, None)
-        from pumpdiag_cli.commands.sweep import parse_param, resumed_options, run_general_sweep
+        from pumpdiag_cli.commands.sweep_params import check_keys, method_alphas, parse_param, point_count
 
         params = [parse_param(p) for p in param or []]
         if resume:
+            from pumpdiag_cli.commands.sweep import resumed_options
+
             _resumed_folder(out, "sweep")
             given = None if fault in (None, "all") else [fault]
             cfg, params, n_seeds, faults, with_cal, with_matched = resumed_options(
@@ -386,6 +328,13 @@ def sweep(
             cfg = _config(s, config, set_)
             faults = _sweep_faults(cfg, fault)
             n_seeds, with_cal, with_matched = seeds or cfg.sweep.seeds, calibrate, matched
+        variants = ["uncalibrated"] + ["calibrated"] * with_cal + ["matched"] * with_matched
+        check_keys(params, faults, cfg, variants)
+        _check_size(s, cfg, n_seeds, "the plan's seeds" if resume else "--seeds" if seeds else "sweep.seeds", "sweep",
+                    points=point_count(params), variants=len(variants), faults=len(faults), alphas=len(method_alphas(cfg)),
+                    jobs=workers)
+        from pumpdiag_cli.commands.sweep import run_general_sweep
+
         call_command(run_general_sweep, s, config=cfg, out=s.folder(out, force, resume), params=params,
               seeds=n_seeds, faults=faults, calibrate=with_cal, matched=with_matched, jobs=workers,
               backend=backend.value, scheduler=scheduler, resume=resume, keep_chunks=keep_chunks,
@@ -428,6 +377,8 @@ def compare(
                 if name not in cfg.faults:
                     raise InputError(f"--fault {name!r}: not a catalogue fault; choose from {', '.join(cfg.faults)} or all")
             n_seeds = seeds or cfg.compare.seeds
+        _check_size(s, cfg, n_seeds, "the plan's seeds" if resume else "--seeds" if seeds else "compare.seeds",
+                    "compare", faults=len(faults), jobs=workers)
         from pumpdiag_cli.commands.compare import run_compare
 
         call_command(run_compare, s, config=cfg, out=s.folder(out, force, resume), seeds=n_seeds, faults=faults, jobs=workers,
@@ -450,8 +401,8 @@ def reproduce(
 
     def body(s: Session):
         cfg = _config(s, config, set_)
-        _check_size(cfg, cfg.monte_carlo.seeds, "monte_carlo.seeds")
-        _check_size(cfg, cfg.sweep.seeds, "sweep.seeds", sweep_alphas=len(_config_alphas(cfg)))
+        _check_size(s, cfg, cfg.monte_carlo.seeds, "monte_carlo.seeds")
+        _check_size(s, cfg, cfg.sweep.seeds, "sweep.seeds", "sweep-alpha", alphas=len(_config_alphas(cfg)))
         from pumpdiag_cli.commands.reproduce import run_reproduce
 
         mode, formats = fig.choice(figures, no_figures, figure_format)

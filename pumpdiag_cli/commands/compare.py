@@ -21,6 +21,7 @@ from pumpdiag_cli.io import figurefiles, manifests, runfolder, tablefiles
 from pumpdiag_cli.report import comparison_table, tables
 from pumpdiag_cli.sweeps import backends
 from pumpdiag_cli.sweeps import engine as chunks
+from pumpdiag_cli.sweeps.plan_settings import CompareSettings
 
 RESULT = "compare_runs.csv"
 
@@ -37,7 +38,8 @@ def resumed_options(out: Path, config_path: Path | None, overrides: Sequence[str
                     faults: Sequence[str] | None) -> tuple[Config, int, list[str]]:
     """Settings of ``--resume`` from the folder's plan; a flag given must agree with it."""
     config, s = chunks.resume_plan(out, "compare", {
-        "seeds": seeds, "scenarios": list(faults) if faults is not None else None}, config_path, overrides)
+        "seeds": seeds, "scenarios": list(faults) if faults is not None else None}, config_path, overrides,
+        CompareSettings, lambda c: list(c.faults))
     return config, int(s["seeds"]), list(s["scenarios"])
 
 

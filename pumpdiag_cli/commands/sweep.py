@@ -3,101 +3,36 @@ method, uncalibrated and (with ``--calibrate``) calibrated on a healthy run of e
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from pumpdiag_cli.commands.common import Log, quiet
-from pumpdiag_cli.config import Config, apply_overrides, dump_config, validate
-from pumpdiag_cli.errors import ConfigError, InputError
+from pumpdiag_cli.commands.sweep_params import (  # noqa: F401
+    Param,
+    check_keys,
+    grid,
+    method_alphas,
+    parse_param,
+    point_count,
+)
+from pumpdiag_cli.config import Config, dump_config, validate
+from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io import figurefiles, manifests, modelfiles, runfolder, tablefiles
 from pumpdiag_cli.report import tables
 from pumpdiag_cli.sweeps import backends
 from pumpdiag_cli.sweeps import engine as chunks
+from pumpdiag_cli.sweeps.plan_settings import GeneralSweepSettings
 
 #: Variants of a sweep point: the config as given, calibrated on a healthy run of its plant,
 #: and matched (the filters told the plant's true pump and noise: the best calibration can do).
 VARIANTS = ("uncalibrated", "calibrated", "matched")
 METHOD_COLUMNS = ("value", "variant", "scenario", "method", "alpha_p", "seed", "eps_d", "eps_i",
                   "false_alarm_steps", "wrong_isolation_steps")
-
-
-class Param(NamedTuple):
-    key: str
-    values: tuple[Any, ...]
-
-
-def parse_param(text: str) -> Param:
-    """``dotted.key=start:stop:step`` (inclusive), ``dotted.key=a,b,c`` or ``dotted.key=v``."""
-    key, sep, raw = text.partition("=")
-    key = key.strip()
-    if not sep or not key or not raw.strip() or any(not p for p in key.split(".")):
-        raise InputError(f"--param {text!r}: expected dotted.key=start:stop:step or dotted.key=a,b,c")
-    import yaml
-
-    try:
-        if raw.count(":") == 2 and not any(ch in raw for ch in "[{,"):
-            start, stop, step = (float(v) for v in raw.split(":"))
-            if not (step > 0) or stop < start or not all(map(math.isfinite, (start, stop, step))):
-                raise ValueError
-            count = int(math.floor((stop - start) / step + 1e-9)) + 1
-            if count > 1000:
-                raise InputError(f"--param {text!r}: {count} values; at most 1000")
-            values: list[Any] = [round(start + i * step, 10) for i in range(count)]
-            if all(float(v).is_integer() for v in (start, stop, step)) and "." not in raw:
-                values = [int(v) for v in values]
-        else:
-            values = [yaml.safe_load(v) for v in _top_level_split(raw) if v.strip()]
-    except (ValueError, yaml.YAMLError):
-        raise InputError(f"--param {text!r}: expected start:stop:step with numbers, like 14.7:15.3:0.1, "
-                         "or a comma list") from None
-    if not values:
-        raise InputError(f"--param {text!r}: no values")
-    return Param(key, tuple(values))
-
-
-def _top_level_split(text: str) -> list[str]:
-    """Split at commas outside brackets, so ``[0.01,0.02,0.01,0.01,0.01],0.03`` is two values."""
-    parts, depth, current = [], 0, ""
-    for ch in text:
-        depth += ch in "[{" and 1 or 0
-        depth -= ch in "]}" and 1 or 0
-        if ch == "," and depth == 0:
-            parts.append(current)
-            current = ""
-        else:
-            current += ch
-    return parts + [current]
-
-
-def grid(base: Config, params: Sequence[Param]) -> list[tuple[dict[str, Any], Config]]:
-    """Every combination of the parameters' values (the first varies slowest), each as
-    (values by key, validated config). A value the config refuses is an error naming it."""
-    keys = [p.key for p in params]
-    if len(set(keys)) < len(keys):
-        raise InputError(f"--param: {', '.join(sorted({k for k in keys if keys.count(k) > 1}))} given twice")
-    points = []
-    base_data = base.model_dump(mode="json")
-    for combo in itertools.product(*(p.values for p in params)):
-        values = dict(zip(keys, combo))
-        data = apply_overrides(_copy(base_data), [f"{k}={_yaml(v)}" for k, v in values.items()])
-        try:
-            config = validate(data, "--param " + ", ".join(f"{k}={v}" for k, v in values.items()))
-        except ConfigError as exc:
-            raise InputError(str(exc)) from None
-        points.append((values, config))
-    return points
-
-
-def _copy(data: dict) -> dict:
-    import copy
-
-    return copy.deepcopy(data)
 
 
 def _yaml(value: Any) -> str:
@@ -133,11 +68,6 @@ def calibrated_on_plant(config: Config) -> Config:
     return calibrate(config, y, "the healthy simulated run", keep_plant=True).config
 
 
-def method_alphas(config: Config) -> list[float]:
-    """MM (α_p = 1), each configured SVM-MM, and the SVM alone (α_p = 0)."""
-    return [1.0, *(a for a in config.diagnosis.alpha_p if a not in (0.0, 1.0)), 0.0]
-
-
 #: What a worker imports as it starts (while the parent trains the SVMs).
 WORKER_MODULES = ("numba", "pandas", "pumpdiag_cli.experiments.pipeline", "pumpdiag_cli.diagnosis.svm")
 
@@ -165,7 +95,8 @@ def resumed_options(out: Path, config_path: Path | None, overrides: Sequence[str
     given must agree with it, and the error names the setting."""
     config, s = chunks.resume_plan(out, "sweep", {
         "params": [[p.key, list(p.values)] for p in params] if params else None,
-        "seeds": seeds, "scenarios": list(faults) if faults is not None else None}, config_path, overrides)
+        "seeds": seeds, "scenarios": list(faults) if faults is not None else None}, config_path, overrides,
+        GeneralSweepSettings, lambda c: [*c.faults, *c.scenarios.unknown])
     for flag, variant in ((calibrate, "calibrated"), (matched, "matched")):
         if flag and variant not in s["variants"]:
             raise InputError(f"--resume: --{'calibrate' if variant == 'calibrated' else 'matched'} conflicts with the "
@@ -275,11 +206,15 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
                       log: Log = quiet, manifest: bool = True) -> pd.DataFrame:
     """ε_d, ε_i, false alarms and wrong isolations for every point × variant × fault × method
     × seed, through the sweep engine (same chunks, --jobs, Dask, --resume, bytes)."""
+    from pumpdiag_cli.experiments import limits
     from pumpdiag_cli.report import plots
 
     started = manifests.now()
-    points = grid(config, params)
     variants = ["uncalibrated"] + (["calibrated"] if calibrate else []) + (["matched"] if matched else [])
+    check_keys(params, faults, config, variants)
+    limits.check_run(config, "sweep", seeds, "--seeds", points=point_count(params), variants=len(variants), faults=len(faults),
+                     alphas=len(method_alphas(config)), jobs=jobs)   # before any point is built
+    points = grid(config, params)
     plan = sweep_plan(config, params, faults, seeds, variants)
     keys = [p.key for p in params]
     with backends.Backend(backend, jobs, scheduler, warm=WORKER_MODULES) as pool:

@@ -13,6 +13,7 @@ from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io import figurefiles, manifests, runfolder, tablefiles
 from pumpdiag_cli.sweeps import backends
 from pumpdiag_cli.sweeps import engine as chunks
+from pumpdiag_cli.sweeps.plan_settings import AlphaSweepSettings
 
 if TYPE_CHECKING:   # pandas and matplotlib are imported where used: the workers need neither
     import numpy as np
@@ -72,7 +73,7 @@ def resumed_options(out: Path, config_path: Path | None, overrides: Sequence[str
     given_alphas = parse_alphas(alphas, validate({}, "the built-in defaults")) if alphas is not None else None
     config, s = chunks.resume_plan(out, "sweep-alpha", {
         "seeds": seeds, "alphas": given_alphas, "scenarios": list(faults) if faults is not None else None},
-        config_path, overrides)
+        config_path, overrides, AlphaSweepSettings, lambda c: [*c.faults, *c.scenarios.unknown])
     return config, list(s["alphas"]), int(s["seeds"]), list(s["scenarios"])
 
 

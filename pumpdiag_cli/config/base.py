@@ -23,8 +23,11 @@ MAX_CONFIG_BYTES = 1 << 20
 MAX_ALPHA_POINTS = 10_001
 #: An efficiency, or an effective gain factor of a calibrated pump (SPEC §10).
 Efficiency = Annotated[float, Field(gt=0, le=1.5, allow_inf_nan=False, strict=True)]
+#: A tuple field read from a YAML list: strict mode would accept only a Python tuple, so the
+#: container is lax while every element keeps the model's strictness.
+LOOSE = Field(strict=False)
 #: One number for every channel, or five: (N, M, p_i, p_o, q).
-PerChannel = Positive | tuple[Positive, Positive, Positive, Positive, Positive]
+PerChannel = Positive | Annotated[tuple[Positive, Positive, Positive, Positive, Positive], LOOSE]
 
 #: Names that become file names or table keys: letters, digits, '_', '-', '+' and '.'
 #: but no path separators and no leading dot (so never '.' or '..').
@@ -41,7 +44,11 @@ def check_safe_name(value: str, what: str = "name") -> str:
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Every config section: unknown keys refused, frozen, and strict for every field (M3):
+    a number is an int or a float, never YAML 1.1's ``yes``/``on`` (a bool) nor a quoted
+    ``'300'``; a bool is only ``true``/``false``. A YAML int is still a valid float."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 def unique_sorted(values: list[float], field: str) -> list[float]:

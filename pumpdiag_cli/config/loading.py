@@ -32,6 +32,8 @@ def format_validation_error(err: ValidationError, source: str) -> str:
             msg = "required key is missing"
         elif item["type"] == "value_error":
             msg = str(item.get("ctx", {}).get("error", msg))  # our own text, without "Value error, "
+        elif item["type"].endswith(("_type", "_parsing")) and isinstance(item.get("input"), (str, int, float, bool)):
+            msg = f"{msg} (got {item['input']!r})"
         if not item["loc"] and msg != item["msg"]:
             lines.append(f"  {msg}")  # a cross-field check: its message names the fields itself
         else:
@@ -89,6 +91,33 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
         # safe_load raises a bare ValueError for an impossible date (2001-13-45) or a bad !!int/!!float
         raise ConfigError(f"--set {text!r}: the value is not valid YAML ({_yaml_problem(exc)})") from None
     return parts, value
+
+
+def parse_value(text: str) -> Any:
+    """One value as ``--set`` and the config file read it (this module's YAML reader: a
+    repeated key refused, ``1e-2`` a number), which must be plain data: a date or another
+    non-JSON type is refused. ValueError with the reason (to be prefixed with the value)."""
+    try:
+        value = _load_yaml(text)
+    except yaml.constructor.ConstructorError as exc:
+        raise ValueError(f"is refused: {_yaml_problem(exc)} (only plain YAML is read)") from None
+    except (yaml.YAMLError, ValueError, RecursionError) as exc:
+        raise ValueError(f"is not valid YAML ({_yaml_problem(exc)})") from None
+    _check_plain(value)
+    return value
+
+
+def _check_plain(value: Any) -> None:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _check_plain(k)
+            _check_plain(v)
+    elif isinstance(value, list):
+        for v in value:
+            _check_plain(v)
+    elif not (value is None or isinstance(value, (str, int, float, bool))):
+        raise ValueError(f"is read as a {type(value).__name__}, not a number, text, list or mapping "
+                         "(quote it if you mean text)")
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator, model_validator
 
 from pumpdiag_cli.config.base import (
+    LOOSE,
     NonNegative,
     OpenProbability,
     Positive,
@@ -29,26 +30,37 @@ class FilterConfig(Strict):
     README, "Why the filters assume 5 % noise".
     """
 
-    ukf_alpha: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False, strict=True)] = 1.0
-    ukf_beta: NonNegative = 2.0
-    ukf_kappa: NonNegative = 0.0
-    process_noise_relative: tuple[Positive, Positive, Positive] = (1e-3, 1e-3, 1e-3)
-    measurement_noise_relative: tuple[Positive, Positive, Positive, Positive, Positive] = (
-        0.05, 0.05, 0.05, 0.05, 0.05)
-    initial_covariance_relative: tuple[Positive, Positive, Positive] = (0.01, 0.01, 0.01)
+    ukf_alpha: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False, strict=True)] = Field(
+        1.0, description="Unscented transform's spread α of the sigma points [dimensionless]")
+    ukf_beta: NonNegative = Field(2.0, description="Unscented transform's β (2 is optimal for a Gaussian) [dimensionless]")
+    ukf_kappa: NonNegative = Field(0.0, description="Unscented transform's secondary scaling κ [dimensionless]")
+    process_noise_relative: Annotated[tuple[Positive, Positive, Positive], LOOSE] = Field(
+        (1e-3, 1e-3, 1e-3), description="Standard deviations of Q for the state (N, M, p_i), relative to the "
+                                        "nominal state [fraction]")
+    measurement_noise_relative: Annotated[tuple[Positive, Positive, Positive, Positive, Positive], LOOSE] = Field(
+        (0.05, 0.05, 0.05, 0.05, 0.05), description="Standard deviations of R for (N, M, p_i, p_o, q), relative to "
+                                                    "the nominal measurement [fraction]")
+    initial_covariance_relative: Annotated[tuple[Positive, Positive, Positive], LOOSE] = Field(
+        (0.01, 0.01, 0.01), description="Standard deviations of P₀ for (N, M, p_i), relative to the nominal state "
+                                        "[fraction]")
 
 
 class SvmConfig(Strict):
     """The SVM posterior model (SPEC §5)."""
 
-    C: Positive = 10.0
-    gamma: Positive | Literal["scale"] = "scale"
-    train_steps_per_state: Annotated[int, Field(ge=20, le=100_000, strict=True)] = 400
-    settle_steps: Annotated[int, Field(ge=0, le=10_000, strict=True)] = 20
-    calibration_folds: Annotated[int, Field(ge=2, le=20, strict=True)] = 5
+    C: Positive = Field(10.0, description="The RBF SVM's regularisation C [dimensionless]")
+    gamma: Positive | Literal["scale"] = Field("scale", description=(
+        "The RBF kernel's γ, or 'scale' (scikit-learn's 1/(features × variance)) [1/(feature unit)²]"))
+    train_steps_per_state: Annotated[int, Field(ge=20, le=100_000, strict=True)] = Field(
+        400, description="Simulated residual steps per state the SVM trains on [steps]")
+    settle_steps: Annotated[int, Field(ge=0, le=10_000, strict=True)] = Field(
+        20, description="First steps of each training run left out while the filter settles [steps]")
+    calibration_folds: Annotated[int, Field(ge=2, le=20, strict=True)] = Field(
+        5, description="Folds of the sigmoid probability calibration (CalibratedClassifierCV) [count]")
     #: The SVM classifies the mean of the normal model's last L residuals (1 = the paper's
     #: single step). ``calibrate`` raises it on noisy sensors (SPEC §10).
-    residual_window: Annotated[int, Field(ge=1, le=100, strict=True)] = 1
+    residual_window: Annotated[int, Field(ge=1, le=100, strict=True)] = Field(
+        1, description="The SVM classifies the mean of the normal model's last L residuals (1 = the paper) [steps]")
 
 
 class AlarmConfig(Strict):
@@ -60,9 +72,12 @@ class AlarmConfig(Strict):
     steps in a row (hysteresis). All 1 (the default) is the paper: the held state is Eq. 13's.
     """
 
-    confirm_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 1
-    window_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] | None = None
-    clear_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 1
+    confirm_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] = Field(
+        1, description="k: a change to a fault or 'unknown' needs that state on k of the last n steps [steps]")
+    window_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] | None = Field(
+        None, description="n of the k-of-n rule; null = confirm_steps (k steps in a row) [steps]")
+    clear_steps: Annotated[int, Field(ge=1, le=10_000, strict=True)] = Field(
+        1, description="Normal steps in a row needed to return to normal (hysteresis) [steps]")
 
     @model_validator(mode="after")
     def _window_holds_confirm(self) -> AlarmConfig:
@@ -112,14 +127,17 @@ class DetectorThreshold(Strict):
     ``diagnosis.target_arl0`` under the filters' own noise model (``calibrate`` sets it from
     the healthy recording instead)."""
 
-    threshold: Positive | None = None
+    threshold: Positive | None = Field(None, description=(
+        "The detector's alarm threshold, in its statistic's units; null = the nominal value for "
+        "diagnosis.target_arl0 (calibrate sets it from the healthy recording)"))
 
 
 class Chi2Detector(DetectorThreshold):
     """χ² test: alarm while the windowed NIS Σ_{j<w} ‖z_{k−j}‖² of the scaled whitened
     innovations exceeds ``threshold`` (nominal: the χ²_{5w} quantile of 1/ARL₀)."""
 
-    window: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 5
+    window: Annotated[int, Field(ge=1, le=10_000, strict=True)] = Field(
+        5, description="Window w of the χ² test's summed NIS [steps]")
 
 
 class CusumDetector(DetectorThreshold):
@@ -127,7 +145,7 @@ class CusumDetector(DetectorThreshold):
     alarm when a chart passes ``threshold`` h, then every chart restarts (nominal h:
     Siegmund's ARL of the 10 charts = ARL₀)."""
 
-    drift: Positive = 0.5
+    drift: Positive = Field(0.5, description="CUSUM's drift ν, on normalised residuals [standard deviations]")
 
 
 class GlrDetector(DetectorThreshold):
@@ -135,17 +153,18 @@ class GlrDetector(DetectorThreshold):
     ``window`` steps ago: alarm while it exceeds ``threshold`` (nominal: the χ²₅ quantile of
     1/ARL₀ shared by the grid's change ages, a Bonferroni bound)."""
 
-    window: Annotated[int, Field(ge=1, le=10_000, strict=True)] = 100
+    window: Annotated[int, Field(ge=1, le=10_000, strict=True)] = Field(
+        100, description="Longest change onset the GLR looks back [steps]")
 
 
 class DetectorsConfig(Strict):
     """The detectors ``diagnose --method`` runs on recordings (the same statistics as
     ``compare``'s, one threshold each)."""
 
-    chi2: Chi2Detector = Chi2Detector()
-    cusum: CusumDetector = CusumDetector()
-    glr_mean: GlrDetector = GlrDetector()
-    glr_ramp: GlrDetector = GlrDetector()
+    chi2: Chi2Detector = Field(Chi2Detector(), description="The χ² / NIS test")
+    cusum: CusumDetector = Field(CusumDetector(), description="The CUSUM charts")
+    glr_mean: GlrDetector = Field(GlrDetector(), description="The GLR test for a step in the innovations' mean")
+    glr_ramp: GlrDetector = Field(GlrDetector(), description="The GLR test for a ramp in the innovations' mean")
 
     def of(self, method: str) -> DetectorThreshold:
         """The section of a detector named as in :data:`COMPARE_METHODS` ("GLR-mean" → glr_mean)."""
@@ -155,21 +174,29 @@ class DetectorsConfig(Strict):
 class DiagnosisConfig(Strict):
     """Fusion weights, threshold and floor (SPEC §4, §6), and the optional alarm logic."""
 
-    alpha_p: Annotated[list[Probability], Field(min_length=1)] = [0.98, 0.95]
-    threshold: OpenProbability = 0.95
-    floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False, strict=True)] = 0.01
-    feedback: Annotated[bool, Field(strict=True)] = True
-    alarm: AlarmConfig = AlarmConfig()
+    alpha_p: Annotated[list[Probability], Field(min_length=1)] = Field(
+        [0.98, 0.95], description="Fusion weights α_p of SVM-MM, p = α_p p_MM + (1 − α_p) p_SVM (Eq. 12) [0–1]")
+    threshold: OpenProbability = Field(0.95, description="Probability a state needs to be assessed (Eq. 13) [0–1]")
+    floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False, strict=True)] = Field(
+        0.01, description="Floor of every MM probability, so a state can recover (SPEC §4) [probability]")
+    feedback: Annotated[bool, Field(strict=True)] = Field(
+        True, description="The fused SVM-MM vector is the next step's prior (the paper's choice) [true/false]")
+    alarm: AlarmConfig = Field(AlarmConfig(), description="Alarm logic on the assessed state sequence")
     #: The methods ``diagnose`` shows (``--method``): SVM-MM and log-linear at each α_p; the
     #: detectors (chi2, CUSUM, GLR-mean, GLR-ramp) take the MM's isolation.
-    methods: Annotated[list[Literal[COMPARE_METHODS]], Field(min_length=1)] = list(DEFAULT_METHODS)
+    methods: Annotated[list[Literal[COMPARE_METHODS]], Field(min_length=1)] = Field(
+        list(DEFAULT_METHODS), description="The methods diagnose shows (--method); SVM-MM and log-linear at each "
+                                           "α_p, the detectors with the MM's isolation")
     #: The method the verdict line reports, as the line labels it ("SVM-MM(0.98)", "CUSUM");
     #: None = SVM-MM at the first α_p if shown, else the first method shown.
-    verdict_method: str | None = None
+    verdict_method: str | None = Field(None, description=(
+        "The method the verdict line reports, as labelled (e.g. SVM-MM(0.98), CUSUM); null = SVM-MM at the first "
+        "α_p if shown, else the first method shown"))
     #: Steps between false alarms the detectors' thresholds aim at (``calibrate`` sets them
     #: from the healthy recording for it; unset thresholds take their nominal value for it).
-    target_arl0: Annotated[float, Field(ge=10, le=1e9, allow_inf_nan=False)] = 1000.0
-    detectors: DetectorsConfig = DetectorsConfig()
+    target_arl0: Annotated[float, Field(ge=10, le=1e9, allow_inf_nan=False)] = Field(
+        1000.0, description="Mean steps between false alarms the detectors' thresholds aim at (ARL₀) [steps]")
+    detectors: DetectorsConfig = Field(DetectorsConfig(), description="The detectors diagnose --method runs")
 
     @field_validator("alpha_p")
     @classmethod
@@ -216,18 +243,23 @@ def method_label(method: str, alpha_p: float) -> str:
 
 
 class MonteCarloConfig(Strict):
-    seeds: Annotated[int, Field(ge=1, le=1_000_000, strict=True)] = 20
-    base_seed: Annotated[int, Field(ge=0, le=2**63 - 1, strict=True)] = 20221968
+    seeds: Annotated[int, Field(ge=1, le=1_000_000, strict=True)] = Field(
+        20, description="Monte Carlo noise seeds per scenario of simulate, diagnose and reproduce [count]")
+    base_seed: Annotated[int, Field(ge=0, le=2**63 - 1, strict=True)] = Field(
+        20221968, description="Root of every keyed random stream (numpy SeedSequence) [integer]")
 
 
 class SweepConfig(Strict):
     """The α_p grid of ``sweep-alpha``: start, stop (inclusive) and step."""
 
-    start: Probability = 0.90
-    stop: Probability = 1.00
-    step: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False, strict=True)] = 0.005
-    seeds: Annotated[int, Field(ge=1, le=1_000_000, strict=True)] = 200
-    chunk_seeds: Annotated[int, Field(ge=1, le=100_000, strict=True)] = 250
+    start: Probability = Field(0.90, description="First α_p of the sweep-alpha grid [0–1]")
+    stop: Probability = Field(1.00, description="Last α_p of the sweep-alpha grid (inclusive) [0–1]")
+    step: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False, strict=True)] = Field(
+        0.005, description="Step of the sweep-alpha grid [α_p]")
+    seeds: Annotated[int, Field(ge=1, le=1_000_000, strict=True)] = Field(
+        200, description="Monte Carlo seeds per fault (and per point) of sweep-alpha and sweep [count]")
+    chunk_seeds: Annotated[int, Field(ge=1, le=100_000, strict=True)] = Field(
+        250, description="Seeds per chunk of a sweep (the unit of --jobs and --resume) [count]")
 
     @model_validator(mode="after")
     def _grid_is_bounded(self) -> SweepConfig:
@@ -248,35 +280,56 @@ class CompareConfig(Strict):
     (``report_seeds`` seeds, ``report_healthy_steps`` healthy steps) for its REPORT section.
     """
 
-    methods: Annotated[list[Literal[COMPARE_METHODS]], Field(min_length=1)] = list(COMPARE_METHODS)
-    seeds: Annotated[int, Field(ge=1, le=1_000_000)] = 200
-    chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 250
-    healthy_chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = 500
-    healthy_steps: Annotated[int, Field(ge=10, le=100_000_000)] = 20_000
-    block_steps: Annotated[int, Field(ge=10, le=1_000_000)] = 500
+    methods: Annotated[list[Literal[COMPARE_METHODS]], Field(min_length=1)] = Field(
+        list(COMPARE_METHODS), description="The methods compared (each at most once)")
+    seeds: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        200, description="Seeds per fault, and healthy runs, of compare [count]")
+    chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        250, description="Seeds per chunk of a fault's runs [count]")
+    healthy_chunk_seeds: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        500, description="Seeds per chunk of the healthy runs [count]")
+    healthy_steps: Annotated[int, Field(ge=10, le=100_000_000)] = Field(
+        20_000, description="Healthy steps per seed on which ARL₀ is measured [steps]")
+    block_steps: Annotated[int, Field(ge=10, le=1_000_000)] = Field(
+        500, description="The healthy runs are streamed in blocks of this many steps [steps]")
     #: Per probability method: its grid of p_S0 thresholds (each method's healthy p_S0 lives
     #: in its own range: the MM's at the floor's cap 0.96, the IMM's near 1 − s, …).
-    probability_thresholds: dict[Literal[PROBABILITY_METHODS], Annotated[list[OpenProbability], Field(min_length=1)]] = {
+    probability_thresholds: dict[Literal[PROBABILITY_METHODS], Annotated[list[OpenProbability], Field(min_length=1)]] = Field({
         "MM": [0.5, 0.9, 0.95, 0.955, 0.957, 0.958, 0.9585, 0.959, 0.9593, 0.9596, 0.9598, 0.9599],
         "SVM": [1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.015, 0.02, 0.03, 0.05, 0.1, 0.3, 0.5, 0.8, 0.95],
         "SVM-MM": [0.5, 0.8, 0.85, 0.88, 0.9, 0.905, 0.91, 0.915, 0.92, 0.93, 0.935, 0.94, 0.945, 0.95, 0.955],
         "IMM": [0.99, 0.995, 0.998, 0.9985, 0.9988, 0.999, 0.9991, 0.9992, 0.9993, 0.9994, 0.9995],
         "log-linear": [0.9, 0.94, 0.95, 0.953, 0.955, 0.956, 0.957, 0.958, 0.959, 0.96, 0.962, 0.965],
-    }
-    switch_probability: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 1e-3
-    imm_floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False)] = 0.0
-    chi2_window: Annotated[int, Field(ge=1, le=10_000)] = 5
-    chi2_levels: Annotated[list[OpenProbability], Field(min_length=1)] = [
-        1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2]
-    cusum_drift: Positive = 0.5
-    cusum_thresholds: Annotated[list[Positive], Field(min_length=1)] = [2.0, 4.0, 6.0, 8.0, 10.0, 13.0, 16.0, 20.0]
-    glr_window: Annotated[int, Field(ge=1, le=10_000)] = 100
-    glr_thresholds: Annotated[list[Positive], Field(min_length=1)] = [10.0, 14.0, 18.0, 22.0, 26.0, 30.0, 36.0, 44.0]
-    innovation_scale: Positive | Literal["auto"] = "auto"
-    isolation_alpha: Probability = 1.0
-    arl0_targets: Annotated[list[Positive], Field(min_length=1)] = [1_000.0, 10_000.0]
-    report_seeds: Annotated[int, Field(ge=1, le=100_000)] = 50
-    report_healthy_steps: Annotated[int, Field(ge=10, le=100_000_000)] = 2_000
+    }, description="Per probability method, its grid of p_S0 thresholds: an alarm when p_S0 falls below one "
+                   "[probability]")
+    switch_probability: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
+        1e-3, description="The IMM's Markov switching probability s [per step]")
+    imm_floor: Annotated[float, Field(ge=0, lt=0.2, allow_inf_nan=False)] = Field(
+        0.0, description="Floor of the IMM's probabilities (0 = none) [probability]")
+    chi2_window: Annotated[int, Field(ge=1, le=10_000)] = Field(
+        5, description="Window w of the χ² test's summed NIS [steps]")
+    chi2_levels: Annotated[list[OpenProbability], Field(min_length=1)] = Field(
+        [1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2],
+        description="Nominal per-step false-alarm levels of the χ² test [probability]")
+    cusum_drift: Positive = Field(0.5, description="CUSUM's drift ν, on normalised residuals [standard deviations]")
+    cusum_thresholds: Annotated[list[Positive], Field(min_length=1)] = Field(
+        [2.0, 4.0, 6.0, 8.0, 10.0, 13.0, 16.0, 20.0],
+        description="CUSUM's alarm thresholds h, on normalised residuals [standard deviations]")
+    glr_window: Annotated[int, Field(ge=1, le=10_000)] = Field(
+        100, description="Longest change onset n the GLR tests look back [steps]")
+    glr_thresholds: Annotated[list[Positive], Field(min_length=1)] = Field(
+        [10.0, 14.0, 18.0, 22.0, 26.0, 30.0, 36.0, 44.0],
+        description="The GLR statistics' alarm thresholds (χ²₅ units under H0) [dimensionless]")
+    innovation_scale: Positive | Literal["auto"] = Field("auto", description=(
+        "Factor on the whitened innovations of the detectors, 'auto' = σ_R / σ_data [factor]"))
+    isolation_alpha: Probability = Field(1.0, description=(
+        "α_p of the isolation paired with the detectors: 1 = the MM, else SVM-MM at this α_p [0–1]"))
+    arl0_targets: Annotated[list[Positive], Field(min_length=1)] = Field(
+        [1_000.0, 10_000.0], description="ARL₀ (mean steps to a false alarm) at which methods are compared [steps]")
+    report_seeds: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        50, description="Seeds of reproduce's small comparison [count]")
+    report_healthy_steps: Annotated[int, Field(ge=10, le=100_000_000)] = Field(
+        2_000, description="Healthy steps per seed of reproduce's small comparison [steps]")
 
     @field_validator("methods")
     @classmethod
@@ -306,11 +359,13 @@ class CompareConfig(Strict):
 class ScenariosConfig(Strict):
     """Which experiments ``diagnose`` and ``reproduce`` run."""
 
-    single: Annotated[list[str], Field(min_length=1)] = ["S1", "S2", "S3", "S4"]
-    pairs: list[tuple[str, str]] = [("S1", "S2"), ("S3", "S4")]
-    unknown: dict[str, FaultChange] = {
+    single: Annotated[list[str], Field(min_length=1)] = Field(
+        ["S1", "S2", "S3", "S4"], description="Faults (catalogue keys) of the single-fault scenarios (Table 3)")
+    pairs: list[Annotated[tuple[str, str], LOOSE]] = Field(
+        [("S1", "S2"), ("S3", "S4")], description="Pairs of faults of the two-fault scenarios (Table 4)")
+    unknown: dict[str, FaultChange] = Field({
         "U1": FaultChange(d_swash_angle_deg=2.0),
-    }
+    }, description="Faults outside the catalogue (the unknown-fault scenarios), by name")
 
     @field_validator("single")
     @classmethod
@@ -327,7 +382,8 @@ class ScenariosConfig(Strict):
 class SeverityLimit(Strict):
     """The end of life as a severity: s reaches ``severity`` (1 = the catalogued change)."""
 
-    severity: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0
+    severity: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = Field(
+        1.0, description="End of life as a severity s (1 = the catalogued change) [severity]")
 
 
 class ChannelLimit(Strict):
@@ -335,9 +391,12 @@ class ChannelLimit(Strict):
     ``relative_change`` (−0.10: 10 % below nominal) or by ``absolute_change`` (in the
     channel's internal unit: r/min, N·m, MPa, L/min) because of the fault."""
 
-    channel: Literal["N", "M", "p_i", "p_o", "q"]
-    relative_change: Annotated[float, Field(allow_inf_nan=False)] | None = None
-    absolute_change: Annotated[float, Field(allow_inf_nan=False)] | None = None
+    channel: Literal["N", "M", "p_i", "p_o", "q"] = Field(description="The measured channel whose change ends life")
+    relative_change: Annotated[float, Field(allow_inf_nan=False)] | None = Field(
+        None, description="End of life when the channel moves by this, relative to nominal (−0.10 = 10 % below) "
+                          "[fraction]")
+    absolute_change: Annotated[float, Field(allow_inf_nan=False)] | None = Field(
+        None, description="End of life when the channel moves by this, in its internal unit [r/min, N·m, MPa or L/min]")
 
     @model_validator(mode="after")
     def _one_change(self) -> ChannelLimit:
@@ -367,15 +426,23 @@ class PrognosisConfig(Strict):
     model holds, and s moves only through the rate. See the README, "Severity and remaining useful life".
     """
 
-    write: bool = True
-    limit: Annotated[SeverityLimit | ChannelLimit, Field(union_mode="left_to_right")] = SeverityLimit()
-    rate_change: RateChange | Annotated[tuple[RateChange, ...], Field(min_length=1, max_length=4)] = (0.1, 4.0)
-    manoeuvre: Literal["acceleration", "rate_jump"] = "acceleration"
-    switch_probability: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = 0.005
-    manoeuvre_steps: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False, strict=True)] = 7.0
-    state_noise: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)] = 0.1
-    interval: OpenProbability = 0.90
-    alpha: OpenProbability = 0.2
-    lam: OpenProbability = 0.5
+    write: bool = Field(True, description="Estimate severity and RUL, and write their tables [true/false]")
+    limit: Annotated[SeverityLimit | ChannelLimit, Field(union_mode="left_to_right")] = Field(
+        SeverityLimit(), description="The end of life: a severity, or a measured change of a channel")
+    rate_change: RateChange | Annotated[tuple[RateChange, ...], Field(min_length=1, max_length=4, strict=False)] = Field(
+        (0.1, 4.0), description="Standard deviation c of the rate's change over one ramp length, per model of the "
+                                "IMM (the first the quiet model) [1/T, the linear ramp's rate]")
+    manoeuvre: Literal["acceleration", "rate_jump"] = Field(
+        "acceleration", description="How a manoeuvre model's noise enters: acceleration or rate_jump")
+    switch_probability: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = Field(
+        0.005, description="Probability per step that the severity IMM leaves its quiet model [per step]")
+    manoeuvre_steps: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False, strict=True)] = Field(
+        7.0, description="Mean time a manoeuvre model holds [steps]")
+    state_noise: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)] = Field(
+        0.1, description="Scale on the diagnosis filters' Q for (N, M, p_i) in the severity filter [factor]")
+    interval: OpenProbability = Field(0.90, description="Coverage of the RUL and severity intervals [probability]")
+    alpha: OpenProbability = Field(0.2, description="α of the α–λ metric: the cone (1 ± α)·RUL [fraction]")
+    lam: OpenProbability = Field(0.5, description="λ of the α–λ metric: the share of life at which it is checked "
+                                                  "[fraction]")
 
 

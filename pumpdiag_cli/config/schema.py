@@ -30,43 +30,48 @@ from pumpdiag_cli.config.plant import (
 )
 
 
-def _check_change(pump: PumpConfig, changes: list[FaultChange], where: str) -> None:
-    """The pump after ``changes`` (summed, as Eq. 21 adds them) must still be a pump."""
+def _check_change(pump: PumpConfig, changes: list[FaultChange], where: str, which: str = "") -> None:
+    """The pump after ``changes`` (summed, as Eq. 21 adds them) must still be a pump.
+    ``which`` names the pump in the message (e.g. " of plant.pump") when it is not the model's."""
     gamma = pump.swash_angle_deg + sum(c.d_swash_angle_deg for c in changes)
     z = pump.plungers + sum(c.d_plungers for c in changes)
     p_o = pump.outlet_pressure_mpa + sum(c.d_outlet_pressure_mpa for c in changes)
     d_stroke = sum(c.d_stroke for c in changes)
     if not 0.0 < gamma < 90.0:
-        raise ValueError(f"{where}: the swash angle after the change, γ + Δγ = {gamma:g}°, must lie in (0°, 90°)")
+        raise ValueError(f"{where}: d_swash_angle_deg: the swash angle{which} after the change, γ + Δγ = "
+                         f"{gamma:g}°, must lie in (0°, 90°)")
     if z < 1.0:
-        raise ValueError(f"{where}: after the change the pump has z + Δz = {z:g} plungers; at least 1 is needed")
+        raise ValueError(f"{where}: d_plungers: after the change the pump{which} has z + Δz = {z:g} plungers; "
+                         "at least 1 is needed")
     if p_o <= pump.inlet_pressure_mpa:
-        raise ValueError(f"{where}: the outlet pressure after the change, p_o + Δp_o = {p_o:g} MPa, must exceed "
-                         f"the inlet pressure {pump.inlet_pressure_mpa:g} MPa")
+        raise ValueError(f"{where}: d_outlet_pressure_mpa: the outlet pressure{which} after the change, p_o + Δp_o = "
+                         f"{p_o:g} MPa, must exceed the inlet pressure {pump.inlet_pressure_mpa:g} MPa")
     stroke = math.tan(math.radians(gamma)) + d_stroke
     if stroke <= 0.0:
-        raise ValueError(f"{where}: the stroke after the change, tan(γ + Δγ) + ΔS = {stroke:.4g}, must be positive")
+        raise ValueError(f"{where}: d_stroke: the stroke{which} after the change, tan(γ + Δγ) + ΔS = {stroke:.4g}, "
+                         "must be positive")
 
 
 class Config(Strict):
     """The whole run configuration."""
 
-    pump: PumpConfig = PumpConfig()
-    faults: dict[str, FaultSpec] = Field(default_factory=paper_faults)
-    schedule: ScheduleConfig = ScheduleConfig()
-    noise: NoiseConfig = NoiseConfig()
-    filter: FilterConfig = FilterConfig()
-    svm: SvmConfig = SvmConfig()
-    diagnosis: DiagnosisConfig = DiagnosisConfig()
-    monte_carlo: MonteCarloConfig = MonteCarloConfig()
-    sweep: SweepConfig = SweepConfig()
-    compare: CompareConfig = CompareConfig()
-    scenarios: ScenariosConfig = ScenariosConfig()
-    prognosis: PrognosisConfig = PrognosisConfig()
-    plant: PlantConfig = PlantConfig()
-    calibration: CalibrationConfig = CalibrationConfig()
+    pump: PumpConfig = Field(PumpConfig(), description="The model's pump: operating point and geometry")
+    faults: dict[str, FaultSpec] = Field(default_factory=paper_faults, description="The fault catalogue, by key")
+    schedule: ScheduleConfig = Field(ScheduleConfig(), description="Phases of a simulated scenario")
+    noise: NoiseConfig = Field(NoiseConfig(), description="Measurement noise the model assumes")
+    filter: FilterConfig = Field(FilterConfig(), description="Tuning of the unscented Kalman filters")
+    svm: SvmConfig = Field(SvmConfig(), description="The SVM posterior model")
+    diagnosis: DiagnosisConfig = Field(DiagnosisConfig(), description="Fusion, threshold, floor and alarm logic")
+    monte_carlo: MonteCarloConfig = Field(MonteCarloConfig(), description="Seeds of simulate, diagnose, reproduce")
+    sweep: SweepConfig = Field(SweepConfig(), description="The α_p grid and seeds of the sweeps")
+    compare: CompareConfig = Field(CompareConfig(), description="The method comparison")
+    scenarios: ScenariosConfig = Field(ScenariosConfig(), description="Which experiments diagnose and reproduce run")
+    prognosis: PrognosisConfig = Field(PrognosisConfig(), description="Severity estimation and remaining useful life")
+    plant: PlantConfig = Field(PlantConfig(), description="The pump that makes the simulated data")
+    calibration: CalibrationConfig = Field(CalibrationConfig(), description="calibrate and sweep --calibrate")
     #: Units of the channels in measurement files, e.g. {p_o: bar, q: m3/s}; --units wins.
-    input_units: dict[str, str] = {}
+    input_units: dict[str, str] = Field({}, description=(
+        "Units of the channels in measurement files, e.g. {p_o: bar, q: m3/s}; --units wins"))
 
     @field_validator("input_units")
     @classmethod
@@ -114,11 +119,31 @@ class Config(Strict):
         n_states = 1 + len(self.faults)
         if self.compare.imm_floor * n_states >= 1:
             raise ValueError(f"compare.imm_floor × number of states must be < 1 (floor {self.compare.imm_floor}, {n_states} states)")
+        self._imm_floor_leaves_room()
         try:
             self.plant_pump
         except ValidationError:
             raise ValueError("plant.pump: outlet_pressure_mpa must exceed inlet_pressure_mpa") from None
+        if self.plant_pump is not self.pump:
+            self._changes_are_possible(self.plant_pump, " of plant.pump")
         return self
+
+    def _imm_floor_leaves_room(self) -> None:
+        """With ``compare.imm_floor`` f the IMM's p_S0 is at most 1 − f·(m − 1) (every other
+        state keeps the floor), so a p_S0 threshold at or above that cap alarms on every
+        healthy step: such an operating point measures nothing (L9)."""
+        c = self.compare
+        if c.imm_floor <= 0 or "IMM" not in c.methods or "IMM" not in c.probability_thresholds:
+            return
+        m = 1 + len(self.faults)
+        cap = 1.0 - c.imm_floor * (m - 1)
+        above = [t for t in c.probability_thresholds["IMM"] if t >= cap]
+        if above:
+            raise ValueError(
+                f"compare.imm_floor {c.imm_floor:g} with {m} states caps the IMM's p_S0 at 1 − {c.imm_floor:g}·{m - 1} "
+                f"= {cap:.4g}, so the IMM threshold(s) {', '.join(f'{t:g}' for t in above)} of "
+                "compare.probability_thresholds.IMM would alarm on every healthy step; use an imm_floor below "
+                f"{(1 - max(c.probability_thresholds['IMM'])) / (m - 1):.3g} or lower thresholds")
 
     def _floor_leaves_room_to_detect(self) -> None:
         """With the floor, a state's MM probability is at most 1 − floor·(m − 1) (every
@@ -136,18 +161,20 @@ class Config(Strict):
                     f"1 − {d.floor:g}·{m - 1} = {cap:.4g}, not above diagnosis.threshold {d.threshold:g}: nothing "
                     f"could ever be detected or isolated; use a floor below {(1 - d.threshold) / (m - 1):.4g}")
 
-    def _changes_are_possible(self) -> None:
+    def _changes_are_possible(self, pump: PumpConfig | None = None, which: str = "") -> None:
         """Every state a run can meet must be a pump that exists (D8): each fault, each
-        unknown fault, and each combined state F+j of the two-fault model sets."""
+        unknown fault, and each combined state F+j of the two-fault model sets, on the
+        model's pump and (M7) on the plant's, which makes the simulated data."""
+        pump = pump or self.pump
         for key, spec in self.faults.items():
-            _check_change(self.pump, [spec.change], f"faults.{key}.change")
+            _check_change(pump, [spec.change], f"faults.{key}.change", which)
         for key, change in self.scenarios.unknown.items():
-            _check_change(self.pump, [change], f"scenarios.unknown.{key}")
+            _check_change(pump, [change], f"scenarios.unknown.{key}", which)
         for first in dict.fromkeys(f for f, _ in self.scenarios.pairs):
             for other in self.faults:
                 if other != first:
-                    _check_change(self.pump, [self.faults[first].change, self.faults[other].change],
-                                  f"scenarios.pairs: the combined state {first}+{other}")
+                    _check_change(pump, [self.faults[first].change, self.faults[other].change],
+                                  f"scenarios.pairs: the combined state {first}+{other}", which)
 
     @property
     def plant_pump(self) -> PumpConfig:

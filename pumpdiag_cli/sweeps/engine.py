@@ -129,17 +129,46 @@ def _show(value: Any) -> str:
 
 
 def resume_plan(out: Path, kind: str, given: dict[str, Any], config_path: Path | None = None,
-                overrides: Sequence[str] | None = None):
+                overrides: Sequence[str] | None = None, settings_model: Any = None,
+                scenarios: Callable[[Any], Sequence[str]] | None = None):
     """(config, settings) of ``--resume`` for a ``kind`` run in ``out``: the plan's config
     and settings; every given flag (``given`` as in :func:`resume_settings`) and a given
-    ``--config``/``--set`` must agree with them, and a disagreement names the setting or key."""
+    ``--config``/``--set`` must agree with them, and a disagreement names the setting or key.
+
+    The plan is read as strictly as the command line (M6): its settings are validated by
+    ``settings_model`` (a pydantic model; its dump is returned) and its scenarios must be in
+    ``scenarios(config)``; a problem is an InputError naming the plan's field."""
     from pumpdiag_cli.config import load_config, validate
 
     plan = resume_settings(out, given, kind=kind)
-    config = validate(plan["config"], f"{Path(out) / PLAN_FILE}")
+    where = Path(out) / PLAN_FILE
+    config = validate(plan["config"], f"{where}")
+    settings = plan["settings"]
+    if settings_model is not None:
+        settings = checked_settings(settings, settings_model, where)
+    if scenarios is not None:
+        known = list(scenarios(config))
+        for name in settings.get("scenarios", ()):
+            if name not in known:
+                raise InputError(f"--resume: {where}: settings.scenarios: {name!r} is not a scenario of the plan's "
+                                 f"config (choose from {', '.join(known)})")
     if config_path is not None or overrides:
         check_resumed_config(plan, load_config(config_path, list(overrides or [])).model_dump(mode="json"), out)
-    return config, plan["settings"]
+    return config, settings
+
+
+def checked_settings(settings: dict[str, Any], model: Any, where: Path) -> dict[str, Any]:
+    """``settings`` validated by the pydantic ``model``; InputError naming the first bad field."""
+    from pydantic import ValidationError
+
+    try:
+        return model.model_validate(settings).model_dump()
+    except ValidationError as err:
+        item = err.errors()[0]
+        field = ".".join(str(p) for p in ("settings", *item["loc"]))
+        msg = "required key is missing" if item["type"] == "missing" else item["msg"]
+        got = "" if item["type"] == "missing" else f" (got {_show(item.get('input'))})"
+        raise InputError(f"--resume: {where}: {field}: {msg}{got}; start the sweep afresh in a new folder") from None
 
 
 def check_resumed_config(plan: dict[str, Any], config_dump: dict[str, Any], out: Path) -> None:
