@@ -159,7 +159,8 @@ def test_tiny_grid_values_keep_their_precision():
 @pytest.mark.parametrize("param", ["monte_carlo.seeds=5,10", "scenarios.single=[S1],[S2]",
                                    "diagnosis.alarm.confirm_steps=1,3", "prognosis.alpha=0.1,0.2",
                                    "sweep.chunk_seeds=10,20", "compare.seeds=5,10",
-                                   "calibration.min_steps=100,200"])
+                                   "calibration.min_steps=100,200", "diagnosis.detectors.cusum.drift=0.5,1",
+                                   "diagnosis.target_arl0=100,1000"])
 def test_param_keys_a_sweep_never_reads_are_refused(tmp_path, param):
     out = tmp_path / "run"
     key = param.partition("=")[0]

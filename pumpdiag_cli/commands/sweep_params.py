@@ -31,8 +31,12 @@ VARIANT_KEYS = {"calibration": ("calibrated", None),
 #: Why the other keys are never read by a point (its numbers would be the same at every value).
 UNREAD = {
     "diagnosis.alarm": "a sweep scores Eq. 13's assessment, without the alarm logic",
-    "diagnosis": "it holds diagnosis.alarm, which a sweep never reads; sweep diagnosis.alpha_p, threshold, floor "
-                 "or feedback instead",
+    "diagnosis": "it holds the alarm logic, methods and detectors, which a sweep never reads; sweep "
+                 "diagnosis.alpha_p, threshold, floor or feedback instead",
+    "diagnosis.methods": "a sweep scores MM, the SVM and SVM-MM at each α_p, not diagnose --method's methods",
+    "diagnosis.verdict_method": "a sweep writes no verdict line",
+    "diagnosis.target_arl0": "a sweep runs no detector",
+    "diagnosis.detectors": "a sweep runs no detector",
     "monte_carlo.seeds": "the seeds are --seeds",
     "monte_carlo": "its seeds are --seeds; sweep monte_carlo.base_seed instead",
     "scenarios": "the faults are --fault",
