@@ -865,7 +865,7 @@ def test_D8_D10_set_merges_into_the_built_in_catalogue():
     assert config.faults["S3"].name == "piston sticking" and config.faults["S3"].change.d_plungers == -0.5
     assert config.faults["S1"] == Config().faults["S1"]
     assert load_config(None, ["noise.relative_sigma=2e-2"]).noise.relative_sigma == 0.02   # YAML 1.2 numbers
-    with pytest.raises(ConfigError, match=r"faults\.S3\.change: after the change the pump has z \+ Δz = 0 plungers"):
+    with pytest.raises(ConfigError, match=r"faults\.S3\.change: d_plungers: after the change the pump has z \+ Δz = 0 plungers"):
         load_config(None, ["faults.S3.change.d_plungers=-9"])
 
 
