@@ -207,7 +207,7 @@ def test_sweep_is_the_same_at_one_and_two_jobs(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("param, message", [
     ("plant.pump.swash_angle_deg", "expected dotted.key=start:stop:step"),
-    ("plant.pump.swash_angle_deg=15.3:14.7:0.1", "expected start:stop:step"),
+    ("plant.pump.swash_angle_deg=15.3:14.7:0.1", "the range is inverted: stop 14.7 is below start 15.3"),
     ("plant.pump.swash_angle_deg=50", "plant.pump.swash_angle_deg"),
     ("plant.pump.swash_angel_deg=15", "unknown key"),
 ])

@@ -369,13 +369,12 @@ def test_severity_of_a_file_in_blocks_of_runs_is_the_one_block_result(tmp_path, 
     assert len(outputs[0].per_run) == 12 and outputs[0].per_run == outputs[1].per_run
     # the pooled coverage is the share of the written rows (each method's reports of the
     # run's true fault) whose interval holds the true severity
-    # (prognosis.csv has a row per fault's runs of one length: F_0 and F_1, and the shorter F_2)
+    # (a measurement file's prognosis.csv has a row per fault: its three runs, of two lengths)
     prog = pd.read_csv(tmp_path / "one" / "prognosis.csv")
-    fault, seed = sev["run"].str.split("_").str[0], sev["run"].str.split("_").str[1]
+    fault = sev["run"].str.split("_").str[0]
     scored = sev[sev["fault"] == fault]
     inside = (scored["s_lo"] <= scored["true_severity"]) & (scored["true_severity"] <= scored["s_hi"])
-    group = (fault + "_" + seed.where(seed == "2", "0"))[scored.index]
-    expected = inside.groupby([group, scored["method"], scored["alpha_p"]]).mean()
+    expected = inside.groupby([fault[scored.index], scored["method"], scored["alpha_p"]]).mean()
     got = prog.set_index(["scenario", "method", "alpha_p"])["coverage_pooled"]
-    assert len(expected) >= 20 and got.drop(expected.index).isna().all()    # NaN: no report of the true fault
+    assert len(expected) >= 10 and got.drop(expected.index).isna().all()    # NaN: no report of the true fault (of 16)
     np.testing.assert_allclose(got.loc[expected.index], expected.to_numpy(), rtol=1e-9)   # written with %.10g
