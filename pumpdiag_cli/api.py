@@ -178,6 +178,7 @@ def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None
     from pumpdiag_cli.commands.run_tables import batch_verdicts, sensor_notes, summary_json, verdict_lines
     from pumpdiag_cli.commands.severity_files import severity_frames
     from pumpdiag_cli.experiments.methods import configured
+    from pumpdiag_cli.report.held_severity import held_estimates, with_severity
 
     if probabilities not in ("all", "decisions", "none"):
         raise InputError(f"probabilities={probabilities!r}: choose all, decisions or none")
@@ -194,14 +195,16 @@ def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None
 
     verdicts = joined([r.summary for r in results])
     sev = prog = None
+    table = verdicts   # summary.json's rows: with the held fault's severity and RUL, as the CLI writes them
     if severity and config.prognosis.write:
         sev, prog, _ = severity_frames(config, models, runs, [(b.run, b.d) for b in batches])
+        table = with_severity(config, verdicts, held_estimates(config, sev)) if len(verdicts) else verdicts
     return DiagnosisResult(
         verdicts=verdicts, alarms=joined([r.alarms for r in results]),
         probabilities=joined([r.probabilities for r in results]),
         metrics=joined([r.metrics for r in results]).drop(columns=["unknown_steps"], errors="ignore"),
-        severity=sev, prognosis=prog, summary=json.loads(summary_json(config, verdicts, unit, sensor_notes(batches))),
-        lines=verdict_lines(config, verdicts, unit, sensor_notes(batches)))
+        severity=sev, prognosis=prog, summary=json.loads(summary_json(config, table, unit, sensor_notes(batches))),
+        lines=verdict_lines(config, table, unit, sensor_notes(batches)))
 
 
 def sweep(config: Config, *, alphas: Sequence[float] | None = None, seeds: int | None = None,

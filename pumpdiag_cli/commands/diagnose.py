@@ -224,27 +224,49 @@ def write_diagnosis(config: Config, out: Path, probs: list[pd.DataFrame], mets: 
 def write_verdicts(config: Config, out: Path, batches: Sequence[Batch], *, fmt: str = "csv",
                    probabilities: str = "all", residuals: bool = False, figures: bool | str = True,
                    time_unit: str | None = None, log: Log = quiet, echo: Log = quiet,
-                   results: Sequence[Verdicts] | None = None, source: str = "this file") -> list[Verdicts]:
+                   results: Sequence[Verdicts] | None = None, source: str = "this file",
+                   summary: bool = True) -> list[Verdicts]:
     """summary.json, alarms.csv, probabilities and residuals (streamed to their files; the
     :class:`Verdicts` returned hold neither); one stdout line per run through ``echo``, and
     through ``log`` one warning block if the model does not fit some runs of ``source``.
-    ``results``: the batches' :func:`blocked_verdicts`, if already worked out."""
+    ``results``: the batches' :func:`blocked_verdicts`, if already worked out. ``summary``
+    false leaves summary.json and the lines to :func:`write_summary` (after the severity
+    outputs, whose held fault's severity and RUL they carry)."""
     results = list(results) if results is not None else [blocked_verdicts(config, b) for b in batches]
-    summary = pd.concat([r.summary for r in results], ignore_index=True)
-    warning = fit_warning(summary, source)
+    table = pd.concat([r.summary for r in results], ignore_index=True)
+    warning = fit_warning(table, source)
     if warning:
         log(warning)
-    sensor = sensor_notes(batches)
-    runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit, sensor))
+    if summary:
+        write_summary(config, out, results, batches, time_unit, None, echo, lines=False)
     tablefiles.write_csv(out / "alarms.csv", pd.concat([r.alarms for r in results], ignore_index=True))
     if probabilities != "none":   # streamed, CHUNK_ROWS at a time
         tablefiles.write_table_chunks(out, "probabilities", (f for b in batches for f in
                                                      probability_frames(config, b, probabilities, CHUNK_ROWS)), fmt)
     if residuals:
         tablefiles.write_table_chunks(out, "residuals", (f for b in batches for f in residual_frames(b, CHUNK_ROWS)), fmt)
-    for line in verdict_lines(config, summary, time_unit, sensor):
-        echo(line)
+    if summary:
+        for line in verdict_lines(config, table, time_unit, sensor_notes(batches)):
+            echo(line)
     return results
+
+
+def write_summary(config: Config, out: Path, results: Sequence[Verdicts], batches: Sequence[Batch],
+                  time_unit: str | None, severity: Any = None, echo: Log = quiet, lines: bool = True) -> None:
+    """summary.json and (``lines``) one stdout line per run through ``echo``, each verdict
+    with the severity and RUL of its held fault when the severity outputs ran (``severity``:
+    what :func:`run_severity` or :func:`file_severity` returned), and the runs' sensor notes."""
+    from pumpdiag_cli.report.held_severity import with_severity
+
+    if not results:
+        return
+    summary = pd.concat([r.summary for r in results], ignore_index=True)
+    summary = with_severity(config, summary, None if severity is None else (severity.held or {}))
+    sensor = sensor_notes(batches)
+    runfolder.write_text(out / "summary.json", summary_json(config, summary, time_unit, sensor))
+    if lines:
+        for line in verdict_lines(config, summary, time_unit, sensor):
+            echo(line)
 
 
 def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements: Path | None,
@@ -282,6 +304,9 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
     diagnoses: list = []   # (scenario, Diagnosis) of the simulated single faults, for the severity
     diagnosed: list = []   # (run ids, Diagnosis) of a file's batches, for the severity
     filters = None         # their severity filters, started early
+    verdict_results: list = []   # summary.json's verdicts (and their batches), written after the severity
+    verdict_batches: list = []
+    unit = None
     options = {"fmt": fmt, "probabilities": probabilities, "residuals": residuals, "figures": figures,
                "log": log, "echo": echo}
     if runs is not None:
@@ -296,8 +321,9 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
         figure_runs = [r.run for r, i in zip(runs, ids) if i in chosen]   # their severity figures too
         filters = start_filters(config, models, runs, diagnosed)   # in the background, beside the writing
         try:
-            results = write_verdicts(config, out, batches, time_unit=unit, results=results, source=measurements.name,
-                                     **options)
+            results = verdict_results = write_verdicts(config, out, batches, time_unit=unit, results=results,
+                                                       source=measurements.name, summary=False, **options)
+            verdict_batches = batches
             write_tables(config, out, [r.metrics for r in results], unit="runs")
         except BaseException:   # a failed write (or Ctrl-C): the filters' thread stops too
             if filters is not None:
@@ -318,7 +344,9 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
                     d = diagnose(config, y, single_model_set(config), models["S0"], config.diagnosis.alpha_p,
                                  innovations=True)
                 batches.append(scenario_batch(config, sc, with_methods(config, d), seeds, y))
-            write_verdicts(config, out, batches, source="the simulated runs", **options)
+            verdict_results = write_verdicts(config, out, batches, source="the simulated runs", summary=False,
+                                             **options)
+            verdict_batches = batches
             write_tables(config, out, mets)
             extra["cholesky_jitter"] += counts["jitter"]
         if scenario in ("two-fault", "all"):
@@ -330,10 +358,11 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
 
             diagnose_unknown(config, models, seeds, out, log, figures=figures)
     if runs is not None:
-        file_severity(config, models, out, log, runs=runs, figures=figures, fmt=fmt, diagnosed=diagnosed,
-                      filters=filters, figure_runs=figure_runs)
+        sev = file_severity(config, models, out, log, runs=runs, figures=figures, fmt=fmt, diagnosed=diagnosed,
+                            filters=filters, figure_runs=figure_runs)
     else:
-        run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, figures=figures, fmt=fmt)
+        sev = run_severity(config, models, out, log, scenario=scenario, diagnoses=diagnoses, figures=figures, fmt=fmt)
+    write_summary(config, out, verdict_results, verdict_batches, unit, sev, echo)
     manifests.write_manifest(out, config, started, extra)
     log(f"wrote results to {out}")
     return out

@@ -12,14 +12,19 @@ from typing import Any, NamedTuple
 import numpy as np
 import pandas as pd
 
+from pumpdiag_cli.commands.candidates import Candidates, candidates, detection_metrics, windows, with_candidates
+from pumpdiag_cli.commands.candidates import subset as subset_candidates
 from pumpdiag_cli.commands.common import Log, quiet
+from pumpdiag_cli.commands.severity_figures import _true_rul, severity_figure  # noqa: F401  (re-exported)
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis.metrics import isolation_step
 from pumpdiag_cli.diagnosis.probability import assess
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, profile_generator, scenario_by_name, simulate
 from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
+from pumpdiag_cli.prognosis.degradation import estimator, mixture_forecast
 from pumpdiag_cli.prognosis.rul import (
+    RUL_FRACTIONS,
     Forecast,
     current_fault,
     forecast,
@@ -27,16 +32,17 @@ from pumpdiag_cli.prognosis.rul import (
     prognosis_metrics,
     true_end_of_life,
 )
+from pumpdiag_cli.prognosis.rul import true_rul_rows as _true_rul_rows
 from pumpdiag_cli.prognosis.severity import (
     Reported,
     SeverityRun,
-    estimate_severity,
     reported,
+    rows_for_faults,
     single_fault_rows,
-    single_fault_severity,
 )
 from pumpdiag_cli.pump.faults import combined_theta, two_fault_ramps
 from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report.held_severity import held_estimates
 from pumpdiag_cli.report.prognosis_table import KNOWN, METRICS, estimator_text, prognosis_markdown, summarise
 
 
@@ -48,6 +54,7 @@ class Stage(NamedTuple):
     labels: list[tuple[str, float]]
     rep: Reported
     fc: Forecast
+    candidates: Candidates | None = None   # prognosis.from_detection: the forecast before isolation
 
 
 def _stage(config: Config, run, shape, current, faults, base: tuple[str, ...], labels, model_set,
@@ -61,8 +68,14 @@ def _stage(config: Config, run, shape, current, faults, base: tuple[str, ...], l
     n_rows = int(np.prod(shape))
     fault_of_row = np.tile(np.arange(len(faults)), n_rows // len(faults))
     limit_of = limits[fault_of_row] if rows is None else limits[fault_of_row[rows >= 0]]
-    fc = forecast(run.s, run.rate, run.cov, limit_of[:, None], level)
-    rep = reported(run, shape, current, limits, level, rows, {"_median": fc.median, "_lo": fc.lo, "_hi": fc.hi})
+    weights = {}
+    if run.models is None:
+        fc = forecast(run.s, run.rate, run.cov, limit_of[:, None], level)
+    else:   # the degradation models' mixture, and each model's weight (prognosis.models)
+        fc = mixture_forecast(run.models, limit_of[:, None], level, config.schedule.ramp_steps)
+        weights = {f"w_{name}": run.models.weights[..., j] for j, name in enumerate(run.models.names)}
+    rep = reported(run, shape, current, limits, level, rows,
+                   {"_median": fc.median, "_lo": fc.lo, "_hi": fc.hi, **weights})
     fc = Forecast(rep.est.pop("_median"), rep.est.pop("_lo"), rep.est.pop("_hi"))
     return Stage(model_set, tuple(faults), list(labels), rep, fc)
 
@@ -75,12 +88,15 @@ class Filtered(NamedTuple):
     current: np.ndarray       # (seeds, methods, steps) the reported fault's index, −1 none
     run: SeverityRun          # the filters of the rows filtered
     rows: np.ndarray          # (seeds·faults,) each row's index in ``run``, −1 not filtered
+    windows: tuple | None = None   # prognosis.from_detection: (window, alarmed, weight) of candidates.windows
 
 
-def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None) -> Filtered:
+def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None,
+                  dt: np.ndarray | None = None) -> Filtered:
     """What each method reports on the single-fault set, and the filters of the faults
     some method reports on a seed (on a file of healthy or single-fault runs, mostly one of
-    four); with ``known``, one more row that is told the true fault from onset."""
+    four); with ``known``, one more row that is told the true fault from onset. ``dt``
+    (seeds, steps): each step's Δt in nominal steps (:func:`relative_dt`), None = steps."""
     faults = d.states[1:]
     labels = [(m, a) for m, a, _ in methods(d)]
     current = np.stack([current_fault(assess(p, config.diagnosis.threshold)) - 1 for _, _, p in methods(d)], axis=1)
@@ -93,14 +109,36 @@ def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None
     needed = np.zeros((len(y), len(faults)), dtype=bool)
     for f in range(len(faults)):
         needed[:, f] = (current == f).any(axis=(1, 2))
-    run, rows = single_fault_rows(config, y, faults, needed)
-    return Filtered(faults, labels, current, run, rows)
+    wins = None
+    if config.prognosis.from_detection:   # every fault of a run is a candidate after its first alarm
+        wins = windows(config, [p for _, _, p in methods(d)], current)
+        if known is not None:   # the oracle row has no window
+            wins = tuple(np.concatenate([a, np.zeros_like(a[:, :1])], axis=1) for a in wins)
+        needed |= wins[0].any(axis=(1, 2))[:, None]
+    run, rows = single_fault_rows(config, y, faults, needed, estimator(config), dt)
+    return Filtered(faults, labels, current, run, rows, wins)
+
+
+def relative_dt(time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A recording's time column (runs, steps) as the severity filter's Δt: each step's
+    Δt over the run's median Δt (the nominal step; the first step's is 1), and that median
+    (runs,), the time unit per nominal step."""
+    time = np.asarray(time, dtype=float)
+    if time.shape[1] < 2:
+        return np.ones_like(time), np.ones(len(time))
+    diff = np.diff(time, axis=1)
+    nominal = np.median(diff, axis=1)
+    return np.concatenate([np.ones((len(time), 1)), diff / nominal[:, None]], axis=1), nominal
 
 
 def filtered_stage(config: Config, f: Filtered) -> Stage:
-    """The reports and forecasts of :func:`filter_single`'s filters."""
-    return _stage(config, f.run, (len(f.current), 1, len(f.faults)), f.current, f.faults, (), f.labels, "S0",
-                  f.rows)
+    """The reports and forecasts of :func:`filter_single`'s filters (and the candidates')."""
+    stage = _stage(config, f.run, (len(f.current), 1, len(f.faults)), f.current, f.faults, (), f.labels, "S0",
+                   f.rows)
+    if f.windows is None:
+        return stage
+    limits = np.array([limit_severity(config, np.zeros(4), combined_theta(config, (g,))) for g in f.faults])
+    return stage._replace(candidates=candidates(config, f.run, f.rows, len(f.faults), limits, *f.windows))
 
 
 def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None) -> Stage:
@@ -112,22 +150,6 @@ def single_stage(config: Config, y: np.ndarray, d: Diagnosis, known: str | None 
 def block_diagnosis(d: Diagnosis, rows: np.ndarray | slice) -> Diagnosis:
     """Runs ``rows`` of a diagnosis (the probabilities :func:`single_stage` reads)."""
     return d._replace(p_mm=d.p_mm[rows], p_svm=d.p_svm[rows], p_fused=d.p_fused[rows])
-
-
-def _true_rul(true_severity: np.ndarray, limit: float, onset: int) -> np.ndarray:
-    """Steps from each step to the true end of life, from onset on; NaN elsewhere."""
-    eol = true_end_of_life(true_severity, limit, onset)
-    k = np.arange(len(true_severity))
-    return np.where((eol >= 0) & (k <= eol) & (k >= onset), eol - k, np.nan).astype(float)
-
-
-def _true_rul_rows(true_severity: np.ndarray, limit: float, onset: np.ndarray) -> np.ndarray:
-    """:func:`_true_rul` of every run at once: ``true_severity`` (runs, steps), ``onset`` (runs,)."""
-    k = np.arange(true_severity.shape[1])
-    after = k[None, :] >= onset[:, None]
-    hit = (true_severity >= limit - 1e-12) & after
-    eol = np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)[:, None]
-    return np.where((eol >= 0) & (k[None, :] <= eol) & after, eol - k[None, :], np.nan).astype(float)
 
 
 def stage_frame(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: np.ndarray | None = None,
@@ -161,18 +183,20 @@ def stage_parts(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
         truth_row[:] = true_fault if isinstance(true_fault, str) or true_fault is None else list(true_fault)
     true_rul_of: dict[float, np.ndarray] = {}     # per fault's limit: a few
     frames = []
+    cand = stage.candidates
     for mi, (method, alpha) in enumerate(stage.labels):
         if method == KNOWN:
             continue
         r, k = np.nonzero(rep.fault[:, mi] >= 0)
-        if not len(r):
+        if not len(r) and (cand is None or not cand.window[:, mi].any()):
             continue
         fault = np.asarray(stage.faults, dtype=object)[rep.fault[r, mi, k]]
+        held = rep.fault[r, mi, k] == _last_reported(rep.fault[:, mi])[r]
         t = (time[r, k] if time is not None else k.astype(float))
         step_dt = dt_row[r]
         part = pd.DataFrame({
             "run": np.asarray(run_names, dtype=object)[r], "seed": np.asarray(seeds)[r], "step": k, "time": t,
-            "method": method, "alpha_p": alpha, "model_set": stage.model_set, "fault": fault,
+            "method": method, "alpha_p": alpha, "model_set": stage.model_set, "fault": fault, "held": held,
             "s_hat": rep.est["s"][r, mi, k], "s_lo": rep.est["s_lo"][r, mi, k], "s_hi": rep.est["s_hi"][r, mi, k],
             "s_rate": rep.est["rate"][r, mi, k], "s_rate_lo": rep.est["rate_lo"][r, mi, k],
             "s_rate_hi": rep.est["rate_hi"][r, mi, k],
@@ -180,6 +204,8 @@ def stage_parts(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
             "rul_time": fc.median[r, mi, k] * step_dt, "rul_time_lo": fc.lo[r, mi, k] * step_dt,
             "rul_time_hi": fc.hi[r, mi, k] * step_dt,
         })
+        for key in (key for key in rep.est if key.startswith("w_")):   # prognosis.models' weights
+            part[key] = rep.est[key][r, mi, k]
         if truth_row is not None:
             right = fault == truth_row[r]
             part["true_severity"] = np.where(right, sev[r, k], np.nan)
@@ -191,8 +217,21 @@ def stage_parts(stage: Stage, run_names: Sequence[str], seeds: Sequence, time: n
                 pick = limit == lim
                 true_rul[pick] = true_rul_of[lim][r[pick], k[pick]]
             part["true_rul"] = np.where(right, true_rul, np.nan)
+        if cand is not None:   # prognosis.from_detection: the candidates' rows beside the isolated ones
+            part = with_candidates(part, cand, stage.faults, mi, {
+                "run": np.asarray(run_names, dtype=object), "seed": np.asarray(seeds), "time": time,
+                "method": method, "alpha_p": alpha, "model_set": stage.model_set}, dt_row,
+                None if truth_row is None else (sev, truth_row, onset_row))
         frames.append((mi, part))
     return frames
+
+
+def _last_reported(fault: np.ndarray) -> np.ndarray:
+    """The fault each run (row of ``fault`` (runs, steps), −1 = none) reports last: the one
+    its verdict holds at the end (severity.csv's ``held``); −2 where it reports none."""
+    has = fault >= 0
+    last = fault.shape[1] - 1 - np.argmax(has[:, ::-1], axis=1)
+    return np.where(has.any(axis=1), fault[np.arange(len(fault)), last], -2)
 
 
 def stage_metrics(config: Config, stage: Stage, probs: dict[str, np.ndarray], fault: str, true_severity: np.ndarray,
@@ -224,58 +263,19 @@ def stage_metrics(config: Config, stage: Stage, probs: dict[str, np.ndarray], fa
                              "method": method, "alpha_p": alpha, "isolation_step": iso})
         for key in ("valid_steps", "covered_steps", *METRICS):
             part[key] = m[key]
+        if stage.candidates is not None and method != KNOWN:   # scored from detection on, too
+            eol = true_end_of_life(true_severity, limit, onset)
+            true_rul = np.where((eol >= 0) & (k <= eol) & (k >= onset), eol - k, np.nan).astype(float)
+            for key, value in detection_metrics(config, stage.candidates, mi, rep.fault[:, mi], fc.median[:, mi],
+                                                true_rul, onset).items():
+                part[key] = value
+        for key in (key for key in est if key.startswith("w_")):   # each model's weight at the forecast points
+            for f in RUL_FRACTIONS:
+                kf = onset + int(round(f * config.schedule.ramp_steps)) - 1
+                part[f"weight_{key[2:]}_{int(f * 100)}"] = (np.where(valid[:, kf], est[key][:, kf], np.nan)
+                                                           if kf < steps else np.nan)
         rows.append(part)
     return pd.concat(rows, ignore_index=True)
-
-
-def severity_figure(config: Config, stage: Stage, index: int, true_severity: np.ndarray | None, fault: str | None,
-                    title: str, onset: int):
-    """ŝ with its band against the truth, and the RUL forecast against the true RUL with the
-    α–λ cone, for run ``index``, method: the first SVM-MM (else the first method)."""
-    import matplotlib.pyplot as plt
-
-    labels = stage.labels
-    main = next((i for i, (m, _) in enumerate(labels) if m == "SVM-MM"), 0)
-    rep, fc = stage.rep, stage.fc
-    k = np.arange(rep.fault.shape[-1])
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True, layout="constrained")
-    ax = axes[0]
-    for mi, (m, a) in enumerate(labels):
-        if mi == main or m == KNOWN:
-            continue
-        ax.plot(k, rep.est["s"][index, mi], lw=0.8, color=f"C{mi + 2}", label=f"ŝ {tables.method_label(m, a)}")
-    name = tables.method_label(*labels[main])
-    ax.fill_between(k, rep.est["s_lo"][index, main], rep.est["s_hi"][index, main], color="C0", alpha=0.25,
-                    label=f"{config.prognosis.interval:.0%} interval")
-    ax.plot(k, rep.est["s"][index, main], color="C0", lw=1.2, label=f"ŝ {name}")
-    if true_severity is not None:
-        ax.plot(k, true_severity, color="k", lw=1.0, ls="--", label="true severity")
-    ax.set_ylabel("severity s")
-    ax.legend(fontsize=7, ncol=3, loc="upper left")
-    ax.set_title(title, fontsize=9, loc="left")
-    ax = axes[1]
-    med, lo, hi = (np.where(np.isfinite(a), a, np.nan) for a in (fc.median[index, main], fc.lo[index, main],
-                                                                  fc.hi[index, main]))
-    if true_severity is not None and fault is not None:
-        limit = rep.limit[index, main][np.isfinite(rep.limit[index, main])]
-        lim = float(limit[0]) if len(limit) else limit_severity(config, np.zeros(4), combined_theta(config, (fault,)))
-        rul = _true_rul(true_severity, lim, onset)
-        alpha = config.prognosis.alpha
-        ax.fill_between(k, (1 - alpha) * rul, (1 + alpha) * rul, color="0.8", label=f"α cone (±{alpha:g})")
-        ax.plot(k, rul, color="k", ls="--", lw=1.0, label="true RUL")
-        eol = true_end_of_life(true_severity, lim, onset)
-        if eol > onset:
-            ax.axvline(onset + config.prognosis.lam * (eol - onset), color="C3", ls=":", lw=1.0, label="t_λ")
-    ax.fill_between(k, lo, hi, color="C0", alpha=0.25, label=f"{config.prognosis.interval:.0%} interval")
-    ax.plot(k, med, color="C0", lw=1.2, label=f"RUL {name}")
-    shown = [1.0, *med[np.isfinite(med)]]
-    if true_severity is not None and fault is not None and np.isfinite(rul).any():
-        shown.append(np.nanmax(rul))
-    ax.set_ylim(0, min(max(shown) * 1.15, 4 * config.schedule.ramp_steps))
-    ax.set_ylabel("RUL [steps]")
-    ax.set_xlabel("step")
-    ax.legend(fontsize=7, ncol=3, loc="upper right")
-    return fig
 
 
 class SeverityOutputs(NamedTuple):
@@ -318,7 +318,7 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     n_set1 = d.first_set.size
     # stage 1: the single set until the switch
     faults = d.first_set.states[1:]
-    run1 = single_fault_severity(config, y, faults)
+    run1 = estimator(config)(config, *rows_for_faults(config, y, faults))
     p1 = d.p[..., :n_set1]
     before = (k[None, None, :] <= d.switch[..., None]) | (d.switch[..., None] < 0)
     cur1 = np.where(before, current_fault(assess(np.nan_to_num(p1), threshold)) - 1, -1)
@@ -332,7 +332,7 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     base = np.tile(combined_theta(config, (first,)), (len(yy), 1))
     delta = np.tile(np.stack([combined_theta(config, (g,)) for g in second_faults]), (seeds * n_methods, 1))
     start = np.repeat(np.where(d.switch >= 0, d.switch + 1, steps).reshape(-1), len(others))
-    run2 = estimate_severity(config, yy, base, delta, start)
+    run2 = estimator(config)(config, yy, base, delta, start)
     cols2 = [d.states.index(s) for s in d.second_set.states]
     p2 = np.nan_to_num(d.p[..., cols2])
     cur2 = np.where(before, -1, current_fault(assess(p2, threshold)) - 1)
@@ -359,7 +359,8 @@ def subset_stage(stage: Stage, rows: np.ndarray) -> Stage:
     rep = stage.rep
     return Stage(stage.model_set, stage.faults, stage.labels,
                  Reported(rep.fault[rows], {k: v[rows] for k, v in rep.est.items()}, rep.cov[rows], rep.limit[rows]),
-                 Forecast(*(a[rows] for a in stage.fc)))
+                 Forecast(*(a[rows] for a in stage.fc)),
+                 None if stage.candidates is None else subset_candidates(stage.candidates, rows))
 
 
 def run_truth(run, faults: Sequence[str]) -> tuple[str | None, int]:
@@ -379,6 +380,8 @@ class SeverityResult(NamedTuple):
 
     prognosis: pd.DataFrame | None
     per_run: dict[str, dict[str, Any]]
+    #: per (run, seed, method label, fault): :func:`held_severity.held_estimates`, for the verdicts
+    held: dict | None = None
 
 
 def write_outputs(config: Config, out: Path, result: SeverityOutputs, fmt: str = "csv") -> SeverityResult:
@@ -388,19 +391,20 @@ def write_outputs(config: Config, out: Path, result: SeverityOutputs, fmt: str =
     frame = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     if frames:
         tablefiles.write_table(out, "severity", frame, fmt)
-    return write_prognosis(config, out, result.metrics, severity_summary(frame))
+    return write_prognosis(config, out, result.metrics, severity_summary(frame), held_estimates(config, frame))
 
 
 def write_prognosis(config: Config, out: Path, metrics: list[pd.DataFrame],
-                     per_run: dict[str, dict[str, Any]], unit: str = "seeds") -> SeverityResult:
+                    per_run: dict[str, dict[str, Any]], held: dict | None = None,
+                    unit: str = "seeds") -> SeverityResult:
     """prognosis.csv / prognosis.md from the per-seed metrics, if there are any (``unit``
     "runs" for a measurement file's runs)."""
     if not metrics:
-        return SeverityResult(None, per_run)
+        return SeverityResult(None, per_run, held)
     summary = summarise(pd.concat(metrics, ignore_index=True), unit)
     tablefiles.write_csv(out / "prognosis.csv", summary)
     runfolder.write_text(out / "prognosis.md", "# Severity and remaining useful life\n\n" + prognosis_markdown(config, summary))
-    return SeverityResult(summary, per_run)
+    return SeverityResult(summary, per_run, held)
 
 
 def run_severity(config: Config, models: dict[str, Any], out: Path, log: Log = quiet, *, scenario: str = "single",

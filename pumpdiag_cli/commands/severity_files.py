@@ -20,6 +20,7 @@ from pumpdiag_cli.commands.severity import (
     block_diagnosis,
     filter_single,
     filtered_stage,
+    relative_dt,
     run_truth,
     severity_figure,
     severity_summary,
@@ -32,6 +33,7 @@ from pumpdiag_cli.config import Config
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
 from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
 from pumpdiag_cli.report import tables
+from pumpdiag_cli.report.held_severity import held_estimates
 from pumpdiag_cli.report.prognosis_table import summarise
 
 #: Runs of a measurement file whose severity is estimated, tabled and written at a time:
@@ -58,6 +60,7 @@ class RunFilters:
         model_set = single_model_set(config)
         self.config = config
         self.batches = []      # (members, y, d)
+        self.dts = []          # each batch's Δt in nominal steps (the time column), None = steps
         by_length: dict[int, list[int]] = {}
         for i, run in enumerate(runs):
             by_length.setdefault(len(run.y), []).append(i)
@@ -67,7 +70,10 @@ class RunFilters:
             d = next((dd for ids, dd in diagnosed if list(map(str, ids)) == names), None)
             if d is None:
                 d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+            times = [runs[i].time for i in members]
+            dt = relative_dt(np.stack(times))[0] if all(t is not None for t in times) else None
             self.batches.append((members, y, d))
+            self.dts.append(dt)
         self.plan = [(b, lo, min(lo + block_runs, len(members)))
                      for b, (members, _, _) in enumerate(self.batches) for lo in range(0, len(members), block_runs)]
         self.ahead = max(1, ahead)
@@ -77,7 +83,8 @@ class RunFilters:
     def _submit(self, i: int):
         b, lo, hi = self.plan[i]
         _, y, d = self.batches[b]
-        return self._pool.submit(filter_single, self.config, y[lo:hi], block_diagnosis(d, slice(lo, hi)))
+        dt = None if self.dts[b] is None else self.dts[b][lo:hi]
+        return self._pool.submit(filter_single, self.config, y[lo:hi], block_diagnosis(d, slice(lo, hi)), None, dt)
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray, Stage]]:
         """(batch, the block's rows in it, its Stage), in the order of the runs."""
@@ -111,6 +118,7 @@ class SeverityBlocks:
         self.figures: list[tuple[Callable[[], Any], str]] = []
         self.groups: dict[tuple, list] = {}   # (batch, fault, onset, path) → [scenario, fault, onset, path, parts]
         self.per_run: dict[str, dict[str, Any]] = {}
+        self.held: dict = {}      # held_estimates of every run × method × fault
         faults = single_model_set(config).states[1:]
         self.has_truth = any(run_truth(r, faults)[0] is not None for r in runs)   # the truth columns, in every block
         self.drawn = 0
@@ -132,6 +140,7 @@ class SeverityBlocks:
             parts = stage_parts(stage, names, seeds, times, dts, sev if self.has_truth else None,
                                 [f for f, _ in truths], np.array([o for _, o in truths]))
             for _, part in parts:   # each run's last row (a method's rows come run by run, step by step)
+                self.held.update(held_estimates(config, part))
                 run, seed = part["run"].to_numpy(), part["seed"].to_numpy()
                 last = np.flatnonzero(np.append((run[1:] != run[:-1]) | (seed[1:] != seed[:-1]), True))
                 for key, value in severity_summary(part.iloc[last]).items():
@@ -185,7 +194,7 @@ def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Pat
     # severity.csv is method-major, as one stage_frame of a batch's runs gives it
     tablefiles.write_table_blocks(out, "severity", _method_major_rows(iter(blocks), len(filters.plan), out), fmt)
     figurefiles.draw_figures(out, blocks.figures)   # the filters' thread has ended: in forked processes
-    return write_prognosis(config, out, blocks.metrics(), blocks.per_run, unit="runs")
+    return write_prognosis(config, out, blocks.metrics(), blocks.per_run, blocks.held, unit="runs")
 
 
 def severity_frames(config: Config, models: dict[str, Any], runs: Sequence,

@@ -423,6 +423,9 @@ class ChannelLimit(Strict):
 RateChange = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)]
 
 
+DegradationModel = Literal["linear", "exponential", "random_walk"]
+
+
 class PrognosisConfig(Strict):
     """Severity estimation after isolation and the remaining useful life (beyond the paper).
 
@@ -455,5 +458,37 @@ class PrognosisConfig(Strict):
     alpha: OpenProbability = Field(0.2, description="α of the α–λ metric: the cone (1 ± α)·RUL [fraction]")
     lam: OpenProbability = Field(0.5, description="λ of the α–λ metric: the share of life at which it is checked "
                                                   "[fraction]")
+    models: Annotated[tuple[DegradationModel, ...], Field(min_length=1, max_length=3, strict=False)] = Field(
+        ("linear",), description="Degradation models weighed online on the same innovations (Bayesian model "
+                                 "averaging with Markov switching): linear (today's IMM), exponential (ṡ = λ(s + c₀)), "
+                                 "random_walk (linear drift plus a diffusion of s); [linear] is today's estimator")
+    model_switch: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = Field(
+        1e-4, description="Probability per step that the degradation model (or the candidate fault's evidence) "
+                          "changes: the weights' Markov switching [per step]")
+    walk_cv: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False, strict=True)] = Field(
+        1.0, description="random_walk: coefficient of variation of a step's severity increment (a gamma process "
+                         "of shape a has 1/√a); its diffusion is (cv/T)² per step [ratio]")
+    growth_offset: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False, strict=True)] = Field(
+        0.05, description="exponential: s + c₀ grows as e^{λt}; c₀ > 0 lets a fault start from s = 0 "
+                          "[severity]")
+    model_uncertainty: (NonNegative | Annotated[tuple[NonNegative, NonNegative, NonNegative, NonNegative, NonNegative],
+                                                Field(strict=False)] | None) = Field(
+        None, description="Relative sd of the model's own error in each channel's prediction (N, M, p_i, p_o, q; "
+                          "one or five), added to the data's noise in the severity filter's R; calibrate writes "
+                          "it (calibration.carry_uncertainty); null = none [fraction]")
+    from_detection: bool = Field(
+        False, description="A forecast from the first alarm on, before isolation: every candidate fault's RUL and "
+                           "their weighted mixture (severity.csv's candidate rows, summary.json's rul while "
+                           "unisolated, prognosis.csv's from-detection columns) [true/false]")
+    candidate_weights: Literal["diagnosis", "severity", "both"] = Field(
+        "severity", description="The candidates' weights before isolation: severity (each candidate filter's own "
+                                "likelihood, its severity free), diagnosis (the method's probabilities) or both")
+
+    @field_validator("models")
+    @classmethod
+    def _distinct_models(cls, models: tuple[str, ...]) -> tuple[str, ...]:
+        if len(set(models)) != len(models):
+            raise ValueError("each degradation model once")
+        return models
 
 

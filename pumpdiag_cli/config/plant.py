@@ -225,5 +225,10 @@ class CalibrationConfig(Strict):
     #: Steps of the healthy simulated run ``sweep --calibrate`` calibrates each plant on.
     healthy_steps: Annotated[int, Field(ge=50, le=1_000_000)] = Field(
         600, description="Steps of the healthy simulated run that sweep --calibrate calibrates each plant on [steps]")
+    carry_uncertainty: Literal["none", "gains", "noise"] = Field(
+        "noise", description="What of calibrate's own uncertainty goes into the severity filter's R "
+                             "(prognosis.model_uncertainty): noise, σ̂'s upper 90 % bound in place of σ̂ (measured: "
+                             "+0.01–0.02 of coverage on a mismatched plant); gains, the sd of k_q and k_p on q and "
+                             "p_o (no measurable effect after 600 steps); none")
 
 

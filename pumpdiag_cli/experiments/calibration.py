@@ -204,6 +204,26 @@ def _calibrated_config(base: Config, k_q: float, k_p: float, x0: dict[str, float
         raise InputError(f"{label}: the recording does not fit the base config's pump: {exc}") from None
 
 
+def carried_uncertainty(how: str, k_q: Estimate, k_p: Estimate, x0: dict[str, Estimate],
+                        sigma: tuple[Estimate, ...]) -> list[float] | None:
+    """The calibration's uncertainty as the severity filter's ``prognosis.model_uncertainty``
+    (relative sd per channel N, M, p_i, p_o, q), or None (``how`` = none).
+
+    ``gains``: q = k_q N and p_o = k_p M + p_i are predicted with the estimated gains, whose
+    errors are systematic: sd(k_q)/k_q on q, sd(k_p) M/p_o on p_o (sd = the 90 % half-width
+    over its t quantile); N, M and p_i are the state the filter estimates (0).
+    ``noise``: σ̂'s own uncertainty, as √(σ̂_hi² − σ̂²), so that R uses the upper bound."""
+    if how == "none":
+        return None
+    sig = lambda v: float(f"{v:.4g}")  # noqa: E731
+    if how == "noise":
+        return [sig(math.sqrt(max(s.hi ** 2 - s.value ** 2, 0.0))) for s in sigma]
+    t = _t(BATCHES - 1)
+    sd_q = (k_q.hi - k_q.value) / t / k_q.value
+    sd_p = (k_p.hi - k_p.value) / t * x0["M"].value / x0["p_o"].value
+    return [0.0, 0.0, 0.0, sig(sd_p), sig(sd_q)]
+
+
 def svm_window(sigma: np.ndarray, target: float) -> int:
     """Steps the SVM averages its residual over so that its noisiest channel's noise is
     about ``target``: (max σ / target)², rounded, at least 1 (1 at the paper's 1 %)."""
@@ -282,6 +302,8 @@ def calibrate(base: Config, y: np.ndarray, label: str = "the recording", keep_pl
     data = config.model_dump(mode="json")
     for method, fit in fits.items():
         data["diagnosis"]["detectors"][method.lower().replace("-", "_")]["threshold"] = float(f"{fit.threshold:.6g}")
+    data["prognosis"]["model_uncertainty"] = carried_uncertainty(base.calibration.carry_uncertainty, k_q, k_p, x0,
+                                                                 sigma)
     config = validate(data, "the calibrated config")
     geo_q, geo_p = effective_gains(_geometric(base.pump))
     per = lambda e, g: Estimate(e.value / g, e.lo / g, e.hi / g)  # noqa: E731

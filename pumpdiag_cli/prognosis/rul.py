@@ -131,10 +131,40 @@ def forecast(mean_s: np.ndarray, rate: np.ndarray, cov: np.ndarray, limit: float
     return Forecast(*out)
 
 
+def cdf_quantiles(cdf, shape: tuple[int, ...], level: float, t_max: float, iterations: int = 60) -> Forecast:
+    """RUL median and central ``level`` interval of any distribution given by its CDF
+    ``cdf(t)`` (t and the result of ``shape``): the t with F(t) = p by bisection on
+    [0, ``t_max``] for every element at once; 0 where F(0) ≥ p (already reached), ∞ where
+    F(t_max) < p (not within it). F must be non-decreasing in t (a mixture of
+    :func:`rul_cdf`-like terms is, to the accuracy that matters here)."""
+    z = z_of(0.5 + level / 2.0)
+    f0 = cdf(np.zeros(shape))
+    f_end = cdf(np.full(shape, float(t_max)))
+    out = []
+    for p in (0.5, float(ndtr(-z)), float(ndtr(z))):
+        lo, hi = np.zeros(shape), np.full(shape, float(t_max))
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            reached = cdf(mid) >= p
+            hi = np.where(reached, mid, hi)
+            lo = np.where(reached, lo, mid)
+        out.append(np.where(f0 >= p, 0.0, np.where(f_end < p, np.inf, hi)))
+    return Forecast(*out)
+
+
 def true_end_of_life(severity: np.ndarray, limit: float, start: int = 0) -> int:
     """First step ≥ ``start`` at which the true severity reaches the limit, −1 if never."""
     hit = np.flatnonzero(severity[start:] >= limit - 1e-12)
     return int(hit[0]) + start if len(hit) else -1
+
+
+def true_rul_rows(true_severity: np.ndarray, limit: float, onset: np.ndarray) -> np.ndarray:
+    """The true RUL (steps to the true end of life, from onset on; NaN elsewhere) of every run at once: ``true_severity`` (runs, steps), ``onset`` (runs,)."""
+    k = np.arange(true_severity.shape[1])
+    after = k[None, :] >= onset[:, None]
+    hit = (true_severity >= limit - 1e-12) & after
+    eol = np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)[:, None]
+    return np.where((eol >= 0) & (k[None, :] <= eol) & after, eol - k[None, :], np.nan).astype(float)
 
 
 #: Fractions of the ramp at which the RUL's relative error is reported.

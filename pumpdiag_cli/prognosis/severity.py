@@ -28,7 +28,8 @@ loop over rows and steps (numba, when :func:`pumpdiag_cli.compiled.enabled`; in
 :mod:`pumpdiag_cli.prognosis.severity_kernel`); tests hold the three equal.
 
 Noise: R is the *data's* noise, σ = ``noise.relative_sigma`` (one or one per channel) of the
-predicted measurement, not the diagnosis filters' inflated 5 % (which would make every
+predicted measurement (with ``prognosis.model_uncertainty`` u, √(σ² + u²): the model's own
+error, e.g. the calibrated gains' uncertainty), not the diagnosis filters' inflated 5 % (which would make every
 interval about five times too wide). Q on (N, M, p_i) is the diagnosis filters' ×
 ``prognosis.state_noise``.
 """
@@ -51,6 +52,9 @@ S, RATE = 3, 4
 PRIOR_SEVERITY_SD = 1.0
 #: Prior standard deviation of ṡ, in units of 1/T (the linear ramp's rate).
 PRIOR_RATE_SD = 3.0
+#: A time column whose every Δt is within this of its median (relative) is regular sampling:
+#: the step filter runs unchanged (a file's rounded time stamps do not move it).
+REGULAR_DT = 1e-6
 
 
 class SeverityTuning(NamedTuple):
@@ -63,6 +67,7 @@ class SeverityTuning(NamedTuple):
     log_switch: np.ndarray   # (models, models) log Π, Π[i, j] = P(model j now | model i before)
     sigma: np.ndarray     # (5,) relative measurement noise assumed per channel (the data's)
     weights: UnscentedWeights
+    diffusion: float = 0.0   # the part of Q_ss that is a random walk of s (grows as Δt, not Δt³)
 
 
 def severity_tuning(config: Config) -> SeverityTuning:
@@ -99,6 +104,8 @@ def severity_tuning(config: Config) -> SeverityTuning:
             pi[np.arange(1, n), np.arange(1, n)] = 1.0 - 1.0 / p.manoeuvre_steps
             log_switch = np.log(pi)
     sigma = np.broadcast_to(np.asarray(config.noise.relative_sigma, dtype=float), (5,)).copy()
+    if p.model_uncertainty is not None:   # the model's own (calibration's) error, beside the data's noise
+        sigma = np.sqrt(sigma ** 2 + np.broadcast_to(np.asarray(p.model_uncertainty, dtype=float), (5,)) ** 2)
     return SeverityTuning(x0, P0, Q, F, log_switch, sigma,
                           unscented_weights(N_AUG, f.ukf_alpha, f.ukf_beta, f.ukf_kappa))
 
@@ -142,22 +149,33 @@ def _forward(C: np.ndarray, b: np.ndarray) -> np.ndarray:
     return z
 
 
-def _step(x, P, y, present, Q, tuning: SeverityTuning, base, delta, pump):
+def _step(x, P, y, present, Q, tuning: SeverityTuning, base, delta, pump, predicted: bool = False,
+          dt: np.ndarray | None = None):
     """One predict/update of every row; batch on the last axis (x (5, rows), P (5, 5, rows),
     Q (5, 5, rows or 1)). Returns the posterior, the log-likelihood of y (rows,) and the jitter.
+    ``predicted``: x and P are already the prediction (another transition, e.g. the
+    exponential model's); only the update runs. ``dt`` (rows,): each row's Δt in nominal
+    steps (s ← s + Δt ṡ; Q already scaled to it), None = one step.
 
     The same filter as :func:`pumpdiag_cli.filters.ukf.ukf_step` after the linear prediction
     (a test holds them equal), written for the batch on the last axis so that each numpy
     call works on all rows at once with no per-row small-matrix LAPACK calls.
     """
     w = tuning.weights
-    # predict: s ← s + ṡ, P ← F P Fᵀ + Q
-    x = x.copy()
-    x[S] = x[S] + x[RATE]
-    P = P.copy()
-    P[S] = P[S] + P[RATE]
-    P[:, S] = P[:, S] + P[:, RATE]
-    P = P + Q
+    if not predicted and dt is None:   # predict: s ← s + ṡ, P ← F P Fᵀ + Q
+        x = x.copy()
+        x[S] = x[S] + x[RATE]
+        P = P.copy()
+        P[S] = P[S] + P[RATE]
+        P[:, S] = P[:, S] + P[:, RATE]
+        P = P + Q
+    elif not predicted:                # the same over Δt: s ← s + Δt ṡ
+        x = x.copy()
+        x[S] = x[S] + dt * x[RATE]
+        P = P.copy()
+        P[S] = P[S] + dt * P[RATE]
+        P[:, S] = P[:, S] + dt * P[:, RATE]
+        P = P + Q
     # R from the predicted measurement: the data's noise is relative to what is measured
     y_pred = _h(x[None], base, delta, pump)[0]
     r_diag = (tuning.sigma[:, None] * y_pred) ** 2
@@ -197,6 +215,19 @@ def _step(x, P, y, present, Q, tuning: SeverityTuning, base, delta, pump):
     return x, P, loglik, jitter + jit
 
 
+def noise_scale(dt: np.ndarray) -> np.ndarray:
+    """(5, 5, rows) factors that turn one step's Q into Δt's: the white-noise acceleration
+    on (s, ṡ) integrates to (Δt³, Δt², Δt) × its (1/3, 1/2, 1) terms, a random walk (of
+    (N, M, p_i), or of ṡ alone) to Δt."""
+    dt = np.asarray(dt, dtype=float)
+    out = np.zeros((N_AUG, N_AUG, len(dt)))
+    out[:3, :3] = dt
+    out[S, S] = dt ** 3
+    out[S, RATE] = out[RATE, S] = dt ** 2
+    out[RATE, RATE] = dt
+    return out
+
+
 def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     top = np.max(a, axis=axis, keepdims=True)
     top = np.where(np.isfinite(top), top, 0.0)
@@ -229,7 +260,8 @@ def _moments(x, P, mu):
 
 def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, delta_theta: np.ndarray,
                       start: np.ndarray | None = None, reference: bool = False,
-                      compiled: bool | None = None) -> SeverityRun:
+                      compiled: bool | None = None, tuning: SeverityTuning | None = None,
+                      dt: np.ndarray | None = None) -> SeverityRun:
     """Filter s and ṡ of fault change ``delta_theta`` (rows, 4) on top of ``base_theta``
     (rows, 4) from measurements ``y`` (rows, steps, 5); NaN channels are missing.
 
@@ -239,10 +271,18 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     IMM's interaction written per model (slower; for tests). ``compiled`` (default: when
     numba is there, :func:`pumpdiag_cli.compiled.enabled`) runs the same filter as one
     compiled loop over rows and steps instead of the numpy batch (equal to rounding).
+    ``tuning`` replaces :func:`severity_tuning` (another Q: the random-walk model's); the
+    numpy batch also gives each step's log-likelihood of y (``SeverityRun.loglik``).
+
+    ``dt`` (rows, steps): each step's Δt in nominal steps (a recording's Δt over its median;
+    the first step's is ignored). The transition then spans Δt: s ← s + Δt ṡ, and the
+    process noise is the same continuous-time noise over Δt (:func:`noise_scale`), so the
+    rate stays per nominal step and a RUL in nominal steps × the median Δt is in the file's
+    time unit. None (or every Δt = 1) is the step filter, as without a time column.
     """
     y = np.asarray(y, dtype=float)
     rows, steps, _ = y.shape
-    tuning = severity_tuning(config)
+    tuning = severity_tuning(config) if tuning is None else tuning
     n_models = len(tuning.Q)
     start = np.zeros(rows, dtype=int) if start is None else np.asarray(start, dtype=int)
     pump = config.pump
@@ -255,10 +295,12 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     if reference:
         return _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
                                    out_s, out_rate, out_cov, out_modes)
+    if dt is not None and np.allclose(np.asarray(dt)[:, 1:], 1.0, rtol=0.0, atol=REGULAR_DT):
+        dt = None          # regular sampling: the step filter, unchanged
     if compiled is None:
         from pumpdiag_cli import compiled
 
-        compiled = compiled.enabled()
+        compiled = compiled.enabled() and dt is None
     if compiled:
         from pumpdiag_cli.prognosis.severity_kernel import estimate_compiled
 
@@ -274,6 +316,7 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     obs = np.ascontiguousarray(np.moveaxis(y_obs, 0, -1))                    # (steps, 5, rows)
     present = np.moveaxis(present_all, 0, -1)
     jitter = 0
+    out_loglik = np.full((rows, steps), np.nan)
     for k in range(max(int(start.min()) if rows else steps, 0), steps):
         active = start <= k
         if n_models > 1:
@@ -283,10 +326,18 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
             y_k, pres_k = np.tile(obs[k], (1, n_models)), np.tile(present[k], (1, n_models))
         else:
             x_mix, P_mix, log_c, y_k, pres_k = x, P, log_mu, obs[k], present[k]
-        x_new, P_new, loglik, jit = _step(x_mix, P_mix, y_k, pres_k, Q, tuning, base, delta, pump)
+        if dt is None:
+            x_new, P_new, loglik, jit = _step(x_mix, P_mix, y_k, pres_k, Q, tuning, base, delta, pump)
+        else:
+            d_k = np.tile(np.asarray(dt, dtype=float)[:, k] if k else np.ones(rows), n_models)
+            Q_k = Q * noise_scale(d_k)
+            Q_k[S, S] += tuning.diffusion * (d_k - d_k ** 3)
+            x_new, P_new, loglik, jit = _step(x_mix, P_mix, y_k, pres_k, Q_k, tuning, base, delta, pump, dt=d_k)
         jitter += jit
         post = log_c + loglik.reshape(n_models, rows)
-        log_mu_new = post - _logsumexp(post, axis=0)[None]
+        total = _logsumexp(post, axis=0)
+        log_mu_new = post - total[None]
+        out_loglik[:, k] = np.where(active, total, np.nan)
         if active.all():
             x, P, log_mu = x_new, P_new, log_mu_new
         else:
@@ -304,7 +355,7 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
         out_cov[:, k] = np.where(active[:, None, None], np.moveaxis(cov, -1, 0), np.nan)
         out_modes[:, k] = np.where(active[:, None], mu.T, np.nan)
     last, _ = _moments(x.reshape(N_AUG, n_models, rows), P.reshape(N_AUG, N_AUG, n_models, rows), np.exp(log_mu))
-    return SeverityRun(out_s, out_rate, out_cov, out_modes, last.T.copy(), jitter)
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, last.T.copy(), jitter, out_loglik)
 
 
 def _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate,
@@ -389,14 +440,17 @@ def rows_for_faults(config: Config, y: np.ndarray, faults: tuple[str, ...],
 
 
 def single_fault_rows(config: Config, y: np.ndarray, faults: tuple[str, ...],
-                      needed: np.ndarray) -> tuple[SeverityRun, np.ndarray]:
+                      needed: np.ndarray, estimator=None, dt: np.ndarray | None = None
+                      ) -> tuple[SeverityRun, np.ndarray]:
     """:func:`single_fault_severity` of the ``needed`` rows only: (their filters, and each
-    seed·fault row's index among them, −1 for a row not filtered)."""
+    seed·fault row's index among them, −1 for a row not filtered). ``estimator`` replaces
+    :func:`estimate_severity` (same arguments); ``dt`` (seeds, steps) is its Δt."""
     yy, base, delta = rows_for_faults(config, y, faults)
     keep = np.asarray(needed, dtype=bool).reshape(-1).copy()
     keep[0] |= not keep.any()          # an empty batch has no shapes to give
     index = np.where(keep, np.cumsum(keep) - 1, -1)
-    return estimate_severity(config, yy[keep], base[keep], delta[keep]), index
+    extra = {} if dt is None else {"dt": np.repeat(np.asarray(dt, dtype=float), len(faults), axis=0)[keep]}
+    return (estimator or estimate_severity)(config, yy[keep], base[keep], delta[keep], **extra), index
 
 
 def single_fault_severity(config: Config, y: np.ndarray, faults: tuple[str, ...]) -> SeverityRun:

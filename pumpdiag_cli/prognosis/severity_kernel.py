@@ -43,7 +43,7 @@ def _cholesky_into(A, L, n):     # pragma: no cover (compiled)
 
 
 def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm, wc, scale, consts,
-              out_s, out_rate, out_cov, out_modes, out_x):     # pragma: no cover (compiled)
+              out_s, out_rate, out_cov, out_modes, out_x, out_loglik):     # pragma: no cover (compiled)
     """The IMM of :func:`estimate_severity`, one row at a time with the row's numbers in
     small local arrays (the numpy batch path is the reference; a test holds them equal)."""
     rows, steps, m = obs.shape
@@ -216,6 +216,7 @@ def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm
             for j in range(n_models):
                 acc += math.exp(log_mu[j] - top)
             norm = top + math.log(acc)
+            out_loglik[r, k] = norm          # log p(y_k | y_<k), the IMM's
             ms = 0.0
             mr = 0.0
             for j in range(n_models):
@@ -270,9 +271,10 @@ def estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_thet
                        pump.volumetric_efficiency, pump.hydromechanical_efficiency])
     w = tuning.weights
     out_x = np.empty((len(y_obs), N_AUG))
+    out_loglik = np.full(out_s.shape, np.nan)
     jitter = _KERNEL["imm"](np.ascontiguousarray(y_obs), np.ascontiguousarray(present_all), start.astype(np.int64),
                             np.ascontiguousarray(base_theta, dtype=float), np.ascontiguousarray(delta_theta, dtype=float),
                             tuning.x0, tuning.P0, np.ascontiguousarray(tuning.Q), tuning.log_switch, tuning.sigma,
                             np.asarray(w.wm, dtype=float), np.asarray(w.wc, dtype=float), float(w.scale), consts,
-                            out_s, out_rate, out_cov, out_modes, out_x)
-    return SeverityRun(out_s, out_rate, out_cov, out_modes, out_x, int(jitter))
+                            out_s, out_rate, out_cov, out_modes, out_x, out_loglik)
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, out_x, int(jitter), out_loglik)

@@ -22,3 +22,5 @@ class SeverityRun(NamedTuple):
     modes: np.ndarray     # (rows, steps, models) posterior model probabilities
     x: np.ndarray         # (rows, 5) the last posterior mean (of the mixture)
     jitter: int
+    loglik: np.ndarray | None = None   # (rows, steps) log p(y_k | y_<k) (None: the textbook reference)
+    models: object = None              # the degradation models' runs and weights (prognosis.models)

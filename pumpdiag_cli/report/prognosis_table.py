@@ -46,6 +46,13 @@ def summarise(metrics: pd.DataFrame, unit: str = "seeds") -> pd.DataFrame:
                                                          part["covered_steps"].to_numpy())
         del row["alpha_lambda_median"], row["alpha_lambda_lo"], row["alpha_lambda_hi"]   # a share, not quantiles
         row["alpha_lambda_share"] = (part["alpha_lambda"].mean() if part["alpha_lambda"].notna().any() else np.nan)
+        for m in (c for c in part.columns if c.startswith("weight_")):   # prognosis.models: median weights
+            row[f"{m}_median"] = float(part[m].median()) if part[m].notna().any() else np.nan
+        for m in (c for c in part.columns if c.endswith("_detection") or c == "forecast_share"):
+            v = part[m].to_numpy(dtype=float)   # prognosis.from_detection: scored from detection on
+            v = v[~np.isnan(v)]
+            row[f"{m}_n"] = len(v)
+            row[f"{m}_median"], row[f"{m}_lo"], row[f"{m}_hi"] = _quantiles(v)
         out.append(row)
     return pd.DataFrame(out)
 
@@ -75,8 +82,17 @@ def _coverage_cell(r: pd.Series) -> str:
 def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
     """prognosis.md's text. A summary counted in "runs" (a measurement file's, see
     :func:`summarise`) speaks of runs and names its rows by fault alone."""
-    if "runs" in summary and "seeds" not in summary:
-        return _speak_of_runs(prognosis_markdown(config, summary.rename(columns={"runs": "seeds"})))
+    runs = "runs" in summary and "seeds" not in summary
+    if runs:
+        summary = summary.rename(columns={"runs": "seeds"})
+    main, detection = _isolation_markdown(config, summary), _detection_markdown(summary)
+    if runs:
+        return _speak_of_runs(main) + ("\n" + _speak_of_runs(detection) if detection else "")
+    return main + ("\n\n" + detection if detection else "")
+
+
+def _isolation_markdown(config: Config, summary: pd.DataFrame) -> str:
+    """prognosis.md's table, scored from each method's isolation on (counted in seeds)."""
     p = config.prognosis
     rows = []
     for _, r in summary.iterrows():
@@ -106,6 +122,26 @@ def prognosis_markdown(config: Config, summary: pd.DataFrame) -> str:
             "inside that cone. "
             f"\"{KNOWN}\" is told the true fault at onset (the estimator's own accuracy, not an online method).\n\n"
             + tables.markdown_table(header, rows))
+
+
+def _detection_markdown(summary: pd.DataFrame) -> str:
+    """prognosis.from_detection's table: the forecast from the first alarm on (the candidates'
+    mixture before isolation), beside the table above's from isolation on; "" without it."""
+    if "forecast_share_median" not in summary:
+        return ""
+    rows = []
+    for _, r in summary[summary["method"] != KNOWN].iterrows():
+        fault = r["fault"] if r["order"] == 1 else f"{r['fault']} (second)"
+        rows.append([r["scenario"], fault, tables.method_label(r["method"], r["alpha_p"]), _cell(r, "forecast_share"),
+                     *(_cell(r, f"rul_error_{int(f * 100)}_detection") for f in RUL_FRACTIONS)])
+    return ("From detection on (`prognosis.from_detection`): from a method's first alarm until it isolates, "
+            "the mixture of every candidate fault's forecast weighted by the candidates' evidence "
+            "(`prognosis.candidate_weights`); after "
+            "isolation the reported fault's. Share of the steps from the first alarm at or after onset to the "
+            "true end of life with a forecast, and the relative RUL error of that forecast.\n\n"
+            + tables.markdown_table(["run", "fault", "method", "steps with a forecast",
+                                     *(f"RUL rel. error at {int(f * 100)} % from detection" for f in RUL_FRACTIONS)],
+                                    rows))
 
 
 def _speak_of_runs(text: str) -> str:

@@ -89,8 +89,12 @@ def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None,
     """One line per run: the first alarm, the first fault isolated and when, the faults held
     in order, the final state with its probability (labelled where it is the floor's cap)
     and the evidence for it, alarms (stretches away from normal) and changes within them,
-    the model-fit check; with truth, ε_d, ε_i and the wrong-isolation steps; what a damaged
-    sensor had marked missing (``sensor``: run id → notes)."""
+    the model-fit check; with truth, ε_d, ε_i and the wrong-isolation steps; the held
+    fault's severity and RUL in short (with the ``severity`` and ``rul`` columns of
+    :func:`pumpdiag_cli.report.held_severity.with_severity`); what a damaged sensor had
+    marked missing (``sensor``: run id → notes)."""
+    from pumpdiag_cli.report.held_severity import line_fragment
+
     method, alpha = verdict_method(config)
     rows = summary[(summary["method"] == method) & (summary["alpha_p"] == alpha)]
     run = rows["run"] if "run" in rows else rows["scenario"] + "_" + rows["seed"].astype(str)
@@ -139,6 +143,8 @@ def verdict_lines(config: Config, summary: pd.DataFrame, time_unit: str | None,
             line += f"; true {r.fault}: ε_d {eps_d}, ε_i {tables.fmt(r.eps_i)}"
             if not np.isnan(r.wrong_isolation_steps):
                 line += f", wrong isolation {int(r.wrong_isolation_steps)} steps"
+        if "rul" in rows and (short := line_fragment(config, {"severity": r.severity, "rul": r.rul})):
+            line += f"; {short}"
         notes = (sensor or {}).get(str(run.iloc[i]))
         if notes:
             line += "; sensor: " + ", ".join(notes)
@@ -172,8 +178,9 @@ def fit_warning(summary: pd.DataFrame, source: str = "this file") -> str | None:
 
 def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None,
                  sensor: dict[str, tuple[str, ...]] | None = None) -> str:
-    """summary.json: settings, then per run its methods, model fit and fault (if known), and
-    for a run whose sensor checks marked samples missing, its ``sensor`` notes.
+    """summary.json: settings, then per run its methods, model fit and fault (if known),
+    and for a run whose sensor checks marked samples missing, its ``sensor`` notes; the
+    ``held`` list and (with the severity outputs) ``severity`` and ``rul`` are nested objects.
 
     The text is what ``json.dumps(doc, indent=1, ensure_ascii=False)`` gives for the nested
     document (runs in order of first appearance, each with its ``methods``, then its
@@ -190,10 +197,11 @@ def summary_json(config: Config, summary: pd.DataFrame, time_unit: str | None,
     if summary.empty:
         return head[:-2] + ',\n "runs": []\n}\n'
     id_cols = ["run"] if "run" in summary else ["scenario", "seed"]
+    objects = [c for c in ("held", "severity", "rul") if c in summary]
     cells = {c: _json_cells(summary[c], c.endswith(("_step", "_steps")) or c == "flicker") for c in summary.columns
-             if c != "held"}
-    if "held" in summary:
-        cells["held"] = [_indented(v, 5) for v in summary["held"]]
+             if c not in objects}
+    for c in objects:
+        cells[c] = [_indented(v, 5) for v in summary[c]]
     run_cols = [c for c in summary.columns if any(c.startswith(p) for p in RUN_GROUPS.values())]
     keys = _grouped(cells, [c for c in summary.columns if c not in id_cols and c != "fault" and c not in run_cols],
                     METHOD_GROUPS, 5)
