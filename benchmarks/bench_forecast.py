@@ -172,7 +172,7 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--only", default="profiles,detection,plant,jitter")
     args = parser.parse_args()
-    print(f"commit-free run: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, {args.seeds} seeds")
+    print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, {args.seeds} seeds")
     parts = {"profiles": profiles, "detection": detection, "plant": plant, "jitter": jitter}
     for name in args.only.split(","):
         t = time.perf_counter()
