@@ -45,7 +45,9 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
     the inner one, so that a model's H and b are loaded once per tile and only the gain
     and whitening of each step per step. The matrix entries are hoisted into scalars out
     of the lane loop, and it is written in place rather than as a helper: a call with array
-    arguments costs reference counting on every step. The arithmetic of each filter is
+    arguments costs reference counting on every step. Model 0's lane loop, which also keeps
+    its residual and whitened innovation, is written apart from the others' (the same
+    arithmetic), so that no lane loop holds a branch. The arithmetic of each filter is
     the same, operation by operation, whatever the blocking (no reassociation, no fused
     multiply-add), so the results do not depend on it.
     """
@@ -87,7 +89,6 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                     for c in range(5):
                         Y[t, c, l] = y[s0 + l, k0 + t, c]
             for m in range(n_models):
-                store = m == 0
                 h00, h01, h02 = H[m, 0, 0], H[m, 0, 1], H[m, 0, 2]
                 h10, h11, h12 = H[m, 1, 0], H[m, 1, 1], H[m, 1, 2]
                 h20, h21, h22 = H[m, 2, 0], H[m, 2, 1], H[m, 2, 2]
@@ -109,27 +110,27 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                     v30, v31, v32, v33 = whiten[r, m, 3, 0], whiten[r, m, 3, 1], whiten[r, m, 3, 2], whiten[r, m, 3, 3]
                     v40, v41, v42 = whiten[r, m, 4, 0], whiten[r, m, 4, 1], whiten[r, m, 4, 2]
                     v43, v44 = whiten[r, m, 4, 3], whiten[r, m, 4, 4]
-                    for l in range(L):
-                        x0 = X[m, 0, l]
-                        x1 = X[m, 1, l]
-                        x2 = X[m, 2, l]
-                        e0 = Y[t, 0, l] - (h00 * x0 + h01 * x1 + h02 * x2 + b0)
-                        e1 = Y[t, 1, l] - (h10 * x0 + h11 * x1 + h12 * x2 + b1)
-                        e2 = Y[t, 2, l] - (h20 * x0 + h21 * x1 + h22 * x2 + b2)
-                        e3 = Y[t, 3, l] - (h30 * x0 + h31 * x1 + h32 * x2 + b3)
-                        e4 = Y[t, 4, l] - (h40 * x0 + h41 * x1 + h42 * x2 + b4)
-                        X[m, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
-                        X[m, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
-                        X[m, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
-                        w0 = v00 * e0
-                        w1 = v10 * e0 + v11 * e1
-                        w2 = v20 * e0 + v21 * e1 + v22 * e2
-                        w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
-                        w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
-                        f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
-                        LL[t, m, l] = f
-                        acc[l] += f
-                        if store:  # model 0: its residual and whitened innovation
+                    if m == 0:   # model 0: its residual and whitened innovation kept too
+                        for l in range(L):
+                            x0 = X[0, 0, l]
+                            x1 = X[0, 1, l]
+                            x2 = X[0, 2, l]
+                            e0 = Y[t, 0, l] - (h00 * x0 + h01 * x1 + h02 * x2 + b0)
+                            e1 = Y[t, 1, l] - (h10 * x0 + h11 * x1 + h12 * x2 + b1)
+                            e2 = Y[t, 2, l] - (h20 * x0 + h21 * x1 + h22 * x2 + b2)
+                            e3 = Y[t, 3, l] - (h30 * x0 + h31 * x1 + h32 * x2 + b3)
+                            e4 = Y[t, 4, l] - (h40 * x0 + h41 * x1 + h42 * x2 + b4)
+                            X[0, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
+                            X[0, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
+                            X[0, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
+                            w0 = v00 * e0
+                            w1 = v10 * e0 + v11 * e1
+                            w2 = v20 * e0 + v21 * e1 + v22 * e2
+                            w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
+                            w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
+                            f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
+                            LL[t, 0, l] = f
+                            acc[l] += f
                             E0[t, 0, l] = e0
                             E0[t, 1, l] = e1
                             E0[t, 2, l] = e2
@@ -140,6 +141,27 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                             W0[t, 2, l] = w2
                             W0[t, 3, l] = w3
                             W0[t, 4, l] = w4
+                    else:        # the same arithmetic, nothing else kept
+                        for l in range(L):
+                            x0 = X[m, 0, l]
+                            x1 = X[m, 1, l]
+                            x2 = X[m, 2, l]
+                            e0 = Y[t, 0, l] - (h00 * x0 + h01 * x1 + h02 * x2 + b0)
+                            e1 = Y[t, 1, l] - (h10 * x0 + h11 * x1 + h12 * x2 + b1)
+                            e2 = Y[t, 2, l] - (h20 * x0 + h21 * x1 + h22 * x2 + b2)
+                            e3 = Y[t, 3, l] - (h30 * x0 + h31 * x1 + h32 * x2 + b3)
+                            e4 = Y[t, 4, l] - (h40 * x0 + h41 * x1 + h42 * x2 + b4)
+                            X[m, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
+                            X[m, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
+                            X[m, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
+                            w0 = v00 * e0
+                            w1 = v10 * e0 + v11 * e1
+                            w2 = v20 * e0 + v21 * e1 + v22 * e2
+                            w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
+                            w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
+                            f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
+                            LL[t, m, l] = f
+                            acc[l] += f
             # each lane's rows of the outputs, one contiguous run each (unsigned offsets: no
             # negative-index wraparound to compute)
             for l in range(nl):

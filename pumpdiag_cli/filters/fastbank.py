@@ -357,7 +357,9 @@ class Covariances:
                 self._stalled += 1
             # steady, or stalled by rounding just above the tolerance (another tuning)
             self.steady = worst < STEADY_TOLERANCE or (self._best < STALL_TOLERANCE and self._stalled >= STALL_STEPS)
-        self._frozen = {key: np.stack(value) for key, value in rows.items()}
+        # C order: the compiled loop indexes them as contiguous arrays (a strided gain array
+        # makes it compute each entry's address from the strides)
+        self._frozen = {key: np.ascontiguousarray(np.stack(value)) for key, value in rows.items()}
         for value in self._frozen.values():
             value.setflags(write=False)
 
