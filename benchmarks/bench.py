@@ -12,7 +12,9 @@ What is measured, and why:
    pipeline pays, outputs allocated included) on the compiled path (numba) and on the
    numpy path, side by side with a plain numpy batched UKF (the reference
    :func:`ukf.ukf_step` over the whole (seeds, models) batch, fewer steps at large B) and,
-   with ``--before TREE``, the same call of an older checkout's bank (its whole package, so with its own compiled loops).
+   with ``--before TREE``, the same call of an older checkout's bank (its whole package, so with its own
+   compiled loops, run in a subprocess with only a copy of it on PYTHONPATH: the flat layout
+   and the layout by concept alike). ``--bank-only`` runs this section alone.
    The covariance recursion is computed once per process (cached): the first call's
    extra cost is shown on its own line.
 2. **filterpy, per filter step.** The same filter run one filter at a time through
@@ -83,7 +85,7 @@ from pumpdiag_cli.pump.model import measure, measurement_model
 SCENARIO = "S1"                  # the simulated batch: 100 normal, 200 ramp, 100 full fault
 TOLERANCE = 1e-8                 # agreement of filterpy and the fast bank (relative)
 TARGET_SPEEDUP = 20_000.0        # filterpy / shared bank, per filter step, at B >= 5,000
-TARGET_NS = {100: 200.0, 5_000: 10.0, 100_000: 10.0}   # shared bank, ns per filter step
+TARGET_NS = {100: 50.0, 5_000: 5.0, 100_000: 5.0}     # shared bank, ns per filter step (issue 27)
 TARGET_SVM_US = 0.4              # posterior cost per sample (compiled path)
 TARGET_RECURSION_NS = 15.0       # α_p recursion with the metrics, per seed × α_p × step
 TARGET_SWEEP_S = 3.0             # sweep-alpha wall time at the full size, 2 quiet cores
@@ -217,28 +219,86 @@ def bench_fast_bank(setup: Setup, y: np.ndarray, repeats: int, mode: str) -> tup
     return per_step, run
 
 
-def load_before(tree: Path | None):
-    """The ``run_fast_bank`` of an older checkout, with that checkout's own modules.
+#: Run in a subprocess with PYTHONPATH = a copy of an older checkout: its own ``run_fast_bank``
+#: (old flat layout or the subpackages) on the inputs of ``inputs.npz``, best of ``repeats``
+#: by the parent's clock; writes the seconds (and the outputs, if asked) to ``outputs.npz``.
+_BEFORE_CHILD = """
+import importlib, sys, time
+import numpy as np
 
-    Its whole ``pumpdiag_cli`` package is loaded, from a temporary copy, as a package of
-    another name, so that its fastbank.py runs with its own kernels.py, pump.py, … (a
-    fastbank.py loaded alone would import this checkout's kernels.py, whose interface may
-    have changed) and numba's on-disk cache of the copy cannot touch the older checkout's.
+def first(*names):
+    for name in names:
+        try:
+            return importlib.import_module(name)
+        except ImportError:
+            pass
+    raise ImportError(names)
+
+folder, repeats, clock, keep = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4] == "1"
+fastbank = first("pumpdiag_cli.filters.fastbank", "pumpdiag_cli.fastbank")
+bank = first("pumpdiag_cli.filters.bank", "pumpdiag_cli.bank")
+ukf = first("pumpdiag_cli.filters.ukf", "pumpdiag_cli.ukf")
+pump = first("pumpdiag_cli.pump.model", "pumpdiag_cli.pump")
+assert fastbank.__file__.startswith(sys.path[0]), (fastbank.__file__, sys.path[0])   # the older tree's own code
+d = np.load(folder + "/inputs.npz")
+models = pump.MeasurementModel(d["flow_gain"], d["pressure_gain"], d["pressure_offset"])
+tuning = bank.Tuning(d["x0"], d["P0"], d["Q"], d["R"], ukf.UnscentedWeights(d["wm"], d["wc"], float(d["scale"])))
+y = d["y"]
+now = time.process_time if clock == "cpu" else time.perf_counter
+run = fastbank.run_fast_bank(y[:, : min(20, y.shape[1])], models, tuning)   # compiled code and covariances loaded
+best = float("inf")
+for _ in range(repeats):
+    start, wall, cpu = now(), time.perf_counter(), time.process_time()
+    run = fastbank.run_fast_bank(y, models, tuning)
+    best = min(best, now() - start)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+import resource
+out = {"seconds": best, "wall": wall, "cpu": cpu, "max_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
+if keep:
+    out.update(loglik=run.loglik, residual_normal=run.residual_normal)
+np.savez(folder + "/outputs.npz", **out)
+"""
+
+
+class BeforeTree:
+    """An older checkout's bank, measured in a subprocess of its own.
+
+    Its ``pumpdiag_cli`` package is copied to a temporary folder (so that numba's on-disk
+    cache of the copy cannot touch the older checkout's) and run with only that folder on
+    ``PYTHONPATH``: its modules import each other (relatively, in the old flat layout, or
+    absolutely, ``from pumpdiag_cli.filters ...``, in the layout by concept) and both resolve
+    to the copy, never to this checkout. The inputs are this checkout's, passed as arrays.
     """
-    if tree is None:
-        return None
-    import atexit
-    import importlib.util
 
-    copy = Path(tempfile.mkdtemp(prefix="pumpdiag-before-")) / "pumpdiag_cli"
-    atexit.register(shutil.rmtree, copy.parent, True)
-    shutil.copytree(Path(tree) / "pumpdiag_cli", copy, ignore=shutil.ignore_patterns("__pycache__"))
-    name = "_pumpdiag_before"
-    spec = importlib.util.spec_from_file_location(name, copy / "__init__.py", submodule_search_locations=[str(copy)])
-    package = importlib.util.module_from_spec(spec)
-    sys.modules[name] = package
-    spec.loader.exec_module(package)
-    return importlib.import_module(f"{name}.fastbank").run_fast_bank
+    def __init__(self, tree: Path):
+        import atexit
+
+        self.tree = Path(tree)
+        self.folder = Path(tempfile.mkdtemp(prefix="pumpdiag-before-"))
+        atexit.register(shutil.rmtree, self.folder, True)
+        shutil.copytree(self.tree / "pumpdiag_cli", self.folder / "pumpdiag_cli",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        (self.folder / "child.py").write_text(_BEFORE_CHILD)
+
+    def run_fast_bank(self, y: np.ndarray, models, tuning: Tuning, repeats: int = 1,
+                      outputs: bool = False) -> tuple[float, dict[str, np.ndarray]]:
+        """Best time of ``repeats`` calls (this benchmark's clock) and the last call's ``wall``
+        and ``cpu`` seconds, the subprocess's ``max_rss`` bytes and, with ``outputs``, its
+        ``loglik`` and ``residual_normal``."""
+        w = tuning.weights
+        np.savez(self.folder / "inputs.npz", y=np.ascontiguousarray(y), x0=tuning.x0, P0=tuning.P0, Q=tuning.Q,
+                 R=tuning.R, wm=w.wm, wc=w.wc, scale=w.scale, **models._asdict())
+        clock = "cpu" if CLOCK["now"] is time.process_time else "wall"
+        env = {**os.environ, "PYTHONPATH": str(self.folder)}
+        subprocess.run([sys.executable, str(self.folder / "child.py"), str(self.folder), str(repeats), clock,
+                        "1" if outputs else "0"], check=True, env=env, cwd=self.folder)
+        with np.load(self.folder / "outputs.npz") as out:
+            return float(out["seconds"]), {key: out[key] for key in out.files if key != "seconds"}
+
+
+def load_before(tree: Path | None) -> BeforeTree | None:
+    """The older checkout of ``--before TREE`` (None without it)."""
+    return None if tree is None else BeforeTree(tree)
 
 
 def numpy_batched_ukf(setup: Setup, y: np.ndarray) -> np.ndarray:
@@ -303,7 +363,7 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
         numpy_ukf /= n_seeds * n_models * ukf_steps
         old = None
         if before is not None:
-            old = per(best_time(lambda: before(y, models, setup.tuning), 1 if B > 10_000 else repeats)[0])
+            old = per(before.run_fast_bank(y, models, setup.tuning, 1 if B > 10_000 else repeats)[0])
         fig = BankFigures(B, compiled, numpy_path, numpy_ukf, old, first_call)
         out.append(fig)
         line(f"B = {B:,} ({n_seeds:,} seeds x {n_models} models x {steps} steps)", "")
@@ -734,13 +794,20 @@ def long_run_probe(steps: int, block: int, before_tree: str | None) -> dict[str,
         from pumpdiag_cli.diagnosis.probability import fused_recursion
         from pumpdiag_cli.diagnosis.svm import posterior
 
+        # the older bank in its own process, on its numpy path: its call's wall and CPU time
+        # replace this process's for that part (the subprocess's start-up is not counted)
+        spawn = time.perf_counter()
         os.environ["PUMPDIAG_NUMBA"] = "0"
-        bank = load_before(Path(before_tree))(y, measurement_model(ms.thetas, cfg.pump), setup.tuning)
-        p_svm = posterior(model, bank.residual_normal, ms.size)
-        rec = fused_recursion(bank.loglik[:, None], cfg.diagnosis.floor, p_svm[:, None], np.array([1.0, *alphas]))
+        _, bank = load_before(Path(before_tree)).run_fast_bank(
+            y, measurement_model(ms.thetas, cfg.pump), setup.tuning, outputs=True)
+        start += time.perf_counter() - spawn - float(bank["wall"])
+        cpu_start -= float(bank["cpu"])
+        p_svm = posterior(model, bank["residual_normal"], ms.size)
+        rec = fused_recursion(bank["loglik"][:, None], cfg.diagnosis.floor, p_svm[:, None], np.array([1.0, *alphas]))
         decided = int((rec.p_fused[:, 0].max(axis=-1) > cfg.diagnosis.threshold).sum())
     seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    return {"seconds": seconds, "cpu": cpu, "max_rss": max_rss_bytes(), "rss_before": rss_before, "decided": decided,
+    max_rss = max(max_rss_bytes(), int(bank["max_rss"])) if before_tree is not None else max_rss_bytes()
+    return {"seconds": seconds, "cpu": cpu, "max_rss": max_rss, "rss_before": rss_before, "decided": decided,
             "input": y_bytes}
 
 
@@ -826,8 +893,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--long-only", action="store_true", help="run only the long run(s)")
     parser.add_argument("--wall", action="store_true", help="time with the wall clock instead of the CPU time")
     parser.add_argument("--before", type=Path, default=None, metavar="TREE",
-                        help="an older checkout (e.g. from `git archive`) whose fastbank.py, kernels.py (the alpha_p "
-                             "recursion) and svm.py (the posterior) are timed beside this one")
+                        help="an older checkout (e.g. from `git archive`; the flat layout or the one by concept) whose "
+                             "bank is timed beside this one, in a subprocess of its own; of a flat-layout tree also its "
+                             "kernels.py (the alpha_p recursion) and svm.py (the posterior)")
+    parser.add_argument("--bank-only", action="store_true",
+                        help="run only section 1, the shared bank at each B (with --before: side by side)")
     return parser.parse_args(argv)
 
 
@@ -850,6 +920,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     setup = make_setup()
     shared = bench_shared_sizes(setup, sizes.bank_filters, sizes.repeats, args.before)
+    if args.bank_only:
+        return 0
     y = simulate_batch(setup.cfg, max(sizes.bank_seeds, sizes.filterpy_seeds))
     general_step, _ = bench_fast_bank(setup, y[:sizes.bank_seeds], sizes.repeats, "general")
     bank_run = fast_bank(setup, y[:sizes.bank_seeds])

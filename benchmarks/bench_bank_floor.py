@@ -1,0 +1,284 @@
+"""The shared bank against its floor: a minimal, independent timing of the same filters.
+
+``bench.py`` times what the pipeline pays for a call of :func:`run_fast_bank`. This script
+takes that call apart, on the same inputs (the default config's single-fault model set, 5
+models, scenario S1, 400 steps, B = 100 / 5,000 / 100,000 filters = 20 / 1,000 / 20,000
+seeds × 5 models), and times, per filter step (seed × step × model):
+
+* ``whole call``: ``run_fast_bank(y, models, tuning)`` as the pipeline calls it, with the
+  steady-state covariances already cached in the process (as in every call after a
+  process's first) and the compiled code loaded; its output arrays allocated by the call;
+* ``first call``: the same in a fresh process, so with the covariance recursion computed,
+  numba imported and the compiled loop loaded from its disk cache (a one-off per process,
+  printed in ms, not per step);
+* ``loop only``: the compiled loop (:func:`bank_kernels._shared_means`) on preallocated
+  outputs: no covariance recursion, no allocation, no Python around it;
+* ``C floor``: the same maths as a plain C loop (one seed at a time, steps, models; no
+  blocking), compiled with ``cc -O3 -march=native -ffp-contract=off`` (no fused
+  multiply-add, so that the arithmetic is numba's, operation by operation) and called
+  through ctypes on the same preallocated outputs;
+* ``C floor, lanes``: the C loop with the seeds in blocks of 8 on the innermost axis
+  (what the compiled loop does), so that each operation covers 8 filters.
+
+Every variant's log-likelihoods and residuals are checked against the numpy reference
+(:func:`bank_kernels.shared_means_numpy`) to 1e-12; the script exits 1 if one differs.
+Timings are CPU time (``time.process_time``), best of ``--repeats``; run it on a quiet
+machine for absolute figures, and read the ratios on a loaded one.
+
+    PYTHONPATH=. python benchmarks/bench_bank_floor.py [--sizes 100,5000,100000] [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+C_SOURCE = r"""
+#include <math.h>
+#include <stdint.h>
+
+/* one seed at a time: y (S, T, 5), x (S, M, 3), H (M, 5, 3), b (M, 5), gains (R, M, 3, 5),
+   whiten (R, M, 5, 5), logdet (R, M), row (T); loglik (S, T, M), res0 (S, T, 5) */
+double plain(const double *y, int64_t S, int64_t T, int64_t M, const double *H, const double *b,
+             const double *gains, const double *whiten, const double *logdet, const int64_t *row,
+             double *x, double *loglik, double *res0, double c)
+{
+    double total = 0.0;
+    for (int64_t s = 0; s < S; s++) {
+        for (int64_t k = 0; k < T; k++) {
+            const double *yk = y + (s * T + k) * 5;
+            const int64_t r = row[k];
+            for (int64_t m = 0; m < M; m++) {
+                const double *h = H + m * 15, *bb = b + m * 5;
+                const double *K = gains + (r * M + m) * 15, *V = whiten + (r * M + m) * 25;
+                double *xm = x + (s * M + m) * 3;
+                double x0 = xm[0], x1 = xm[1], x2 = xm[2];
+                double e0 = yk[0] - (h[0] * x0 + h[1] * x1 + h[2] * x2 + bb[0]);
+                double e1 = yk[1] - (h[3] * x0 + h[4] * x1 + h[5] * x2 + bb[1]);
+                double e2 = yk[2] - (h[6] * x0 + h[7] * x1 + h[8] * x2 + bb[2]);
+                double e3 = yk[3] - (h[9] * x0 + h[10] * x1 + h[11] * x2 + bb[3]);
+                double e4 = yk[4] - (h[12] * x0 + h[13] * x1 + h[14] * x2 + bb[4]);
+                xm[0] = x0 + (K[0] * e0 + K[1] * e1 + K[2] * e2 + K[3] * e3 + K[4] * e4);
+                xm[1] = x1 + (K[5] * e0 + K[6] * e1 + K[7] * e2 + K[8] * e3 + K[9] * e4);
+                xm[2] = x2 + (K[10] * e0 + K[11] * e1 + K[12] * e2 + K[13] * e3 + K[14] * e4);
+                double w0 = V[0] * e0;
+                double w1 = V[5] * e0 + V[6] * e1;
+                double w2 = V[10] * e0 + V[11] * e1 + V[12] * e2;
+                double w3 = V[15] * e0 + V[16] * e1 + V[17] * e2 + V[18] * e3;
+                double w4 = V[20] * e0 + V[21] * e1 + V[22] * e2 + V[23] * e3 + V[24] * e4;
+                double f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + (logdet[r * M + m] + c));
+                loglik[(s * T + k) * M + m] = f;
+                total += f;
+                if (m == 0) {
+                    double *e = res0 + (s * T + k) * 5;
+                    e[0] = e0; e[1] = e1; e[2] = e2; e[3] = e3; e[4] = e4;
+                }
+            }
+        }
+    }
+    return total;
+}
+
+#define L 8
+/* the seeds in blocks of L lanes on the innermost axis (the compiled loop's layout) */
+double lanes(const double *y, int64_t S, int64_t T, int64_t M, const double *H, const double *b,
+             const double *gains, const double *whiten, const double *logdet, const int64_t *row,
+             double *x, double *loglik, double *res0, double c)
+{
+    double total = 0.0;
+    double X[16][3][L], Y[5][L], LL[16][L], E[5][L];
+    if (M > 16) return NAN;
+    for (int64_t s0 = 0; s0 < S; s0 += L) {
+        int64_t nl = S - s0 < L ? S - s0 : L;
+        for (int64_t m = 0; m < M; m++)
+            for (int a = 0; a < 3; a++)
+                for (int l = 0; l < L; l++) X[m][a][l] = l < nl ? x[((s0 + l) * M + m) * 3 + a] : 0.0;
+        for (int64_t k = 0; k < T; k++) {
+            const int64_t r = row[k];
+            for (int ch = 0; ch < 5; ch++)
+                for (int l = 0; l < L; l++) Y[ch][l] = l < nl ? y[((s0 + l) * T + k) * 5 + ch] : 0.0;
+            for (int64_t m = 0; m < M; m++) {
+                const double *h = H + m * 15, *bb = b + m * 5;
+                const double *K = gains + (r * M + m) * 15, *V = whiten + (r * M + m) * 25;
+                const double ld = logdet[r * M + m] + c;
+                for (int l = 0; l < L; l++) {
+                    double x0 = X[m][0][l], x1 = X[m][1][l], x2 = X[m][2][l];
+                    double e0 = Y[0][l] - (h[0] * x0 + h[1] * x1 + h[2] * x2 + bb[0]);
+                    double e1 = Y[1][l] - (h[3] * x0 + h[4] * x1 + h[5] * x2 + bb[1]);
+                    double e2 = Y[2][l] - (h[6] * x0 + h[7] * x1 + h[8] * x2 + bb[2]);
+                    double e3 = Y[3][l] - (h[9] * x0 + h[10] * x1 + h[11] * x2 + bb[3]);
+                    double e4 = Y[4][l] - (h[12] * x0 + h[13] * x1 + h[14] * x2 + bb[4]);
+                    X[m][0][l] = x0 + (K[0] * e0 + K[1] * e1 + K[2] * e2 + K[3] * e3 + K[4] * e4);
+                    X[m][1][l] = x1 + (K[5] * e0 + K[6] * e1 + K[7] * e2 + K[8] * e3 + K[9] * e4);
+                    X[m][2][l] = x2 + (K[10] * e0 + K[11] * e1 + K[12] * e2 + K[13] * e3 + K[14] * e4);
+                    double w0 = V[0] * e0;
+                    double w1 = V[5] * e0 + V[6] * e1;
+                    double w2 = V[10] * e0 + V[11] * e1 + V[12] * e2;
+                    double w3 = V[15] * e0 + V[16] * e1 + V[17] * e2 + V[18] * e3;
+                    double w4 = V[20] * e0 + V[21] * e1 + V[22] * e2 + V[23] * e3 + V[24] * e4;
+                    LL[m][l] = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld);
+                    if (m == 0) { E[0][l] = e0; E[1][l] = e1; E[2][l] = e2; E[3][l] = e3; E[4][l] = e4; }
+                }
+            }
+            for (int l = 0; l < nl; l++) {
+                double *out = loglik + ((s0 + l) * T + k) * M;
+                for (int64_t m = 0; m < M; m++) { out[m] = LL[m][l]; total += LL[m][l]; }
+                double *e = res0 + ((s0 + l) * T + k) * 5;
+                for (int ch = 0; ch < 5; ch++) e[ch] = E[ch][l];
+            }
+        }
+        for (int l = 0; l < nl; l++)
+            for (int64_t m = 0; m < M; m++)
+                for (int a = 0; a < 3; a++) x[((s0 + l) * M + m) * 3 + a] = X[m][a][l];
+    }
+    return total;
+}
+"""
+
+TOLERANCE = 1e-12
+
+
+def build_c(directory: Path) -> ctypes.CDLL:
+    source, library = directory / "floor.c", directory / "floor.so"
+    source.write_text(C_SOURCE)
+    subprocess.run(["cc", "-O3", "-march=native", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(library),
+                    str(source), "-lm"], check=True)
+    lib = ctypes.CDLL(str(library))
+    pointer = ctypes.c_void_p
+    for name in ("plain", "lanes"):
+        fn = getattr(lib, name)
+        fn.restype = ctypes.c_double
+        fn.argtypes = [pointer, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64] + [pointer] * 9 + [ctypes.c_double]
+    return lib
+
+
+def inputs(n_seeds: int):
+    """What the shared path passes to its loop, for ``n_seeds`` seeds of scenario S1."""
+    from pumpdiag_cli.config import Config
+    from pumpdiag_cli.experiments.pipeline import single_model_set
+    from pumpdiag_cli.experiments.simulate import simulate, single_fault
+    from pumpdiag_cli.filters import fastbank
+    from pumpdiag_cli.filters.bank import filter_tuning
+    from pumpdiag_cli.pump.model import affine_form, measurement_model
+
+    cfg = Config()
+    ms, tuning = single_model_set(cfg), filter_tuning(cfg)
+    models = measurement_model(ms.thetas, cfg.pump)
+    y = np.ascontiguousarray(simulate(cfg, single_fault(cfg, "S1"), range(n_seeds)), dtype=float)
+    H, b = (np.ascontiguousarray(a) for a in affine_form(models))
+    cov = fastbank.covariances(models, tuning)
+    row, rec = cov.rows(0, y.shape[1])
+    x0 = np.ascontiguousarray(np.broadcast_to(tuning.x0, (n_seeds, ms.size, 3)), dtype=float)
+    loop = (y, H, b, *(np.ascontiguousarray(rec[key]) for key in ("K", "whiten", "logdet")),
+            np.ascontiguousarray(row, dtype=np.int64))
+    return models, tuning, loop, x0
+
+
+def best(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return min(times)
+
+
+def first_call_ms() -> float:
+    """A fresh process's first ``run_fast_bank`` call (20 seeds), in ms."""
+    code = ("import time, numpy as np\n"
+            "from pumpdiag_cli.config import Config\n"
+            "from pumpdiag_cli.experiments.pipeline import single_model_set\n"
+            "from pumpdiag_cli.experiments.simulate import simulate, single_fault\n"
+            "from pumpdiag_cli.filters.bank import filter_tuning\n"
+            "from pumpdiag_cli.pump.model import measurement_model\n"
+            "cfg = Config(); ms = single_model_set(cfg); t = filter_tuning(cfg)\n"
+            "m = measurement_model(ms.thetas, cfg.pump); y = simulate(cfg, single_fault(cfg, 'S1'), range(20))\n"
+            "s = time.perf_counter()\n"
+            "from pumpdiag_cli.filters.fastbank import run_fast_bank\n"
+            "run_fast_bank(y, m, t)\n"
+            "print((time.perf_counter() - s) * 1e3)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", str(Path.cwd()))})
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", default="100,5000,100000", help="filters B (seeds x 5 models), comma-separated")
+    parser.add_argument("--repeats", type=int, default=7)
+    args = parser.parse_args(argv)
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1)
+    except ImportError:
+        pass
+    from pumpdiag_cli import compiled as compiled_loops
+    from pumpdiag_cli.filters import bank_kernels
+    from pumpdiag_cli.filters.fastbank import run_fast_bank
+
+    if not compiled_loops.enabled():
+        print("numba is not available (or PUMPDIAG_NUMBA=0): the compiled loop cannot be timed")
+        return 1
+    kernel = compiled_loops.jit(bank_kernels._shared_means)
+    const = 5 * bank_kernels.LOG_2PI
+    ok = True
+    print(f"load average {os.getloadavg()[0]:.2f} / {os.getloadavg()[1]:.2f} / {os.getloadavg()[2]:.2f}, "
+          f"{os.cpu_count()} cores; CPU time per filter step, best of {args.repeats}")
+    print(f"first call of run_fast_bank in a fresh process: {first_call_ms():.0f} ms "
+          "(imports, covariance recursion, compiled loop from its cache)")
+    with tempfile.TemporaryDirectory(prefix="pumpdiag-floor-") as tmp:
+        lib = build_c(Path(tmp))
+        for B in (int(v) for v in args.sizes.split(",")):
+            n_seeds = B // 5
+            models, tuning, loop, x0 = inputs(n_seeds)
+            y = loop[0]
+            steps, n_models = y.shape[1], loop[1].shape[0]
+            filter_steps = n_seeds * steps * n_models
+            ref_x = x0.copy()
+            ref_ll, ref_e = np.empty((n_seeds, steps, n_models)), np.empty((n_seeds, steps, 5))
+            bank_kernels.shared_means_numpy(*loop, ref_x, ref_ll, ref_e, np.empty((0, 0, 0)), False)
+            run_fast_bank(y, models, tuning)   # the covariances cached, the loop loaded
+            rows = {"whole call (covariances cached, outputs allocated)":
+                    (lambda: run_fast_bank(y, models, tuning), None)}
+            ll, e, x = np.empty_like(ref_ll), np.empty_like(ref_e), x0.copy()
+            white = np.empty((0, 0, 0))
+
+            def numba_loop(ll=ll, e=e, x=x):
+                x[...] = x0
+                kernel(*loop, x, ll, e, white, False)
+            rows["loop only (compiled, preallocated outputs)"] = (numba_loop, (ll, e, x))
+            for name in ("plain", "lanes"):
+                cl, ce, cx = np.empty_like(ref_ll), np.empty_like(ref_e), x0.copy()
+                fn = getattr(lib, name)
+                ptrs = [a.ctypes.data for a in loop]
+
+                def c_loop(fn=fn, ptrs=ptrs, cl=cl, ce=ce, cx=cx):
+                    cx[...] = x0
+                    fn(ptrs[0], n_seeds, steps, n_models, *ptrs[1:], cx.ctypes.data, cl.ctypes.data,
+                       ce.ctypes.data, const)
+                rows[f"C floor, {name} (cc -O3 -march=native)"] = (c_loop, (cl, ce, cx))
+            print(f"\nB = {B:,} ({n_seeds:,} seeds x {n_models} models x {steps} steps)")
+            for label, (fn, outs) in rows.items():
+                fn()
+                seconds = best(fn, args.repeats if B < 50_000 else max(3, args.repeats // 2))
+                if outs is None:
+                    run = run_fast_bank(y, models, tuning)
+                    outs = (run.loglik, run.residual_normal, run.state.x)
+                # the tests' measure (tests/test_kernels.py): largest difference / largest value
+                worst = max(float(np.max(np.abs(a - r)) / max(float(np.max(np.abs(r))), 1.0))
+                            for a, r in zip(outs, (ref_ll, ref_e, ref_x), strict=True))
+                ok &= worst <= TOLERANCE
+                print(f"  {label:<56} {seconds / filter_steps * 1e9:7.2f} ns   (vs numpy reference {worst:.1e})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
