@@ -19,6 +19,7 @@ from pumpdiag_cli.diagnosis.probability import fused_recursion, initial_prior, i
 from pumpdiag_cli.experiments.simulate import generator, sigma_array
 from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import FastBankRun, Restart, run_fast_bank
+from pumpdiag_cli.filters.switching import posterior_at, run_restarted
 from pumpdiag_cli.pump.faults import NORMAL, combined_theta
 from pumpdiag_cli.pump.model import measure, measurement_model, operating_state
 
@@ -355,7 +356,8 @@ def diagnose_two_faults(config: Config, y: np.ndarray, first: str, svms: dict[st
     from pumpdiag_cli.diagnosis.svm import posterior
 
     f1 = set1.states.index(first)
-    bank1 = run_fast_bank(y, measurement_model(set1.thetas, config.pump), filter_tuning(config), track=f1)
+    models1, tuning = measurement_model(set1.thetas, config.pump), filter_tuning(config)
+    bank1 = run_fast_bank(y, models1, tuning)
     p_svm1 = posterior(svms[set1.key], svm_features(config, bank1.residual_normal), set1.size)
     stage1 = mm_recursion(bank1.loglik, d.floor, p_svm1, alpha, d.feedback).p_fused  # (seeds, M, steps, m1)
     onset = config.schedule.normal_steps
@@ -363,9 +365,12 @@ def diagnose_two_faults(config: Config, y: np.ndarray, first: str, svms: dict[st
     seed_of_row = np.repeat(np.arange(n_seeds), len(labels))
     after = switch.reshape(-1)
     safe = np.maximum(after, 0)
-    restart = Restart(after, bank1.x[seed_of_row, safe], bank1.P[seed_of_row, safe])
-    bank2 = run_fast_bank(y[seed_of_row], measurement_model(set2.thetas, config.pump), filter_tuning(config),
-                          restart=restart)
+    # F's posterior at each row's switch step, then the updated set's bank grouped by that
+    # step: both on the shared path (the covariances are again the same within a group)
+    ends, at = np.unique(safe, return_inverse=True)
+    x_f1, P_f1 = posterior_at(y, models1, tuning, ends, f1)
+    restart = Restart(after, x_f1[seed_of_row, at], P_f1[at] if P_f1.ndim == 3 else P_f1[seed_of_row, at])
+    bank2 = run_restarted(y[seed_of_row], measurement_model(set2.thetas, config.pump), tuning, restart)
     p_svm2 = posterior(svms[set2.key], svm_features(config, bank2.residual_normal), set2.size)
     stage2 = fused_recursion(bank2.loglik, d.floor, p_svm2, np.tile(alpha, n_seeds), d.feedback,
                              start=np.where(after >= 0, after, steps))
