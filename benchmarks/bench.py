@@ -363,7 +363,7 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
         numpy_ukf /= n_seeds * n_models * ukf_steps
         old = None
         if before is not None:
-            old = per(before.run_fast_bank(y, models, setup.tuning, 1 if B > 10_000 else repeats)[0])
+            old = per(before.run_fast_bank(y, models, setup.tuning, repeats)[0])   # same repeats as this one
         fig = BankFigures(B, compiled, numpy_path, numpy_ukf, old, first_call)
         out.append(fig)
         line(f"B = {B:,} ({n_seeds:,} seeds x {n_models} models x {steps} steps)", "")
