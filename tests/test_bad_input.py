@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from helpers import manifest_paths
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -743,7 +744,7 @@ def _names(folder: Path) -> list[str]:
 def test_D4_force_replaces_only_the_earlier_runs_files(tmp_path):
     out = tmp_path / "run"
     assert invoke(*SIM, "--fault", "S1", "--out", out).exit_code == 0
-    first = json.loads((out / "manifest.json").read_text())["files"]
+    first = manifest_paths(out)
     assert first == _names(out) and "measurements_S1.png" in first
     (out / "notes.txt").write_text("mine", encoding="utf-8")
     result = invoke(*SIM, "--fault", "S2", "--out", out)
@@ -752,7 +753,7 @@ def test_D4_force_replaces_only_the_earlier_runs_files(tmp_path):
     names = _names(out)
     assert "measurements_S1.png" not in names and "measurements_S2.png" in names     # the old run's files went
     assert (out / "notes.txt").read_text(encoding="utf-8") == "mine"                 # the user's file stayed
-    assert json.loads((out / "manifest.json").read_text())["files"] == [n for n in names if n != "notes.txt"]
+    assert manifest_paths(out) == [n for n in names if n != "notes.txt"]
     assert set(pd.read_csv(out / "measurements.csv")["scenario"]) == {"S2"}
 
 
@@ -986,13 +987,20 @@ def test_D15_a_killed_runs_stale_files_are_cleaned(tmp_path):
     out = tmp_path / "run"
     _lock(out, _dead_pid())
     (out / ".measurements.csv.a1b2c3d4.tmp").write_text("half")
-    (out / runfolder.INCOMPLETE_FILE).write_text("# killed\nmeasurements_S1.png\n")
+    import hashlib
+
+    digest = hashlib.sha256(b"old").hexdigest()
+    (out / runfolder.INCOMPLETE_FILE).write_text(f"# pumpdiag simulate (run 0123456789abcdef, pid 1): killed\n"
+                                                 f"{digest} 3 measurements_S1.png\nnotes.md\n")
     (out / "measurements_S1.png").write_bytes(b"old")
+    (out / "notes.md").write_text("listed without a hash: not provably pumpdiag's")
     result = invoke(*SIM, "--fault", "S2", "--out", out)
     assert_error(result, 2, "(an incomplete run)")
-    assert invoke(*SIM, "--fault", "S2", "--out", out, "--force").exit_code == 0
-    assert _names(out) == json.loads((out / "manifest.json").read_text())["files"]
-    assert "measurements_S1.png" not in json.loads((out / "manifest.json").read_text())["files"]
+    result = invoke(*SIM, "--fault", "S2", "--out", out, "--force")
+    assert result.exit_code == 0, result.output
+    assert "left in place 1 file(s)" in result.stderr and "notes.md (its record has no size and SHA-256" in result.stderr
+    assert _names(out) == sorted([*manifest_paths(out), "notes.md"])
+    assert "measurements_S1.png" not in manifest_paths(out)
 
 
 def test_D17_pumpdiag_debug_0_keeps_tracebacks_off(tmp_path, monkeypatch):

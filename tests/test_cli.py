@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from helpers import manifest_paths
 from typer.testing import CliRunner
 
 from pumpdiag_cli.cli.app import app
@@ -192,9 +193,9 @@ def test_reproduce_writes_the_report_and_leaves_a_git_tree_clean(tmp_path, monke
     # the manifest lists every file the run wrote (run.log is written after it), the sections'
     # folders included; the mismatch section's own manifest lists its folder's, and does not end the run
     on_disk = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
-    assert sorted({*json.loads((folder / "manifest.json").read_text())["files"], "run.log"}) == on_disk
+    assert sorted({*manifest_paths(folder), "run.log"}) == on_disk
     inner = folder / "mismatch"
-    assert json.loads((inner / "manifest.json").read_text())["files"] == sorted(
+    assert manifest_paths(inner) == sorted(
         p.relative_to(inner).as_posix() for p in inner.rglob("*") if p.is_file())
 
 

@@ -9,6 +9,7 @@ import time
 
 import pandas as pd
 import pytest
+from helpers import manifest_paths
 from typer.testing import CliRunner
 
 from pumpdiag_cli.cli.app import app
@@ -63,11 +64,10 @@ def test_sweep_summary_is_the_same_read_in_blocks_of_any_size(serial):
 
 
 def test_sweep_is_identical_with_two_jobs(serial, tmp_path):
-    import json
 
     assert sweep(tmp_path, "--jobs", "2") == serial[1]
     # with two jobs the second figure is drawn in a second process: the same picture, a file of the run
-    listed = json.loads((tmp_path / "manifest.json").read_text())["files"]
+    listed = manifest_paths(tmp_path)
     for name in ("sweep_eps.png", "sweep_tradeoff.png", "sweep_summary.csv"):
         assert (tmp_path / name).read_bytes() == (serial[0] / name).read_bytes(), name
         assert any(name in str(entry) for entry in listed), name

@@ -89,6 +89,9 @@ SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a c
 def _out_path(text: str) -> Path:
     if not text.strip():
         raise typer.BadParameter("an empty folder name (an unset shell variable?); name the run folder")
+    if text.startswith("-"):   # `--out --help`: an option where the folder's name should be
+        raise typer.BadParameter(f"{text!r} looks like an option, not a folder name; to name a folder that "
+                                 f"starts with '-', write ./{text}")
     return Path(text)
 
 

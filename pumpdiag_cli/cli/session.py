@@ -1,11 +1,12 @@
 """One command's run: its terminal (progress on stderr, results on stdout), its run.log, and
 its outcome as an exit code (:func:`execute`): 0 ok, 1 runtime failure, 2 bad input or usage,
-130 Ctrl-C, 143 SIGTERM (handled like Ctrl-C). Tracebacks only with PUMPDIAG_DEBUG=1 (or
+130 Ctrl-C, 143 SIGTERM and 129 SIGHUP (handled like Ctrl-C). Tracebacks only with PUMPDIAG_DEBUG=1 (or
 true/yes/on). :mod:`pumpdiag_cli.cli.app` parses each command's options and runs its body here.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import inspect
 import json
@@ -35,6 +36,7 @@ class Session:
         self.started = time.monotonic()
         self.lines: list[str] = []
         self.out: Path | None = None
+        self.run: Any = None   # the run folder's state (runfolder._Run), once chosen
 
     def _record(self, message: str) -> float:
         elapsed = time.monotonic() - self.started
@@ -63,31 +65,45 @@ class Session:
         typer.echo(line)
 
     def folder(self, out: Path | None, force: bool = False, resume: bool = False) -> Path:
-        from pumpdiag_cli.io.runfolder import run_folder
+        from pumpdiag_cli.io.runfolder import run_folder, run_of
 
-        self.out = run_folder(out, self.command, force, resume=resume)
+        self.out = run_folder(out, self.command, force, resume=resume, log=self.log)
+        self.run = run_of(self.out)
         self.debug(f"run folder {self.out}")
         return self.out
 
     def write_log(self) -> None:
-        """run.log in the run folder, if the run wrote anything there (a refused run leaves nothing)."""
-        if self.out is None or not self.out.is_dir() or not any(p.name != "run.log" for p in self.out.iterdir()):
+        """run.log in the run folder, if the run wrote anything there (a refused run leaves
+        nothing). Its header names this run's id (as the manifest and INCOMPLETE do), so a
+        later --force or --resume can tell it is pumpdiag's; a resumed sweep keeps the
+        history of the runs before it, and a run.log no pumpdiag run wrote is never touched."""
+        run = self.run
+        if (self.out is None or run is None or not run.begun or not self.out.is_dir()
+                or not any(p.name != "run.log" for p in self.out.iterdir())):
             return
-        from pumpdiag_cli.io import runfolder
+        from pumpdiag_cli.io import filecheck, runfolder
+        from pumpdiag_cli.io.runrecords import log_header
 
         path = self.out / "run.log"
-        old = path.read_text(encoding="utf-8") if path.exists() else ""   # a resumed sweep keeps its history
-        header = f"# pumpdiag {__version__}: {' '.join([Path(sys.argv[0]).name, *sys.argv[1:]])}\n"
+        old = ""
+        if filecheck.kind(path) is not None:
+            if not run.log_ours():
+                raise InputError(f"{path} was not written by a pumpdiag run; pumpdiag will not overwrite it")
+            old = (filecheck.read_text(path) or "") if run.resume else ""   # a resumed sweep keeps its history
+        header = log_header(__version__, run.run_id, " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]))
         runfolder.write_text(path, old + header + "\n".join(self.lines) + "\n")
 
     def result(self) -> None:
         """The last stdout output: the run folder, or the JSON summary."""
         if self.out is None:
             return
-        if self.as_json:
+        if self.as_json:   # the summary this run wrote, never one an earlier run (or anyone) left there
             summary = self.out / "summary.json"
-            if summary.is_file():
-                typer.echo(summary.read_text(encoding="utf-8").rstrip("\n"))
+            wrote = None if self.run is None else self.run.written.get("summary.json")
+            from pumpdiag_cli.io import filecheck
+
+            if wrote is not None and filecheck.fingerprint(summary) == wrote:
+                typer.echo((filecheck.read_text(summary) or "").rstrip("\n"))
             else:
                 typer.echo(json.dumps({"out": str(self.out), "command": self.command, "pumpdiag": __version__}))
         else:
@@ -99,21 +115,33 @@ def _debug() -> bool:
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM (what batch schedulers send), raised where the process is, like Ctrl-C."""
+    """SIGTERM (what batch schedulers send) or SIGHUP (a closed terminal), raised where the
+    process is, like Ctrl-C."""
+
+    def __init__(self, signum: int = signal.SIGTERM):
+        super().__init__(signum)
+        self.signum = signum
 
 
 def _terminate(signum, frame):
-    raise Terminated()
+    raise Terminated(signum)
+
+
+#: Signals handled like Ctrl-C, with their exit codes (128 + the signal's number).
+HANDLED = {signal.SIGTERM: ("SIGTERM", 143), signal.SIGHUP: ("SIGHUP", 129)}
 
 
 def execute(session: Session, body: Callable[[Session], Any]) -> None:
     """Run a command body; map pumpdiag's typed errors (and anything unexpected) to a
-    message and an exit code; write run.log and the stdout result. SIGTERM is handled like
-    Ctrl-C (temporary files removed, exit 143); a run folder no manifest finished is
+    message and an exit code; write run.log and the stdout result. SIGTERM and SIGHUP are
+    handled like Ctrl-C (temporary files removed, exit 143 or 129); a run folder no manifest finished is
     unlocked before run.log is written."""
+    from pumpdiag_cli.io import filecheck
+
     code = 0
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    filecheck.NOTICE.append(session.log)   # the shell's warnings (an untrusted cache) go to the log
+    previous = {sig: signal.signal(sig, _terminate) for sig in HANDLED} if main_thread else {}
     try:
         body(session)
         session.debug(f"done in {time.monotonic() - session.started:.2f} s")
@@ -123,11 +151,12 @@ def execute(session: Session, body: Callable[[Session], Any]) -> None:
         session._record(f"error: {exc}")
         typer.echo(f"error: {exc}", err=True)
         code = exc.exit_code
-    except Terminated:
-        message = "terminated (SIGTERM); temporary files removed, the run folder is left marked INCOMPLETE"
+    except Terminated as exc:
+        name, code = HANDLED.get(exc.signum, ("SIGTERM", 143))
+        message = f"terminated ({name}); temporary files removed, the run folder is left marked INCOMPLETE"
         session._record(message)
-        typer.echo(message, err=True)
-        code = 143
+        with contextlib.suppress(OSError):   # a closed terminal (SIGHUP) may not take it
+            typer.echo(message, err=True)
     except KeyboardInterrupt:
         session._record("interrupted")
         typer.echo("interrupted", err=True)
@@ -142,8 +171,9 @@ def execute(session: Session, body: Callable[[Session], Any]) -> None:
         typer.echo(message, err=True)
         code = 1
     finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+        filecheck.NOTICE.remove(session.log)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
         runfolder = sys.modules.get("pumpdiag_cli.io.runfolder")
         if runfolder is not None:   # a run folder was opened: end it
             runfolder.close_runs()

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from pumpdiag_cli.errors import PumpdiagError
 from pumpdiag_cli.io.runfolder import PENDING_WRITERS as _FIGURE_WRITERS
-from pumpdiag_cli.io.runfolder import TMP_NAME, adopt, atomic_path, claim, forked_child
+from pumpdiag_cli.io.runfolder import TMP_NAME, ParentGone, adopt, atomic_path, claim, forked_child
 
 if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's workers write without it)
     pass
@@ -251,6 +251,7 @@ class ForkedJob:
                 claim(path)
         go_read, self._go = os.pipe()
         self._errors, error_write = os.pipe()
+        parent = os.getpid()
         self.pid = os.fork()
         if self.pid:
             os.close(go_read)
@@ -263,12 +264,14 @@ class ForkedJob:
         try:
             os.close(self._go)
             os.close(self._errors)
-            forked_child()
+            forked_child(parent)
             if prepare is not None:
                 prepare()
             if not gated or os.read(go_read, 1) == b"g":
                 job()
             code = 0
+        except ParentGone:
+            code = 1   # its run has ended: nothing more to write, nobody to tell
         except BaseException as exc:
             with contextlib.suppress(BaseException):
                 os.write(error_write, f"{exc.__class__.__name__}: {exc}".encode("utf-8", "replace")[:4000])

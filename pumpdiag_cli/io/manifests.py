@@ -57,7 +57,8 @@ def write_manifest(folder: Path, config: Config, started: str, extra: dict[str, 
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         **extra,
     }
-    if run is not None:
+    if run is not None:   # the run's id (run.log's header names it) and each file's size and SHA-256
+        manifest["run"] = run.run_id
         manifest["files"] = run.files_under(Path(folder)) if inner else run.files()
     path = write_text(Path(folder) / MANIFEST_FILE, json.dumps(manifest, indent=2, default=str) + "\n")
     if run is not None and not inner:   # the run ends with its own manifest, not with a section's

@@ -184,6 +184,9 @@ def model_problem(model: Any, n_states: int) -> str | None:
     if (classes.ndim != 1 or len(classes) < 2 or not _np.issubdtype(classes.dtype, _np.integer)
             or len(set(classes.tolist())) != len(classes) or classes.min() < 0 or classes.max() >= n_states):
         return f"its classes {classes.tolist()} are not distinct state indices in 0…{n_states - 1}"
+    if classes.tolist() != list(range(len(classes))):   # class i is state i: any other order names the wrong fault
+        return (f"its classes {classes.tolist()} are not 0…{len(classes) - 1} in order (class i must be state i, "
+                "or the SVM names the wrong fault)")
     inners = getattr(calibrated, "calibrated_classifiers_", None)
     if not inners:
         return "it holds no calibrated classifier"
@@ -195,6 +198,8 @@ def model_problem(model: Any, n_states: int) -> str | None:
         if sv.ndim != 2 or sv.shape[1] != n_features or len(sv) == 0:
             return f"its support vectors have shape {sv.shape}, expected (n, {n_features})"
         k = len(svc.classes_)
+        if _np.asarray(svc.classes_).tolist() != classes.tolist():
+            return f"its classifier's classes {_np.asarray(svc.classes_).tolist()} are not its classes {classes.tolist()}"
         for name, value, shape in (("support vectors", sv, None), ("dual coefficients", svc.dual_coef_, (k - 1, len(sv))),
                                    ("intercepts", svc.intercept_, (k * (k - 1) // 2,)), ("γ", getattr(svc, "_gamma", None), ())):
             problem = finite(name, value, shape)

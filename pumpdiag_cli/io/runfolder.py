@@ -1,31 +1,54 @@
-"""Run folders: the lock, the INCOMPLETE mark, atomic writes inside a run, and what a run
-wrote (for its manifest). Every file pumpdiag writes goes through :func:`atomic_path`.
+"""Run folders: the INCOMPLETE mark, atomic writes inside a run, and what a run wrote (for
+its manifest). Every file pumpdiag writes goes through :func:`atomic_path`.
+
+A run touches only what is its own: every path it writes, deletes or reads back must stay
+inside the run folder once resolved (a symbolic link to elsewhere, at the name or in a
+subfolder, is refused), and ``--force`` deletes only files whose size and SHA-256 still
+match what a pumpdiag run recorded writing (:mod:`pumpdiag_cli.io.runrecords`). The lock
+is :mod:`pumpdiag_cli.io.runlock`; safe opening and hashing :mod:`pumpdiag_cli.io.filecheck`.
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import datetime as _dt
-import json
+import errno
 import os
-import platform
 import re
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
 from pumpdiag_cli.config import check_safe_name
 from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.io import filecheck, runlock
+from pumpdiag_cli.io.runlock import LOCK_FILE, now
+from pumpdiag_cli.io.runrecords import (
+    INCOMPLETE_FILE,
+    MANIFEST_FILE,
+    RUN_LOG,
+    Earlier,
+    Print,
+    log_run_id,
+    manifest_entry,
+    marker_line,
+    new_run_id,
+    read_earlier,
+)
 
-if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's workers write without it)
-    pass
+__all__ = ["INCOMPLETE_FILE", "LOCK_FILE", "MANIFEST_FILE", "RUN_LOG", "now"]
 
 #: Writers still saving files in the background (figures): a manifest waits for them, a
 #: forked child forgets them.
 PENDING_WRITERS: list = []
+#: In a process forked to write files of its parent's run (a figure): the parent's pid.
+_PARENT: list[int] = []
+
+
+class ParentGone(BaseException):
+    """A forked writer's parent run has ended: its file must not appear in the folder now."""
 
 
 # ---------------------------------------------------------------- atomic writes
@@ -37,12 +60,15 @@ def atomic_path(path: Path) -> Iterator[Path]:
     The file gets the mode the umask gives a new file (0644 under 022; ``mkstemp`` alone
     would make it 0600). Inside a run folder (:func:`run_folder`) the first write takes the
     folder's lock and marks it incomplete, and every file written is recorded for the
-    manifest; a file there that no pumpdiag run wrote is never overwritten.
+    manifest; a file there that no pumpdiag run wrote is never overwritten. A symbolic link
+    at ``path`` is never replaced (it is not a file a pumpdiag run wrote).
     """
     path = Path(path)
     run = run_of(path)
     if run is not None:
         run.before_write(path)
+    elif filecheck.kind(path) == "link":
+        raise InputError(f"{path} is a symbolic link; pumpdiag will not write through or over it")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
@@ -52,6 +78,12 @@ def atomic_path(path: Path) -> Iterator[Path]:
         yield tmp_path
         with open(tmp_path, "rb") as fh:
             os.fsync(fh.fileno())
+        if _PARENT and os.getppid() != _PARENT[0]:
+            raise ParentGone()   # the run that wanted this file has ended: it would be nobody's
+        if run is not None:
+            run.check_place(path)   # again, now that the folders exist
+        elif filecheck.kind(path) == "link":
+            raise InputError(f"{path} is a symbolic link; pumpdiag will not write through or over it")
         os.replace(tmp_path, path)
         if run is not None:
             run.wrote(path)
@@ -104,11 +136,6 @@ def safe_child(folder: Path, name: str) -> Path:
     return Path(folder) / name
 
 
-#: Files pumpdiag keeps in a run folder besides the results.
-LOCK_FILE = ".pumpdiag.lock"
-INCOMPLETE_FILE = "INCOMPLETE"
-MANIFEST_FILE = "manifest.json"
-RUN_LOG = "run.log"
 #: A temporary file of :func:`atomic_path` (``.<name>.<8 random characters>.tmp``).
 TMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")
 #: Longest --out accepted, leaving room for the names of the files written inside.
@@ -116,16 +143,17 @@ _NAME_MAX, _PATH_MAX, _ROOM = 255, 4096, 100
 
 
 def run_folder(out: Path | None, command: str, force: bool = False, results: Path = Path("results"),
-               *, resume: bool = False) -> Path:
+               *, resume: bool = False, log: Callable[[str], None] | None = None) -> Path:
     """The folder a run writes to: ``--out`` or ``results/<command>-<UTC time>``.
 
     The folder must be new or empty, unless ``force`` (an earlier pumpdiag run there is
-    replaced: the files its manifest lists are deleted, any other file is left alone and
-    never overwritten) or ``resume`` (a killed sweep continues). It is checked here, before
-    any work, for being writable, not the filesystem root, not too long a path, and not
-    locked by a running pumpdiag. Nothing is created until the first file is written: then
-    the folder is locked (``.pumpdiag.lock``) and marked incomplete (``INCOMPLETE``, which
-    lists the files written so far) until :func:`write_manifest` writes the manifest last.
+    replaced: the files its manifest lists whose size and SHA-256 still match are deleted,
+    any other file is left alone, said so through ``log``, and never overwritten) or
+    ``resume`` (a killed sweep continues). It is checked here, before any work, for being
+    writable, not the filesystem root, not too long a path, and not locked by a running
+    pumpdiag. Nothing is created until the first file is written: then the folder is locked
+    (``.pumpdiag.lock``) and marked incomplete (``INCOMPLETE``, which lists the files written
+    so far with their hashes) until :func:`write_manifest` writes the manifest last.
     """
     if out is None:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S")
@@ -139,6 +167,15 @@ def run_folder(out: Path | None, command: str, force: bool = False, results: Pat
         raise InputError("--force and --resume contradict each other: --force replaces the run in --out, "
                          "--resume continues it; pass one")
     where = Path(os.path.abspath(out))
+    for part in (where, *where.parents):   # a symbolic-link loop on the way is a message, not a crash
+        try:
+            os.stat(part)
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        except OSError as exc:
+            why = "a symbolic-link loop" if exc.errno == errno.ELOOP else exc.strerror
+            raise InputError(f"--out {out}: {part} cannot be resolved ({why}); choose another --out") from None
+        break
     if where.resolve() == Path(where.anchor):
         raise InputError(f"--out {out}: refusing to write a run into the filesystem root")
     too_long = [part for part in where.parts if len(os.fsencode(part)) > _NAME_MAX]
@@ -150,7 +187,7 @@ def run_folder(out: Path | None, command: str, force: bool = False, results: Pat
                          "so that the files inside fit too")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
-    run = _Run(where, out, command, force, resume)
+    run = _Run(where, out, command, force, resume, log)
     run.check()
     _RUNS[:] = [r for r in _RUNS if r.folder != where]
     _RUNS.append(run)
@@ -167,20 +204,43 @@ def run_of(path: Path) -> _Run | None:
     return None
 
 
-def forked_child() -> None:
+def forked_child(parent: int | None = None) -> None:
     """What a process forked from a run does first (a sweep's worker, a :class:`ForkedJob`).
 
-    The run folders and their locks are the parent's: it forgets them, without touching a
-    file (its own writes are plain atomic writes, which the parent claims and adopts). It
-    ignores Ctrl-C and takes SIGTERM's default: the parent, which gets them too, stops it.
+    The run folders and their locks are the parent's: it forgets the locks, without touching
+    a file. A sweep's worker forgets the runs too (its writes are plain atomic writes, which
+    the parent claims and adopts); given its ``parent``'s pid (a figure's process) it keeps
+    them to list each file it writes in the parent's ``INCOMPLETE`` at once, and writes
+    nothing once the parent has gone (it is also killed when the parent dies, where Linux
+    allows). It ignores Ctrl-C and takes SIGTERM's default: the parent, which gets them too,
+    stops it.
     """
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _RUNS.clear()
-    _OWN_LOCKS.clear()
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    runlock.OWN_LOCKS.clear()
     PENDING_WRITERS.clear()   # the parent's: this process saves its figures itself
+    if parent is None:
+        _RUNS.clear()
+        return
+    _PARENT[:] = [parent]
+    _die_with_parent()
+    for run in _RUNS:
+        run.child = True
+
+
+def _die_with_parent() -> None:
+    """Linux's PR_SET_PDEATHSIG: SIGKILL this process when its parent dies."""
+    import ctypes
+    import ctypes.util
+
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(1, 9, 0, 0, 0)   # PR_SET_PDEATHSIG, SIGKILL
+    if _PARENT and os.getppid() != _PARENT[0]:
+        os._exit(1)   # the parent died before the signal was set up
 
 
 def close_runs() -> None:
@@ -194,15 +254,19 @@ def close_runs() -> None:
 class _Run:
     """The state of one run folder while a run writes to it."""
 
-    def __init__(self, folder: Path, shown: Path, command: str, force: bool, resume: bool):
+    def __init__(self, folder: Path, shown: Path, command: str, force: bool, resume: bool,
+                 log: Callable[[str], None] | None = None):
         self.folder, self.shown, self.command = folder, shown, command
-        self.force, self.resume = force, resume
+        self.force, self.resume, self.log = force, resume, log
+        self.run_id = new_run_id()
+        self.real = os.path.realpath(folder)
         self.created = not folder.exists()
         self.begun = False
-        self.locked = False
-        self.written: dict[str, None] = {}   # relative paths, in the order written
-        self.earlier: set[str] = set()       # written by earlier pumpdiag runs here
-        self.legacy = False                  # an earlier manifest that lists no files
+        self.child = False                   # in a figure's forked process
+        self.lock: Path | None = None
+        self.written: dict[str, Print] = {}  # relative path → (size, SHA-256), in the order written
+        self.earlier = Earlier({}, frozenset(), "none", "none")
+        self._matched: dict[str, bool] = {}
         self.snapshot: frozenset[str] = frozenset()
         self.mutex = threading.RLock()
 
@@ -217,12 +281,12 @@ class _Run:
             return
         if not os.access(self.folder, os.W_OK | os.X_OK):
             raise InputError(f"--out {self.shown} is not writable")
-        holder = _lock_holder(self.folder / LOCK_FILE)
+        holder = runlock.holder(self.folder / LOCK_FILE, self.shown)
         if holder is not None:
             raise InputError(f"--out {self.shown} is locked by a running pumpdiag ({holder}); wait for it to "
                              f"finish or choose another --out (if no run is writing there, delete {LOCK_FILE})")
         self.snapshot = frozenset(self._contents())
-        self.earlier, self.legacy = self._earlier_files()
+        self.earlier = read_earlier(self.folder)
         if not self.snapshot:
             return
         if not (self.force or self.resume):
@@ -233,60 +297,94 @@ class _Run:
                              "or empty, so that two runs never mix: choose another --out, or pass --force to "
                              "replace the earlier pumpdiag run there (files it did not write are kept)"
                              + (", or --resume to continue a killed sweep" if "sweep" in self.command else ""))
-        for name in ("config.yaml", MANIFEST_FILE):
-            if name in self.snapshot and not self._ours(name):
-                raise InputError(f"--out {self.shown}: {name} there was not written by a pumpdiag run (your own "
-                                 "file?); pumpdiag will not overwrite it: choose another --out")
+        for name in ("config.yaml", MANIFEST_FILE, INCOMPLETE_FILE, RUN_LOG):
+            if name not in self.snapshot or self._ours(name):
+                continue
+            if name == MANIFEST_FILE and self.earlier.manifest == "pumpdiag":
+                raise InputError(f"--out {self.shown}: {MANIFEST_FILE} there does not prove that a pumpdiag run "
+                                 "wrote the files it lists (it records no size and SHA-256 for them, or they no "
+                                 "longer match); pumpdiag will not delete or overwrite them: choose another --out, "
+                                 "or remove the earlier run's files yourself")
+            raise InputError(f"--out {self.shown}: {name} there was not written by a pumpdiag run (your own "
+                             "file?); pumpdiag will not overwrite it: choose another --out")
 
     def _contents(self) -> list[str]:
         """Entries of the folder that count: not the lock of a dead run, not stale temporary files."""
         names = []
         for entry in os.scandir(self.folder):
-            if entry.name == LOCK_FILE or (TMP_NAME.match(entry.name) and entry.is_file()):
+            if entry.name == LOCK_FILE or (TMP_NAME.match(entry.name) and entry.is_file(follow_symlinks=False)):
                 continue
             names.append(entry.name)
         return names
 
-    def _earlier_files(self) -> tuple[set[str], bool]:
-        earlier: set[str] = set()
-        legacy = False
-        manifest = self.folder / MANIFEST_FILE
-        if manifest.is_file():
-            try:
-                data = json.loads(manifest.read_text(encoding="utf-8"))
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-                data = None
-            if isinstance(data, dict) and "pumpdiag" in data:
-                earlier.add(RUN_LOG)   # the CLI writes it after the manifest
-                files = data.get("files")
-                if isinstance(files, list):
-                    earlier |= {f for f in files if isinstance(f, str) and _safe_relative(f)}
-                else:
-                    legacy = True   # written before manifests listed their files
-        marker = self.folder / INCOMPLETE_FILE
-        if marker.is_file():
-            earlier |= set(_marker_files(marker))
-            earlier |= {INCOMPLETE_FILE, RUN_LOG}
-        return earlier, legacy
+    def _matches(self, rel: str) -> bool:
+        """Is ``rel`` a regular file inside the folder whose size and SHA-256 are an earlier run's record?"""
+        if rel not in self._matched:
+            recorded = self.earlier.files.get(rel)
+            path = self.folder / rel
+            self._matched[rel] = (recorded is not None and filecheck.inside(self.real, path)
+                                  and filecheck.fingerprint(path) == recorded)
+        return self._matched[rel]
+
+    def _manifest_ours(self) -> bool:
+        """A pumpdiag manifest that records hashes, and every file it lists that is still
+        there matches them (one copied from another folder, or forged, does not)."""
+        hashed = [rel for rel, fp in self.earlier.files.items() if fp is not None]
+        return (self.earlier.manifest == "pumpdiag" and bool(hashed)
+                and all(self._matches(rel) for rel in hashed if filecheck.kind(self.folder / rel) is not None))
+
+    def log_ours(self) -> bool:
+        """Was ``run.log`` written by a run this folder's records name (its last header's id)?"""
+        text = filecheck.read_text(self.folder / RUN_LOG)
+        return text is not None and log_run_id(text) in self.earlier.run_ids
 
     def _ours(self, rel: str) -> bool:
-        """May this run replace ``rel``? What it wrote, what earlier pumpdiag runs wrote, and,
-        when resuming, everything (the folder is the sweep being continued)."""
-        return rel in self.written or rel in self.earlier or self.legacy or self.resume
+        """May this run replace ``rel``? What it wrote, and what earlier pumpdiag runs recorded
+        writing that is unchanged since; when resuming, every regular file inside the folder
+        (it is the sweep being continued)."""
+        if rel in self.written:
+            return True
+        path = self.folder / rel
+        what = filecheck.kind(path)
+        if what is None:
+            return True
+        if what != "file" or not filecheck.inside(self.real, path):
+            return False
+        if rel == MANIFEST_FILE:
+            return self._manifest_ours()
+        if rel == INCOMPLETE_FILE:
+            return self.earlier.marker == "pumpdiag"
+        if rel == RUN_LOG:
+            return self.log_ours()
+        return self.resume or self._matches(rel)
 
     # -- the first write
+    def check_place(self, path: Path) -> None:
+        """``path`` must stay inside the folder once resolved, and must not be a symbolic link."""
+        if not filecheck.inside(self.real, path):
+            raise InputError(f"{path} resolves outside the run folder {self.shown} (through a symbolic link); "
+                             "pumpdiag will not write there: choose another --out")
+        if filecheck.kind(path) in ("link", "other"):
+            raise InputError(f"{path} is {filecheck.describe(filecheck.kind(path))}; pumpdiag will not write "
+                             "through or over it: remove it or choose another --out")
+
     def before_write(self, path: Path) -> None:
+        if self.child:   # a figure's process: the parent claimed the file
+            self.check_place(path)
+            return
         with self.mutex:   # a run may write from two threads (a sweep saves its model beside the chunks)
             if not self.begun:
                 self.begin()
+        self.check_place(path)
         rel = self.rel(path)
-        if path.exists() and not self._ours(rel):
+        if not self._ours(rel):
             raise InputError(f"{path} exists and was not written by a pumpdiag run; pumpdiag will not overwrite "
                              "it: choose another --out")
 
     def begin(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        self._lock()
+        self.real = os.path.realpath(self.folder)
+        self.lock = runlock.take(self.folder, self.shown, self.command)
         self.begun = True
         try:
             now_there = frozenset(self._contents())
@@ -296,70 +394,69 @@ class _Run:
             self._remove_stale_temporaries()
             kept: list[str] = []
             manifest = self.folder / MANIFEST_FILE
-            if manifest.exists() and self._ours(MANIFEST_FILE):
+            if filecheck.kind(manifest) == "file" and self._ours(MANIFEST_FILE):
                 manifest.unlink()   # first of all: from now on the folder is not complete
             if self.force:
                 self._remove_earlier()
             elif self.resume:
-                kept = sorted(f for f in self.earlier - {INCOMPLETE_FILE, MANIFEST_FILE}
-                              if (self.folder / f).is_file())
-            with open(self.folder / INCOMPLETE_FILE, "w", encoding="utf-8") as fh:
-                fh.write(f"# pumpdiag {self.command} (pid {os.getpid()}, started {now()}): this folder is "
-                         f"incomplete until {MANIFEST_FILE} is written; files written so far:\n")
-                fh.writelines(f"{f}\n" for f in kept)
-            os.chmod(self.folder / INCOMPLETE_FILE, 0o666 & ~_umask())
-            for f in kept:
-                self.written[f] = None
+                kept = sorted(f for f in self.earlier.files if f not in (INCOMPLETE_FILE, MANIFEST_FILE, RUN_LOG)
+                              and filecheck.kind(self.folder / f) == "file"
+                              and filecheck.inside(self.real, self.folder / f))
+            prints = {f: fp for f in kept if (fp := filecheck.fingerprint(self.folder / f)) is not None}
+            header = (f"# pumpdiag {self.command} (run {self.run_id}, pid {os.getpid()}, started {now()}): this "
+                      f"folder is incomplete until {MANIFEST_FILE} is written; files written so far "
+                      "(SHA-256, size, path):\n")
+            marker = self.folder / INCOMPLETE_FILE
+            self.check_place(marker)
+            filecheck.write_new(marker, header + "".join(marker_line(f, fp) for f, fp in prints.items()))
+            self.written.update(prints)
         except BaseException:
             self._unlock()
             self.begun = False
             raise
 
-    def _lock(self) -> None:
-        lock = self.folder / LOCK_FILE
-        for _ in range(2):
-            try:
-                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-            except FileExistsError:
-                holder = _lock_holder(lock)
-                if holder is not None:
-                    raise InputError(f"--out {self.shown} is locked by a running pumpdiag ({holder}); "
-                                     "a second run into the same folder is refused") from None
-                lock.unlink(missing_ok=True)   # a dead run's lock
-                continue
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                json.dump({"pid": os.getpid(), "host": platform.node(), "command": self.command,
-                           "started": now()}, fh)
-            self.locked = True
-            _OWN_LOCKS.add(lock)
-            return
-        raise InputError(f"--out {self.shown}: cannot take the folder's lock {lock}")
-
     def _unlock(self) -> None:
-        if self.locked:
-            lock = self.folder / LOCK_FILE
-            lock.unlink(missing_ok=True)
-            _OWN_LOCKS.discard(lock)
-            self.locked = False
+        if self.lock is not None:
+            runlock.release(self.lock)
+            self.lock = None
 
     def _remove_stale_temporaries(self) -> None:
-        """``.tmp`` files a killed run left (the lock is ours, so no live run writes here)."""
+        """``.tmp`` files a killed run left (the lock is ours, so no live run writes here);
+        symbolic links to folders are not followed."""
         for root, _dirs, files in os.walk(self.folder):
             for name in files:
-                if TMP_NAME.match(name):
+                if TMP_NAME.match(name) and filecheck.kind(Path(root, name)) == "file":
                     Path(root, name).unlink(missing_ok=True)
 
     def _remove_earlier(self) -> None:
-        """--force: delete what earlier pumpdiag runs recorded writing here, nothing else."""
-        folders = set()
-        for rel in sorted(self.earlier):
+        """--force: delete what earlier pumpdiag runs recorded writing here and is unchanged
+        since, nothing else; say what is left and why."""
+        folders, left = set(), []
+        for rel in sorted(self.earlier.files):
             target = self.folder / rel
-            if target.is_file() or target.is_symlink():
+            what = filecheck.kind(target)
+            if rel in (INCOMPLETE_FILE, MANIFEST_FILE, RUN_LOG) or what is None:
+                continue
+            if not filecheck.inside(self.real, target):
+                left.append(f"{rel} (outside the folder, through a symbolic link)")
+            elif what != "file":
+                left.append(f"{rel} ({filecheck.describe(what)})")
+            elif self.earlier.files[rel] is None:
+                left.append(f"{rel} (its record has no size and SHA-256, so it cannot be shown to be pumpdiag's)")
+            elif not self._matches(rel):
+                left.append(f"{rel} (changed since a pumpdiag run wrote it)")
+            else:
                 target.unlink()
                 folders.update(p for p in Path(rel).parents if p != Path("."))
+        if filecheck.kind(self.folder / RUN_LOG) == "file" and self.log_ours():
+            (self.folder / RUN_LOG).unlink()
         for rel in sorted(folders, key=lambda p: len(p.parts), reverse=True):
-            with contextlib.suppress(OSError):
-                (self.folder / rel).rmdir()   # only if now empty
+            if filecheck.kind(self.folder / rel) == "folder":
+                with contextlib.suppress(OSError):
+                    (self.folder / rel).rmdir()   # only if now empty
+        if left and self.log is not None:
+            more = f" and {len(left) - 5} more" if len(left) > 5 else ""
+            self.log(f"--force: left in place {len(left)} file(s) an earlier run listed: {'; '.join(left[:5])}{more}")
 
     # -- while writing
     def rel(self, path: Path) -> str:
@@ -367,42 +464,54 @@ class _Run:
 
     def wrote(self, path: Path) -> None:
         rel = self.rel(path)
+        fp = filecheck.fingerprint(path)
+        if fp is None or rel == MANIFEST_FILE:
+            return
+        line = marker_line(rel, fp)
+        if self.child:   # listed at once, from here: the parent may be stopped before it adopts the file
+            with contextlib.suppress(OSError, InputError):
+                filecheck.append_line(self.folder / INCOMPLETE_FILE, line)
+            return
         with self.mutex:
-            if rel in self.written or rel == MANIFEST_FILE:
+            if self.written.get(rel) == fp:
                 return
-            self.written[rel] = None
-            with open(self.folder / INCOMPLETE_FILE, "a", encoding="utf-8") as fh:
-                fh.write(rel + "\n")
+            self.written[rel] = fp
+            filecheck.append_line(self.folder / INCOMPLETE_FILE, line, create=True)
 
-    def files(self) -> list[str]:
-        """What this run wrote and is still there (a sweep deletes its chunks), and the manifest."""
-        return sorted({*(f for f in self.written if (self.folder / f).is_file()), MANIFEST_FILE})
+    def files(self) -> list[dict[str, Any]]:
+        """What this run wrote and is still there (a sweep deletes its chunks), with sizes and
+        hashes, and the manifest."""
+        return self._entries("")
 
-    def files_under(self, folder: Path) -> list[str]:
+    def files_under(self, folder: Path) -> list[dict[str, Any]]:
         """:meth:`files` inside ``folder`` (a section's folder of this run, such as
         reproduce's ``mismatch/``), relative to it, with its own manifest."""
-        prefix = self.rel(Path(folder) / MANIFEST_FILE).rpartition("/")[0] + "/"
-        return sorted({*(f.removeprefix(prefix) for f in self.written
-                         if f.startswith(prefix) and (self.folder / f).is_file()), MANIFEST_FILE})
+        return self._entries(self.rel(Path(folder) / MANIFEST_FILE).rpartition("/")[0] + "/")
+
+    def _entries(self, prefix: str) -> list[dict[str, Any]]:
+        prefix = prefix.lstrip("/")
+        found = {f.removeprefix(prefix): fp for f, fp in self.written.items()
+                 if f.startswith(prefix) and filecheck.kind(self.folder / f) == "file"}
+        found[MANIFEST_FILE] = None
+        return [manifest_entry(f, found[f]) for f in sorted(found)]
 
     # -- the end
     def finish(self) -> None:
-        (self.folder / INCOMPLETE_FILE).unlink(missing_ok=True)
+        if filecheck.kind(self.folder / INCOMPLETE_FILE) == "file":
+            (self.folder / INCOMPLETE_FILE).unlink()
         self._unlock()
 
     def close(self) -> None:
         if not self.begun:
             return
         if self.created and not any(f for f in self.written if (self.folder / f).exists()):
-            (self.folder / INCOMPLETE_FILE).unlink(missing_ok=True)
+            if filecheck.kind(self.folder / INCOMPLETE_FILE) == "file":
+                (self.folder / INCOMPLETE_FILE).unlink()
             self._unlock()
             with contextlib.suppress(OSError):
                 self.folder.rmdir()
             return
         self._unlock()
-
-def now() -> str:
-    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
 def end_run(run: _Run) -> None:
@@ -412,59 +521,3 @@ def end_run(run: _Run) -> None:
 
 
 _RUNS: list[_Run] = []
-#: Locks this process holds, released at exit whatever happens (SIGTERM included).
-_OWN_LOCKS: set[Path] = set()
-
-
-@atexit.register
-def _release_own_locks() -> None:
-    for lock in list(_OWN_LOCKS):
-        with contextlib.suppress(OSError):
-            lock.unlink()
-
-
-def _lock_holder(lock: Path) -> str | None:
-    """Who holds ``lock``, or None if nobody does (no lock, or a dead process's)."""
-    try:
-        text = lock.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        return None
-    except OSError:
-        return "an unreadable lock"
-    try:
-        info = json.loads(text)
-        pid, host = int(info["pid"]), str(info["host"])
-    except (ValueError, KeyError, TypeError):
-        # half-written by a run killed at that instant: stale once it is a few seconds old
-        try:
-            age = _dt.datetime.now().timestamp() - lock.stat().st_mtime
-        except OSError:
-            return None
-        return None if age > 10 else "a lock being written"
-    who = f"pid {pid} on {host}, {info.get('command', '?')} since {info.get('started', '?')}"
-    if host != platform.node():
-        return who   # another machine's process: cannot tell whether it lives
-    if pid == os.getpid():
-        return who if lock in _OWN_LOCKS else None
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return None
-    except PermissionError:
-        return who
-    return who
-
-
-def _marker_files(marker: Path) -> list[str]:
-    try:
-        lines = marker.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError):
-        return []
-    return [line for line in lines if line and not line.startswith("#") and _safe_relative(line)]
-
-
-def _safe_relative(rel: str) -> bool:
-    p = Path(rel)
-    return not p.is_absolute() and ".." not in p.parts and rel not in ("", ".")
-
-
