@@ -27,7 +27,7 @@ def test_entries_round_trip_are_checked_and_the_least_recently_used_go_first(tmp
     assert isinstance(got["S0"].gamma, float)
     time.sleep(0.02)
     model_cache._write(tmp_path / "svm-c", {}, {"S0": arrays()})
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "svm-a", "svm-c"]   # file-b: least recently used
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != ".lock") == ["mine", "svm-a", "svm-c"]   # file-b: LRU
     monkeypatch.setattr(model_cache, "MAX_ENTRIES", 10)
     model_cache._write(tmp_path / "svm-d", {}, {"S0": arrays()._replace(ovo=np.ones((4, 2)))})  # wrong shape
     assert model_cache._read(tmp_path / "svm-d", states, ()) is None

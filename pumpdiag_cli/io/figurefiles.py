@@ -180,6 +180,7 @@ class FigureWriters:
         try:
             job.wait()
         except BaseException:
+            job.cancel()    # no longer pending: stopped here, or it would outlive an interrupted run
             self.cancel()
             raise
 
@@ -190,7 +191,8 @@ class FigureWriters:
 
     def cancel(self) -> None:
         for job in self.pending:
-            job.cancel()
+            with contextlib.suppress(OSError):   # each one stopped, whatever another's does
+                job.cancel()
         self.pending.clear()
 
 
@@ -291,8 +293,11 @@ class ForkedJob:
             if self._go >= 0:        # never told to go: end of file, and it exits
                 os.close(self._go)
                 self._go = -1
-            with os.fdopen(self._errors, "rb") as fh:
-                message = fh.read().decode("utf-8", "replace")
+            message = ""
+            if self._errors >= 0:   # once: a read cut short by Ctrl-C or SIGTERM has closed it
+                fd, self._errors = self._errors, -1
+                with os.fdopen(fd, "rb") as fh:
+                    message = fh.read().decode("utf-8", "replace")
             _, status = os.waitpid(self.pid, 0)
             self._ended = (os.waitstatus_to_exitcode(status), message)
         return self._ended

@@ -327,11 +327,11 @@ class _Run:
         return self._matched[rel]
 
     def _manifest_ours(self) -> bool:
-        """A pumpdiag manifest that records hashes, and every file it lists that is still
-        there matches them (one copied from another folder, or forged, does not)."""
+        """A pumpdiag manifest that records hashes, of which those of the files still there
+        match at least one (one copied from another folder, or forged, matches none)."""
         hashed = [rel for rel, fp in self.earlier.files.items() if fp is not None]
-        return (self.earlier.manifest == "pumpdiag" and bool(hashed)
-                and all(self._matches(rel) for rel in hashed if filecheck.kind(self.folder / rel) is not None))
+        there = [rel for rel in hashed if filecheck.kind(self.folder / rel) is not None]
+        return self.earlier.manifest == "pumpdiag" and bool(hashed) and (not there or any(map(self._matches, there)))
 
     def log_ours(self) -> bool:
         """Was ``run.log`` written by a run this folder's records name (its last header's id)?"""
