@@ -7,6 +7,7 @@ using what was planted).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -25,7 +26,7 @@ from typer.testing import CliRunner
 from pumpdiag_cli.cli.app import app
 from pumpdiag_cli.config import load_config
 from pumpdiag_cli.errors import InputError
-from pumpdiag_cli.io import filecheck, model_cache, modelfiles, runfolder
+from pumpdiag_cli.io import model_cache, modelfiles, runfolder
 
 FAST = ["--set", "svm.train_steps_per_state=100"]
 FAST_CONFIG = load_config(None, ["svm.train_steps_per_state=100"])
@@ -297,7 +298,10 @@ def swapped(model):
 def own_cache(tmp_path, monkeypatch) -> Path:
     where = tmp_path / "cache"
     monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(where))
-    filecheck._NOTICED.clear()
+    with contextlib.suppress(ImportError):
+        from pumpdiag_cli.io import filecheck
+
+        filecheck._NOTICED.clear()   # each test's warnings are said again
     return where
 
 
@@ -327,6 +331,8 @@ def test_H2_an_entry_planted_by_another_user_is_never_used(own_cache, good_model
         moved = tmp_path / "elsewhere"
         os.replace(own_cache if how.startswith("folder") else entry, moved)
         (own_cache if how.startswith("folder") else entry).symlink_to(moved)
+    from pumpdiag_cli.io import filecheck
+
     seen: list[str] = []
     filecheck.NOTICE.append(seen.append)
     try:
