@@ -168,12 +168,14 @@ def test_json_prints_a_machine_readable_summary(tmp_path):
 
 def test_json_prints_the_summary_json_a_command_wrote(tmp_path, capsys):
     from pumpdiag_cli.cli.session import Session
+    from pumpdiag_cli.io import runfolder
 
-    out = tmp_path / "run"
-    out.mkdir()
-    (out / "summary.json").write_text('{"runs": [{"run": "r1", "isolated": "S3"}]}\n')
     session = Session("diagnose", as_json=True)
-    session.out = out
+    session.folder(tmp_path / "run")
+    try:
+        runfolder.write_text(session.out / "summary.json", '{"runs": [{"run": "r1", "isolated": "S3"}]}\n')
+    finally:
+        runfolder.close_runs()
     session.result()
     assert json.loads(capsys.readouterr().out) == {"runs": [{"run": "r1", "isolated": "S3"}]}
 

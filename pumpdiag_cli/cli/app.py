@@ -87,11 +87,8 @@ SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a c
 
 
 def _out_path(text: str) -> Path:
-    if not text.strip():
-        raise typer.BadParameter("an empty folder name (an unset shell variable?); name the run folder")
-    if text.startswith("-"):   # `--out --help`: an option where the folder's name should be
-        raise typer.BadParameter(f"{text!r} looks like an option, not a folder name; to name a folder that "
-                                 f"starts with '-', write ./{text}")
+    if not text.strip() or text.startswith("-"):   # an unset shell variable, or `--out --help`
+        raise typer.BadParameter(f"{text!r} looks like an option, not a folder name; to name such a folder, write ./{text}" if text.strip() else "an empty folder name (an unset shell variable?); name the run folder")
     return Path(text)
 
 

@@ -6,6 +6,7 @@ a file is still the one a pumpdiag run wrote.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import stat
@@ -162,3 +163,32 @@ def write_new(path: Path, text: str) -> None:
     fd = open_regular(path, WRITE_FLAGS | os.O_TRUNC, 0o666)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)
+
+
+#: Longest --out accepted, leaving room for the names of the files written inside.
+_NAME_MAX, _PATH_MAX, _ROOM = 255, 4096, 100
+
+
+def usable_out(out: Path) -> Path:
+    """``--out`` as an absolute path, checked: no symbolic-link loop on the way, not the
+    filesystem root, no name or path too long for the files to be written inside."""
+    where = Path(os.path.abspath(out))
+    for part in (where, *where.parents):   # a symbolic-link loop on the way is a message, not a crash
+        try:
+            os.stat(part)
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        except OSError as exc:
+            why = "a symbolic-link loop" if exc.errno == errno.ELOOP else exc.strerror
+            raise InputError(f"--out {out}: {part} cannot be resolved ({why}); choose another --out") from None
+        break
+    if where.resolve() == Path(where.anchor):
+        raise InputError(f"--out {out}: refusing to write a run into the filesystem root")
+    too_long = [part for part in where.parts if len(os.fsencode(part)) > _NAME_MAX]
+    if too_long:
+        raise InputError(f"--out: the folder name {too_long[0][:40]}… has {len(os.fsencode(too_long[0]))} bytes; "
+                         f"at most {_NAME_MAX} are allowed")
+    if len(os.fsencode(str(where))) > _PATH_MAX - _ROOM:
+        raise InputError(f"--out: the path has {len(os.fsencode(str(where)))} bytes; at most {_PATH_MAX - _ROOM}, "
+                         "so that the files inside fit too")
+    return where

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import errno
 import os
 import re
 import tempfile
@@ -138,8 +137,6 @@ def safe_child(folder: Path, name: str) -> Path:
 
 #: A temporary file of :func:`atomic_path` (``.<name>.<8 random characters>.tmp``).
 TMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")
-#: Longest --out accepted, leaving room for the names of the files written inside.
-_NAME_MAX, _PATH_MAX, _ROOM = 255, 4096, 100
 
 
 def run_folder(out: Path | None, command: str, force: bool = False, results: Path = Path("results"),
@@ -166,25 +163,7 @@ def run_folder(out: Path | None, command: str, force: bool = False, results: Pat
     if force and resume:
         raise InputError("--force and --resume contradict each other: --force replaces the run in --out, "
                          "--resume continues it; pass one")
-    where = Path(os.path.abspath(out))
-    for part in (where, *where.parents):   # a symbolic-link loop on the way is a message, not a crash
-        try:
-            os.stat(part)
-        except (FileNotFoundError, NotADirectoryError):
-            continue
-        except OSError as exc:
-            why = "a symbolic-link loop" if exc.errno == errno.ELOOP else exc.strerror
-            raise InputError(f"--out {out}: {part} cannot be resolved ({why}); choose another --out") from None
-        break
-    if where.resolve() == Path(where.anchor):
-        raise InputError(f"--out {out}: refusing to write a run into the filesystem root")
-    too_long = [part for part in where.parts if len(os.fsencode(part)) > _NAME_MAX]
-    if too_long:
-        raise InputError(f"--out: the folder name {too_long[0][:40]}… has {len(os.fsencode(too_long[0]))} bytes; "
-                         f"at most {_NAME_MAX} are allowed")
-    if len(os.fsencode(str(where))) > _PATH_MAX - _ROOM:
-        raise InputError(f"--out: the path has {len(os.fsencode(str(where)))} bytes; at most {_PATH_MAX - _ROOM}, "
-                         "so that the files inside fit too")
+    where = filecheck.usable_out(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
     run = _Run(where, out, command, force, resume, log)
@@ -207,13 +186,11 @@ def run_of(path: Path) -> _Run | None:
 def forked_child(parent: int | None = None) -> None:
     """What a process forked from a run does first (a sweep's worker, a :class:`ForkedJob`).
 
-    The run folders and their locks are the parent's: it forgets the locks, without touching
-    a file. A sweep's worker forgets the runs too (its writes are plain atomic writes, which
-    the parent claims and adopts); given its ``parent``'s pid (a figure's process) it keeps
-    them to list each file it writes in the parent's ``INCOMPLETE`` at once, and writes
-    nothing once the parent has gone (it is also killed when the parent dies, where Linux
-    allows). It ignores Ctrl-C and takes SIGTERM's default: the parent, which gets them too,
-    stops it.
+    It forgets the parent's locks, touching no file. A sweep's worker forgets the runs too
+    (the parent claims and adopts its atomic writes); given its ``parent``'s pid (a figure's
+    process) it keeps them to list each file it writes in ``INCOMPLETE`` at once, writes
+    nothing once the parent has gone, and dies with it (Linux). It ignores Ctrl-C and takes
+    SIGTERM's default: the parent, which gets them too, stops it.
     """
     import signal
 
