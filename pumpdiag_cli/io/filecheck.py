@@ -179,8 +179,10 @@ def usable_out(out: Path) -> Path:
         except (FileNotFoundError, NotADirectoryError):
             continue
         except OSError as exc:
-            why = "a symbolic-link loop" if exc.errno == errno.ELOOP else exc.strerror
-            raise InputError(f"--out {out}: {part} cannot be resolved ({why}); choose another --out") from None
+            if exc.errno != errno.ELOOP:
+                continue   # a name too long, say: the checks below name it
+            raise InputError(f"--out {out}: {part} cannot be resolved (a symbolic-link loop); "
+                             "choose another --out") from None
         break
     if where.resolve() == Path(where.anchor):
         raise InputError(f"--out {out}: refusing to write a run into the filesystem root")
