@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from pumpdiag_cli.errors import PumpdiagError
 from pumpdiag_cli.io.runfolder import PENDING_WRITERS as _FIGURE_WRITERS
-from pumpdiag_cli.io.runfolder import TMP_NAME, adopt, atomic_path, claim, forked_child
+from pumpdiag_cli.io.runfolder import TMP_NAME, ParentGone, adopt, atomic_path, claim, forked_child
 
 if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's workers write without it)
     pass
@@ -180,6 +180,7 @@ class FigureWriters:
         try:
             job.wait()
         except BaseException:
+            job.cancel()    # no longer pending: stopped here, or it would outlive an interrupted run
             self.cancel()
             raise
 
@@ -190,7 +191,8 @@ class FigureWriters:
 
     def cancel(self) -> None:
         for job in self.pending:
-            job.cancel()
+            with contextlib.suppress(OSError):   # each one stopped, whatever another's does
+                job.cancel()
         self.pending.clear()
 
 
@@ -251,6 +253,7 @@ class ForkedJob:
                 claim(path)
         go_read, self._go = os.pipe()
         self._errors, error_write = os.pipe()
+        parent = os.getpid()
         self.pid = os.fork()
         if self.pid:
             os.close(go_read)
@@ -263,12 +266,14 @@ class ForkedJob:
         try:
             os.close(self._go)
             os.close(self._errors)
-            forked_child()
+            forked_child(parent)
             if prepare is not None:
                 prepare()
             if not gated or os.read(go_read, 1) == b"g":
                 job()
             code = 0
+        except ParentGone:
+            code = 1   # its run has ended: nothing more to write, nobody to tell
         except BaseException as exc:
             with contextlib.suppress(BaseException):
                 os.write(error_write, f"{exc.__class__.__name__}: {exc}".encode("utf-8", "replace")[:4000])
@@ -288,8 +293,11 @@ class ForkedJob:
             if self._go >= 0:        # never told to go: end of file, and it exits
                 os.close(self._go)
                 self._go = -1
-            with os.fdopen(self._errors, "rb") as fh:
-                message = fh.read().decode("utf-8", "replace")
+            message = ""
+            if self._errors >= 0:   # once: a read cut short by Ctrl-C or SIGTERM has closed it
+                fd, self._errors = self._errors, -1
+                with os.fdopen(fd, "rb") as fh:
+                    message = fh.read().decode("utf-8", "replace")
             _, status = os.waitpid(self.pid, 0)
             self._ended = (os.waitstatus_to_exitcode(status), message)
         return self._ended
