@@ -59,9 +59,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     The file gets the mode the umask gives a new file (0644 under 022; ``mkstemp`` alone
     would make it 0600). Inside a run folder (:func:`run_folder`) the first write takes the
     folder's lock and marks it incomplete, and every file written is recorded for the
-    manifest; a file there that no pumpdiag run wrote is never overwritten. A symbolic link
-    at ``path`` is never replaced (it is not a file a pumpdiag run wrote).
-    """
+    manifest; a file there that no pumpdiag run wrote, or a symbolic link, is never replaced."""
     path = Path(path)
     run = run_of(path)
     if run is not None:
@@ -69,10 +67,11 @@ def atomic_path(path: Path) -> Iterator[Path]:
     elif filecheck.kind(path) == "link":
         raise InputError(f"{path} is a symbolic link; pumpdiag will not write through or over it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
+    tmp_path = None
+    try:   # from before the file exists: a signal (SIGTERM, Ctrl-C) right after mkstemp leaves none
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        tmp_path = Path(tmp)
+        os.close(fd)
         os.chmod(tmp_path, 0o666 & ~_umask())
         yield tmp_path
         with open(tmp_path, "rb") as fh:
@@ -87,7 +86,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
         if run is not None:
             run.wrote(path)
     finally:
-        if tmp_path.exists():
+        if tmp_path is not None and tmp_path.exists():
             tmp_path.unlink()
 
 
