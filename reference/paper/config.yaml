@@ -82,6 +82,25 @@ diagnosis:
     confirm_steps: 1
     window_steps: null
     clear_steps: 1
+  methods:
+  - MM
+  - SVM
+  - SVM-MM
+  verdict_method: null
+  target_arl0: 1000.0
+  detectors:
+    chi2:
+      threshold: null
+      window: 5
+    cusum:
+      threshold: null
+      drift: 0.5
+    glr_mean:
+      threshold: null
+      window: 100
+    glr_ramp:
+      threshold: null
+      window: 100
 monte_carlo:
   seeds: 20
   base_seed: 20221968
@@ -246,6 +265,14 @@ prognosis:
   interval: 0.9
   alpha: 0.2
   lam: 0.5
+  models:
+  - linear
+  model_switch: 0.0001
+  walk_cv: 1.0
+  growth_offset: 0.05
+  model_uncertainty: null
+  from_detection: false
+  candidate_weights: severity
 plant:
   pump:
     speed_rpm: null
@@ -276,4 +303,5 @@ calibration:
   max_gain_change: 0.01
   svm_sigma: 0.01
   healthy_steps: 600
+  carry_uncertainty: noise
 input_units: {}
