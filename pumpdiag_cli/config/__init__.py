@@ -47,6 +47,7 @@ from pumpdiag_cli.config.method import (  # noqa: F401
     DiagnosisConfig,
     FilterConfig,
     GlrDetector,
+    MonitorConfig,
     MonteCarloConfig,
     PrognosisConfig,
     RateChange,

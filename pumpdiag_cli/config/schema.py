@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import math
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_serializer, model_validator
 
 from pumpdiag_cli.config.base import Strict, check_safe_name
 from pumpdiag_cli.config.method import (
     CompareConfig,
     DiagnosisConfig,
     FilterConfig,
+    MonitorConfig,
     MonteCarloConfig,
     PrognosisConfig,
     ScenariosConfig,
@@ -69,9 +70,19 @@ class Config(Strict):
     prognosis: PrognosisConfig = Field(PrognosisConfig(), description="Severity estimation and remaining useful life")
     plant: PlantConfig = Field(PlantConfig(), description="The pump that makes the simulated data")
     calibration: CalibrationConfig = Field(CalibrationConfig(), description="calibrate and sweep --calibrate")
+    #: ``pumpdiag monitor``'s events, history and checkpoints (left out of a dump while default,
+    #: so the configs written before it existed stay the same bytes).
+    monitor: MonitorConfig = Field(MonitorConfig(), description="pumpdiag monitor: events, history, checkpoints")
     #: Units of the channels in measurement files, e.g. {p_o: bar, q: m3/s}; --units wins.
     input_units: dict[str, str] = Field({}, description=(
         "Units of the channels in measurement files, e.g. {p_o: bar, q: m3/s}; --units wins"))
+
+    @model_serializer(mode="wrap")
+    def _default_monitor_unwritten(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and self.monitor == MonitorConfig():
+            data.pop("monitor", None)
+        return data
 
     @field_validator("input_units")
     @classmethod

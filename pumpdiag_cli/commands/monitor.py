@@ -1,0 +1,247 @@
+"""`pumpdiag monitor`: the streaming diagnosis of :mod:`pumpdiag_cli.monitor` on stdin, a
+followed file or an MQTT broker, with events on stdout, the SQLite history and ``--state``
+checkpoints; ``--report`` prints each pump's state from a history."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from pumpdiag_cli.commands.common import Log, load_or_train, quiet
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.monitor import events as ev
+from pumpdiag_cli.monitor import sources, state
+from pumpdiag_cli.monitor.history import History, report
+from pumpdiag_cli.monitor.parse import Parser
+from pumpdiag_cli.monitor.stream import ACTIVE, PENDING, Core, Fleet, advance
+from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UnitError, factor
+
+#: PUMPDIAG_MONITOR_KILL_AFTER=N: SIGKILL this process right after the batch that takes the
+#: N-th record (its events written and printed, no checkpoint after it): the tests' kill points.
+KILL_ENV = "PUMPDIAG_MONITOR_KILL_AFTER"
+
+
+def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None) -> list[int]:
+    """Indices of ``--method`` values (MM, SVM, SVM-MM = at the first α_p, SVM-MM(0.95), all)."""
+    if not wanted:
+        return [2]
+    labels = [f"SVM-MM({a:g})" if m == "SVM-MM" else m for m, a in core_labels]
+    out: list[int] = []
+    for w in wanted:
+        w = w.strip()
+        if w == "all":
+            return list(range(len(labels)))
+        if w == "SVM-MM":
+            out.append(2)
+        elif w in labels:
+            out.append(labels.index(w))
+        else:
+            raise InputError(f"--method {w!r}: choose from {', '.join(['all', 'SVM-MM', *labels])}")
+    return list(dict.fromkeys(out))
+
+
+def _factors(config: Config, units: dict[str, str] | None) -> np.ndarray:
+    chosen = {**config.input_units, **(units or {})}
+    try:
+        return np.array([factor(c, chosen.get(c, INTERNAL_UNITS[c])) for c in CHANNELS])
+    except UnitError as exc:
+        raise InputError(f"--units: {exc}") from None
+
+
+def text_line(e: dict) -> str:
+    """``--format text``: one line a person reads."""
+    when = e["time"] if e["time"] is not None else (f"step {e['step']}" if e["step"] is not None else "-")
+    head = f"{when} {e['pump'] or '-'} {e['event']}"
+    if e["event"] in ev.ALARM_EVENTS:
+        label = f"SVM-MM({e['alpha_p']:g})" if e["method"] == "SVM-MM" else e["method"]
+        return f"{head} [{label}] {e['previous']} → {e['state']} ({e['state_name']}, p = {e['p']:.3f})"
+    if e["event"] == "status":
+        held = ", ".join(f"{k}: {v['state']} (p = {v['p']:.3f})" for k, v in e["held"].items())
+        return f"{head} step {e['step']}: {held}; {e['samples_dropped']} dropped"
+    rest = {k: v for k, v in e.items() if k not in ("event", "pump", "seq", "step", "time")}
+    return f"{head} " + "; ".join(f"{k} {v}" for k, v in rest.items())
+
+
+def _pump_rows(core: Core, fleet: Fleet, touched: set[int]) -> list[tuple]:
+    rows = []
+    for slot in sorted(touched):
+        held = {core.label(j): {"state": "unknown" if fleet.held[slot, j] < 0 else core.states[fleet.held[slot, j]],
+                                "p": float(fleet.held_p[slot, j])} for j in core.event_methods}
+        status = {PENDING: "checking units", ACTIVE: "active"}.get(int(fleet.status[slot]), "refused (wrong units)")
+        t = fleet.last_time[slot]
+        rows.append((fleet.ids[slot], fleet.seq - 1, int(fleet.steps[slot]), None if np.isnan(t) else repr(float(t)),
+                     json.dumps(held), int(fleet.alarms[slot]), int(fleet.dropped[slot]), int(fleet.misfit[slot]),
+                     status))
+    return rows
+
+
+class _Stop:
+    """SIGTERM / SIGINT set a flag; the loop stops between batches and checkpoints."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._previous = {}
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+    def __enter__(self):
+        def handler(signum, frame):
+            self.signal = signum
+
+        for s in (signal.SIGTERM, signal.SIGINT):
+            self._previous[s] = signal.signal(s, handler)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+
+
+def run_monitor(*, config: Config, source: str, model: Path | None = None, follow: bool = False,
+                state_dir: Path | None = None, history: Path | None = None, methods: list[str] | None = None,
+                units: dict[str, str] | None = None, fmt: str = "json", alarms_only: bool = False,
+                idle_exit: float = 0.0, topic: str = "pumpdiag/+/samples", client_id: str = "pumpdiag-monitor",
+                emit: Callable[[str], None] = print, log: Log = quiet) -> int:
+    """Diagnose a stream until it ends or a signal comes; returns the records read.
+
+    ``source``: ``-`` (stdin), a file (with ``follow``), or ``mqtt://host:port`` (``topic``).
+    Events go to ``emit`` as JSON lines (``fmt`` json) or text; ``alarms_only`` keeps the
+    alarm events. With ``state_dir`` a checkpoint is written every ``monitor.checkpoint_every``
+    records, at the end and on SIGTERM/SIGINT, and a restart continues from it. The history
+    (``history``, default ``<state_dir>/history.sqlite``) holds every event."""
+    if fmt not in ("json", "text"):
+        raise InputError(f"--format {fmt!r}: choose json or text")
+    if source != "-" and not source.startswith("mqtt://") and not follow and not Path(source).is_file():
+        raise InputError(f"--source {source}: not a file (use - for stdin, --follow for a file still being written)")
+    factors = _factors(config, units)
+    with tempfile.TemporaryDirectory(prefix="pumpdiag-monitor-") as scratch:
+        models = load_or_train(config, model, Path(state_dir or scratch), log)
+    core = Core(config, models["S0"], None)
+    core.event_methods = event_methods(core.labels, methods)
+    fleet, header, position = Fleet.empty(core), None, {}
+    if state_dir is not None:
+        loaded = state.load(state_dir, core)
+        if loaded is not None:
+            fleet, header, position = loaded
+            log(f"resuming from {Path(state_dir) / state.FILE}: {len(fleet.ids)} pump(s), {fleet.seq} records read")
+    if history is None and state_dir is not None:
+        history = Path(state_dir) / "history.sqlite"
+    store = History(history, core.states, config.monitor.history_probabilities) if history else None
+    printed_upto = store.last_seq() if store is not None else -1
+    parser = Parser(factors, header)
+    _warm_up(core)
+    kill_after = int(os.environ.get(KILL_ENV, "0") or 0)
+    every = config.monitor.checkpoint_every
+    next_checkpoint = fleet.seq + every
+    stale_after = config.monitor.stale_after
+    last_seen: dict[int, float] = {}
+    stale: set[int] = set()
+    with _Stop() as stop:
+        chunks = _open(source, follow, position, idle_exit, stop, topic, client_id, log, config.monitor.batch_records)
+        try:
+            for chunk in chunks:
+                if chunk.lines:
+                    records = []
+                    for line, pump in chunk.lines:
+                        parser.pump = pump
+                        r = parser.parse(line)
+                        if r is not None:
+                            records.append(r)
+                    out = advance(core, fleet, records, keep_probabilities=store is not None and store.probabilities)
+                    now = time.monotonic()
+                    index = fleet.index()
+                    touched = {index[p] for p in {r.pump for r in records} if p is not None}
+                    for slot in touched:
+                        last_seen[slot] = now
+                        if slot in stale:
+                            stale.discard(slot)
+                    if store is not None:
+                        store.write(out.events, out.probabilities, _pump_rows(core, fleet, touched))
+                    _print(out.events, printed_upto, fmt, alarms_only, emit)
+                    if kill_after and fleet.seq >= kill_after:
+                        os.kill(os.getpid(), signal.SIGKILL)
+                    if state_dir is not None and fleet.seq >= next_checkpoint:
+                        state.save(state_dir, core, fleet, parser.header, chunk.position)
+                        next_checkpoint = fleet.seq + every
+                if stale_after:
+                    _stale(fleet, last_seen, stale, stale_after, fmt, alarms_only, emit, store)
+                position = chunk.position
+        finally:
+            chunks.close()
+        if state_dir is not None:
+            state.save(state_dir, core, fleet, parser.header, position)
+        if stop.signal is not None:
+            log(f"stopped by {signal.Signals(stop.signal).name}; checkpoint written" if state_dir else
+                f"stopped by {signal.Signals(stop.signal).name}")
+    if store is not None:
+        store.close()
+    log(f"{fleet.seq} records, {len(fleet.ids)} pump(s), {int(fleet.dropped.sum()) + fleet.unassigned_dropped} dropped")
+    return fleet.seq
+
+
+def _open(source, follow, position, idle_exit, stop, topic, client_id, log, limit):
+    if source.startswith("mqtt://"):
+        return sources.mqtt_source(source, topic, client_id, idle_exit, stop, log, limit)
+    if source == "-":
+        import sys
+
+        offset = int(position.get("offset", 0)) if position.get("kind") == "stdin" else 0
+        return sources.stdin_source(sys.stdin.fileno(), offset, stop, limit)
+    if follow:
+        return sources.follow_source(Path(source), position, idle_exit, stop, limit)
+    offset = int(position.get("offset", 0)) if position.get("kind") == "follow" else 0
+    return sources.follow_source(Path(source), {"kind": "follow", "inode": os.stat(source).st_ino, "offset": offset},
+                                 idle_exit=1e-9, stop=stop, limit=limit)
+
+
+def _print(events: list[dict], printed_upto: int, fmt: str, alarms_only: bool, emit) -> None:
+    for e in events:
+        if e["seq"] <= printed_upto or (alarms_only and e["event"] not in ev.ALARM_EVENTS):
+            continue   # printed before the restart (its record re-read after the last checkpoint)
+        emit(json.dumps(e, ensure_ascii=False) if fmt == "json" else text_line(e))
+
+
+def _stale(fleet, last_seen, stale, after, fmt, alarms_only, emit, store) -> None:
+    now = time.monotonic()
+    found = []
+    for slot, seen in last_seen.items():
+        if slot not in stale and now - seen > after:
+            stale.add(slot)
+            t = fleet.last_time[slot]
+            found.append(ev.event("stale", fleet.ids[slot], fleet.seq - 1, int(fleet.steps[slot]) - 1,
+                                  None if np.isnan(t) else float(t), seconds=round(now - seen, 3)))
+    if found:
+        _print(found, -1, fmt, alarms_only, emit)
+
+
+def _warm_up(core: Core) -> None:
+    """One pump through every stage on the operating point, so the first sample of the stream
+    does not wait for the compiled loops to load."""
+    fleet = Fleet.empty(core)
+    from pumpdiag_cli.monitor.parse import Record
+
+    y = core.nominal
+    advance(core, fleet, [Record("warm-up", None, None, y.copy()) for _ in range(40)])
+
+
+def run_report(*, history: Path, fmt: str = "text", emit: Callable[[str], None] = print, log: Log = quiet) -> None:
+    """Each pump's state now, from a monitor's history."""
+    rows = report(history)
+    if fmt == "json":
+        emit(json.dumps(rows, ensure_ascii=False))
+        return
+    for r in rows:
+        held = ", ".join(f"{k} {v['state']} (p = {v['p']:.3f})" for k, v in r["held"].items())
+        misfit = "; model no longer fits: recalibrate" if r["misfit"] else ""
+        emit(f"{r['pump']}: {r['status']}, step {r['step']}, time {r['time']}: {held}; {r['alarms']} alarm(s), "
+             f"{r['samples_dropped']} dropped{misfit}")
+    log(f"{len(rows)} pump(s) in {history}")

@@ -1,0 +1,351 @@
+"""The streaming diagnosis, pure: the fleet's state and the records that arrived in, the new
+state and the events out (:func:`advance`).
+
+Each sample goes through the numerical steps of ``diagnose``: the fast bank continued from
+the pump's :class:`fastbank.BankState` (on the shared path the steady-state covariance index
+is the pump's step count, so the same covariance rows are used), the SVM posterior of the
+normal model's residual (with ``svm.residual_window``'s mean carried across batches), the
+recursion continued from its last prior, Eq. 13 and the alarm logic (:mod:`.alarm`). The
+samples that arrived together are one batch per set of pumps at the same place in their
+covariance recursion (a fleet in step is one set): every pump of a set goes through one
+call of each stage, vectorised over pumps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.diagnosis.probability import assess, initial_prior, mm_recursion
+from pumpdiag_cli.diagnosis.svm import posterior, posterior_model
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.filters.bank import filter_tuning
+from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
+from pumpdiag_cli.filters.ukf import LOG_2PI
+from pumpdiag_cli.monitor import events as ev
+from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
+from pumpdiag_cli.monitor.parse import Record
+from pumpdiag_cli.pump.model import measurement_model, nominal_measurement
+
+#: Samples of a new pump held back for the unit check before its first step (as files need).
+UNIT_CHECK_SAMPLES = 30
+PENDING, ACTIVE, REFUSED = 0, 1, 2
+
+
+class Core:
+    """What the config and the SVM fix for every pump: models, tuning, covariance rows,
+    methods. Holds no pump's state."""
+
+    def __init__(self, config: Config, svm_model: Any, methods: list[int] | None = None):
+        self.config = config
+        model_set = single_model_set(config)
+        self.states = model_set.states
+        self.m = model_set.size
+        self.models = measurement_model(model_set.thetas, config.pump)
+        self.tuning = filter_tuning(config)
+        self.cov = covariances(self.models, self.tuning)
+        self.svm = posterior_model(svm_model)
+        d = config.diagnosis
+        self.floor, self.feedback, self.threshold = d.floor, d.feedback, d.threshold
+        self.rec_alphas = np.array([1.0, *d.alpha_p])
+        self.labels = [("MM", 1.0), ("SVM", 0.0), *(("SVM-MM", float(a)) for a in d.alpha_p)]
+        #: the methods whose alarms are events (indices into ``labels``): SVM-MM at the first α_p
+        self.event_methods = list(methods) if methods is not None else [2]
+        self.alarm = (d.alarm.confirm_steps, d.alarm.window, d.alarm.clear_steps)
+        self.window = config.svm.residual_window
+        self.nominal = nominal_measurement(config.pump)
+        self.names = {"S0": "normal", **{k: f.name for k, f in config.faults.items()}}
+        self.expected_nis = _expected_nis(self)
+        self.monitor = config.monitor
+
+    def label(self, j: int) -> str:
+        method, alpha = self.labels[j]
+        return f"SVM-MM({alpha:g})" if method == "SVM-MM" else method
+
+
+def _expected_nis(core: Core) -> float:
+    """E[wᵀw] of the normal filter in its steady state when the data's noise is the
+    configured sensor noise: tr(S⁻¹ (S − R + R_data)), with S the filter's P_yy."""
+    core.cov.extend(10_000)
+    whiten = core.cov.rows(0, 1)[1]["whiten"][-1, 0]         # C⁻¹, S = C Cᵀ
+    S_inv = whiten.T @ whiten
+    sigma = np.broadcast_to(np.asarray(core.config.noise.relative_sigma, dtype=float), (5,))
+    R_data = np.diag((sigma * core.nominal) ** 2)
+    S = np.linalg.inv(S_inv)
+    S = 0.5 * (S + S.T)
+    return float(np.trace(S_inv @ (S - core.tuning.R + R_data)))
+
+
+@dataclass
+class Fleet:
+    """Every pump's state (row i of each array is pump ``ids[i]``); consumed by :func:`advance`."""
+
+    ids: list[str] = field(default_factory=list)
+    status: np.ndarray = None          # (P,) PENDING, ACTIVE or REFUSED
+    steps: np.ndarray = None           # (P,) steps filtered
+    general: np.ndarray = None         # (P,) bool: own covariances (after a missing channel)
+    x: np.ndarray = None               # (P, M, 3) the filters' posterior means
+    P: np.ndarray = None               # (P, M, 3, 3) their covariances where ``general``
+    prior: np.ndarray = None           # (P, A, m) the recursion's next prior, A = 1 + len(α_p)
+    tail: np.ndarray = None            # (P, L − 1, 5) the normal filter's last residuals
+    recent: np.ndarray = None          # (P, methods, n) alarm logic, see :class:`AlarmState`
+    normal_run: np.ndarray = None
+    alarmed: np.ndarray = None
+    value: np.ndarray = None
+    held: np.ndarray = None            # (P, methods) the held state of the last step
+    held_p: np.ndarray = None          # (P, methods) its probability there
+    alarms: np.ndarray = None          # (P,) alarms raised by the event methods
+    last_time: np.ndarray = None       # (P,) the last accepted time (NaN: none yet)
+    dropped: np.ndarray = None         # (P,) samples dropped
+    nis: np.ndarray = None             # (P,) running mean NIS of the best model
+    misfit: np.ndarray = None          # (P,) bool: model_misfit reported, not yet back in band
+    pending: list = field(default_factory=list)   # per pump: [(seq, time, label, y)] before the unit check
+    seq: int = 0                       # records read so far (each record's number)
+    unassigned_dropped: int = 0        # dropped lines that named no pump
+
+    @classmethod
+    def empty(cls, core: Core) -> Fleet:
+        f = cls()
+        n_methods, a = len(core.labels), len(core.rec_alphas)
+        f.status, f.steps, f.general = np.zeros(0, np.int8), np.zeros(0, np.int64), np.zeros(0, bool)
+        f.x, f.P = np.zeros((0, core.m, 3)), np.zeros((0, core.m, 3, 3))
+        f.prior, f.tail = np.zeros((0, a, core.m)), np.zeros((0, core.window - 1, 5))
+        alarm = initial_alarm((0, n_methods), core.alarm[1])
+        f.recent, f.normal_run, f.alarmed, f.value = alarm
+        f.held, f.held_p, f.alarms = np.zeros((0, n_methods), np.int64), np.zeros((0, n_methods)), np.zeros(0, np.int64)
+        f.last_time, f.dropped = np.zeros(0), np.zeros(0, np.int64)
+        f.nis, f.misfit = np.zeros(0), np.zeros(0, bool)
+        return f
+
+    def index(self) -> dict[str, int]:
+        return {p: i for i, p in enumerate(self.ids)}
+
+    def join(self, core: Core, new: list[str]) -> None:
+        """Add pumps, each starting from the tuning's x₀, P₀ and the initial prior."""
+        k = len(new)
+        if not k:
+            return
+        n_methods = len(core.labels)
+        self.ids += new
+        self.pending += [[] for _ in new]
+        grow = {
+            "status": np.full(k, PENDING, np.int8), "steps": np.zeros(k, np.int64), "general": np.zeros(k, bool),
+            "x": np.broadcast_to(core.tuning.x0, (k, core.m, 3)), "P": np.broadcast_to(core.tuning.P0, (k, core.m, 3, 3)),
+            "prior": np.broadcast_to(initial_prior(core.m, core.floor), (k, len(core.rec_alphas), core.m)),
+            "tail": np.zeros((k, core.window - 1, 5)), "held": np.zeros((k, n_methods), np.int64),
+            "held_p": np.zeros((k, n_methods)), "alarms": np.zeros(k, np.int64),
+            "last_time": np.full(k, np.nan), "dropped": np.zeros(k, np.int64),
+            "nis": np.full(k, core.expected_nis), "misfit": np.zeros(k, bool),
+        }
+        grow.update(initial_alarm((k, n_methods), core.alarm[1])._asdict())
+        for name, rows in grow.items():
+            setattr(self, name, np.concatenate([getattr(self, name), rows]))
+
+
+class Output:
+    """What one call of :func:`advance` produced: events (ordered by the record they came
+    from) and, when asked for, every sample's probabilities for the history."""
+
+    def __init__(self):
+        self.events: list[dict] = []
+        self.probabilities: list[tuple] = []
+
+
+def advance(core: Core, fleet: Fleet, records: list[Record], keep_probabilities: bool = False) -> Output:
+    """Take ``records`` (in arrival order) into ``fleet`` (updated in place); the events."""
+    out = Output()
+    index = fleet.index()
+    new = list(dict.fromkeys(r.pump for r in records if r.pump is not None and r.pump not in index))
+    fleet.join(core, new)
+    index.update({p: len(fleet.ids) - len(new) + i for i, p in enumerate(new)})
+    first = {}
+    for i, r in enumerate(records):
+        if r.pump in index and r.pump not in first and index[r.pump] >= len(fleet.ids) - len(new):
+            first[r.pump] = (fleet.seq + i, r.label)
+    for p in new:
+        out.events.append(ev.event("pump_joined", p, first[p][0], None, first[p][1]))
+    accepted: dict[int, list] = {}
+    for r in records:
+        seq = fleet.seq
+        fleet.seq += 1
+        slot = index.get(r.pump) if r.pump is not None else None
+        if slot is None:
+            fleet.unassigned_dropped += 1
+            out.events.append(ev.dropped(None, seq, r.label, r.problem or "unreadable"))
+            continue
+        if r.problem is None and r.time is not None and not math.isnan(fleet.last_time[slot]):
+            last = fleet.last_time[slot]
+            if r.time == last:
+                r = r._replace(problem=f"duplicate time {r.label} (the last sample's)")
+            elif r.time < last:
+                r = r._replace(problem=f"time {r.label} goes backwards (before the last sample's)")
+        if r.problem is not None:
+            fleet.dropped[slot] += 1
+            out.events.append(ev.dropped(r.pump, seq, r.label, r.problem))
+            continue
+        if r.time is not None:
+            fleet.last_time[slot] = r.time
+        if fleet.status[slot] == REFUSED:
+            fleet.dropped[slot] += 1
+            continue
+        if r.channels_dropped:
+            out.events.append(ev.dropped(r.pump, seq, r.label, r.channels_dropped, step=None, channels=True))
+        accepted.setdefault(slot, []).append((seq, r.time, r.label, r.y))
+    ready: dict[int, list] = {}
+    for slot, samples in accepted.items():
+        if fleet.status[slot] == ACTIVE:
+            ready[slot] = samples
+            continue
+        buffer = fleet.pending[slot]
+        buffer += samples
+        if len(buffer) < UNIT_CHECK_SAMPLES:
+            continue
+        fleet.pending[slot] = []
+        refused, text = ev.unit_check(core, np.stack([s[3] for s in buffer]))
+        if refused:
+            fleet.status[slot] = REFUSED
+            fleet.dropped[slot] += len(buffer)
+            out.events.append(ev.event("wrong_units", fleet.ids[slot], buffer[-1][0], None, buffer[-1][2],
+                                       message=text, samples_dropped=len(buffer)))
+            continue
+        if text:
+            out.events.append(ev.event("units_warning", fleet.ids[slot], buffer[0][0], None, buffer[0][2],
+                                       message=text))
+        fleet.status[slot] = ACTIVE
+        ready[slot] = buffer
+    # a pump's samples before its first missing channel on the shared path, the rest on its own
+    # covariances: where the switch falls does not depend on how the samples were batched
+    later: dict[int, list] = {}
+    for slot, samples in list(ready.items()):
+        if not fleet.general[slot]:
+            gap = next((i for i, s in enumerate(samples) if np.isnan(s[3]).any()), None)
+            if gap is not None:
+                later[slot] = samples[gap:]
+                if gap:
+                    ready[slot] = samples[:gap]
+                else:
+                    del ready[slot]
+    for part in (ready, later):
+        for slots, rows in _groups(core, fleet, part):
+            _diagnose_group(core, fleet, slots, [part[s] for s in slots], rows, out, keep_probabilities)
+    out.events.sort(key=lambda e: e["seq"])
+    return out
+
+
+def _groups(core: Core, fleet: Fleet, ready: dict[int, list]):
+    """Pumps whose samples can go through one call: the same number of samples, the same
+    covariance rows (shared path) or own covariances, and missing channels or not."""
+    groups: dict[tuple, list[int]] = {}
+    steady = core.cov.steady
+    last_row = len(core.cov) - 1
+    for slot, samples in ready.items():
+        k = int(fleet.steps[slot])
+        if fleet.general[slot] or any(np.isnan(s[3]).any() for s in samples):
+            key = (True, -1, len(samples))
+        else:
+            key = (False, min(k, last_row) if steady and k > last_row else k, len(samples))
+        groups.setdefault(key, []).append(slot)
+    for (general, _, n), slots in groups.items():
+        yield np.array(slots), (general, n)
+
+
+def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[list], kind: tuple,
+                    out: Output, keep: bool) -> None:
+    general, n = kind
+    y = np.array([[s[3] for s in pump] for pump in samples])            # (G, n, 5)
+    seqs = np.array([[s[0] for s in pump] for pump in samples])
+    labels = [[s[2] for s in pump] for pump in samples]
+    k0 = fleet.steps[slots]
+    if general:
+        P = np.where(fleet.general[slots, None, None, None], fleet.P[slots],
+                     np.stack([_shared_P(core, int(k)) for k in k0]))
+        state = BankState(fleet.x[slots], P, int(k0[0]))
+        bank = run_fast_bank(y, core.models, core.tuning, shared=False, state=state)
+        fleet.general[slots] = True
+        fleet.P[slots] = bank.state.P
+    else:
+        k = int(k0[0])
+        state = None if k == 0 else BankState(fleet.x[slots], _shared_P(core, k), k)
+        bank = run_fast_bank(y, core.models, core.tuning, shared=True, state=state)
+    fleet.x[slots] = bank.state.x
+    residual = bank.residual_normal
+    features = _features(core, fleet, slots, residual, k0)
+    p_svm = posterior(core.svm, features, core.m)
+    rec = mm_recursion(bank.loglik, core.floor, p_svm, core.rec_alphas, core.feedback, prior=fleet.prior[slots])
+    fleet.prior[slots] = rec.prior
+    p = np.concatenate([rec.p_fused[:, :1], p_svm[:, None], rec.p_fused[:, 1:]], axis=1)   # (G, methods, n, m)
+    assessed = assess(p, core.threshold)
+    alarm = AlarmState(fleet.recent[slots], fleet.normal_run[slots], fleet.alarmed[slots], fleet.value[slots])
+    alarm, held = run_held(alarm, assessed, *core.alarm)
+    fleet.recent[slots], fleet.normal_run[slots], fleet.alarmed[slots], fleet.value[slots] = alarm
+    before = fleet.held[slots]
+    fleet.held[slots] = held[..., -1]
+    last = held[..., -1]
+    fleet.held_p[slots] = np.where(last < 0, p[:, :, -1].max(axis=-1),
+                                   np.take_along_axis(p[:, :, -1], np.maximum(last, 0)[..., None], axis=-1)[..., 0])
+    methods = core.event_methods
+    full = np.concatenate([before[:, methods, None], held[:, methods]], axis=-1)
+    fleet.alarms[slots] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
+    ev.transitions(core, [fleet.ids[s] for s in slots], before, held, p, seqs, labels, k0, out.events)
+    _model_fit(core, fleet, slots, bank.loglik, y, k0, seqs, labels, out.events)
+    every = core.monitor.report_every
+    if every:
+        ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
+    if keep:
+        ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
+    fleet.steps[slots] = k0 + n
+
+
+def _shared_P(core: Core, k: int) -> np.ndarray:
+    """The shared covariances after ``k`` steps (P₀ before the first)."""
+    return core.cov.posterior(k - 1) if k else np.broadcast_to(core.tuning.P0, (core.m, 3, 3))
+
+
+def _features(core: Core, fleet: Fleet, slots: np.ndarray, residual: np.ndarray, k0: np.ndarray) -> np.ndarray:
+    """:func:`pipeline.svm_features` of the run so far, for this batch's steps only: the
+    mean of the last L residuals (fewer at the run's start), the last L − 1 carried over."""
+    L = core.window
+    if L == 1:
+        return residual
+    n = residual.shape[1]
+    joined = np.concatenate([fleet.tail[slots], residual], axis=1)     # (G, L − 1 + n, 5)
+    c = np.concatenate([np.zeros_like(joined[:, :1]), np.cumsum(joined, axis=1)], axis=1)
+    sums = c[:, L:L + n] - c[:, :n]
+    count = np.minimum(k0[:, None] + np.arange(1, n + 1)[None], L)[..., None]
+    fleet.tail[slots] = joined[:, joined.shape[1] - (L - 1):]
+    return sums / count
+
+
+def _model_fit(core: Core, fleet: Fleet, slots, loglik, y, k0, seqs, labels, events) -> None:
+    """The running mean NIS of the best-fitting model (an exponential mean over
+    ``monitor.nis_window`` samples): ``model_misfit`` when it leaves its band, ``model_fits``
+    when it is back. wᵀw = −2 log f − log|P_yy| − 5 log 2π with the shared rows' log|P_yy|
+    (after a missing channel the steady one: the filters return to it within a window)."""
+    window = core.monitor.nis_window
+    beta = 2.0 / (window + 1.0)
+    n = loglik.shape[1]
+    rows, rec = core.cov.rows(0, 1)
+    logdet = rec["logdet"]
+    index = np.minimum(k0[:, None] + np.arange(n)[None], len(logdet) - 1)       # (G, n)
+    nis = (-2.0 * loglik - logdet[index] - 5 * LOG_2PI).min(axis=-1)          # (G, n)
+    complete = ~np.isnan(y).any(axis=-1)
+    bound = core.monitor.nis_ratio * core.expected_nis
+    running = fleet.nis[slots].copy()
+    flagged = fleet.misfit[slots].copy()
+    for i in range(n):
+        running = np.where(complete[:, i], (1.0 - beta) * running + beta * nis[:, i], running)
+        settled = k0 + i + 1 >= window
+        up = settled & ~flagged & (running > bound)
+        down = flagged & (running <= bound)
+        for g in np.flatnonzero(up | down):
+            kind = "model_misfit" if up[g] else "model_fits"
+            events.append(ev.event(kind, fleet.ids[slots[g]], int(seqs[g, i]), int(k0[g] + i), labels[g][i],
+                                   nis=float(running[g]), bound=float(bound),
+                                   message="model no longer fits: recalibrate" if up[g] else "back within its band"))
+        flagged = (flagged | up) & ~down
+    fleet.nis[slots] = running
+    fleet.misfit[slots] = flagged

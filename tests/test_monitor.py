@@ -1,0 +1,398 @@
+"""`pumpdiag monitor`: a stream gives diagnose's numbers (to 1e-12, the same alarms) through
+stdin, --follow and an MQTT broker; survives SIGKILL with --state; bad input never stops it."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pumpdiag_cli.config import load_config
+from pumpdiag_cli.monitor.alarm import initial_alarm, run_held
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Short runs (140 steps), a small SVM, the alarm logic on (2 of 3, clear after 2), and data
+#: from a plant that is not the model's twin (its noise 1.3 % instead of 1 %, a bias on M).
+SETS = ["svm.train_steps_per_state=100", "schedule.normal_steps=40", "schedule.ramp_steps=60",
+        "schedule.fault_steps=40", "diagnosis.alarm.confirm_steps=2", "diagnosis.alarm.window_steps=3",
+        "diagnosis.alarm.clear_steps=2", "plant.relative_sigma=0.013", "plant.bias_relative=[0, 0.004, 0, 0, 0]",
+        "monitor.history_probabilities=true", "monitor.batch_records=37", "monitor.checkpoint_every=50"]
+FAULTS = ("S2", "S1", "S3", "S4", "S2")
+ALARMS = ("alarm_raised", "held_changed", "alarm_cleared")
+
+
+def _sets(extra=()):
+    return [a for s in [*SETS, *extra] for a in ("--set", s)]
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """The model file, and recordings of 1 and 5 interleaved pumps (CSV, a `run` column)."""
+    from pumpdiag_cli.commands.train_svm import run_train_svm
+    from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+
+    root = tmp_path_factory.mktemp("monitor")
+    config = load_config(None, SETS)
+    run_train_svm(config=config, out=root / "svm")
+    frames = []
+    for i, fault in enumerate(FAULTS):
+        y = simulate(config, scenario_by_name(config, fault), [i])[0]
+        steps = np.arange(len(y))
+        frames.append(pd.DataFrame({"run": f"p{i}", "step": steps, "time": np.round(steps * 0.1, 1),
+                                    **{c: y[:, j] for j, c in enumerate(("N", "M", "p_i", "p_o", "q"))}}))
+    fleet = pd.concat(frames).sort_values(["step", "run"], kind="stable").drop(columns="step")
+    fleet.to_csv(root / "fleet.csv", index=False, float_format="%.17g")
+    frames[0].drop(columns="step").to_csv(root / "one.csv", index=False, float_format="%.17g")
+    return root
+
+
+def _diagnose(work: Path, name: str) -> Path:
+    """diagnose --measurements on the recording: probabilities.parquet (full precision), alarms.csv."""
+    from pumpdiag_cli.commands.diagnose import run_diagnose
+
+    out = work / f"diagnose-{name}"
+    if not out.exists():
+        run_diagnose(config=load_config(None, SETS), out=out, model=work / "svm" / "svm.skops",
+                     measurements=work / f"{name}.csv", fmt="parquet", figures=False)
+    return out
+
+
+def _monitor(work: Path, *args, stdin=None, env=None, extra=(), timeout=120):
+    return subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(extra), "--model",
+                           str(work / "svm" / "svm.skops"), "--method", "all", *args], input=stdin,
+                          capture_output=True, text=True, timeout=timeout, cwd=work,
+                          env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+
+
+def _events(stdout: str) -> list[dict]:
+    return [json.loads(line) for line in stdout.splitlines() if line.strip()]
+
+
+def _episodes(events: list[dict], steps: dict[str, int]) -> pd.DataFrame:
+    """Alarm episodes (as alarms.csv has them) from the alarm events."""
+    rows = []
+    open_: dict = {}
+    for e in sorted((e for e in events if e["event"] in ALARMS), key=lambda e: e["seq"]):
+        key = (e["pump"], e["method"], e["alpha_p"])
+        if key in open_:
+            state, start = open_.pop(key)
+            rows.append((*key, state, start, e["step"] - 1))
+        if e["event"] != "alarm_cleared":
+            open_[key] = (e["state"], e["step"])
+    for key, (state, start) in open_.items():
+        rows.append((*key, state, start, steps[key[0]] - 1))
+    cols = ["run", "method", "alpha_p", "state", "start_step", "end_step"]
+    return pd.DataFrame(rows, columns=cols).sort_values(cols).reset_index(drop=True)
+
+
+def assert_same_as_diagnose(reference: Path, history: Path, events: list[dict]) -> None:
+    ref = pd.read_parquet(reference / "probabilities.parquet")
+    with sqlite3.connect(history) as db:
+        got = pd.read_sql("SELECT * FROM probabilities", db).rename(columns={"pump": "run"})
+    both = ref.merge(got, on=["run", "step", "method", "alpha_p"], suffixes=("", "_stream"))
+    assert len(both) == len(ref) == len(got)
+    p_cols = [c for c in ref if c.startswith("p_")]
+    worst = max(float(np.abs(both[c] - both[f"{c}_stream"]).max()) for c in p_cols)
+    assert worst <= 1e-12, worst
+    assert (both["state"] == both["state_stream"]).all()
+    assert (both["held"] == both["held_stream"]).all()
+    alarms = pd.read_csv(reference / "alarms.csv")
+    cols = ["run", "method", "alpha_p", "state", "start_step", "end_step"]
+    expected = alarms[cols].sort_values(cols).reset_index(drop=True)
+    steps = ref.groupby("run")["step"].max().add(1).to_dict()
+    pd.testing.assert_frame_equal(_episodes(events, steps), expected, check_dtype=False)
+    assert len(expected) > 3   # the recordings do raise alarms
+
+
+# ---------------------------------------------------------------- the alarm logic, one step at a time
+
+@pytest.mark.parametrize("k, n, m", [(1, 1, 1), (2, 3, 2), (3, 5, 4), (1, 4, 3), (2, 2, 1)])
+def test_stepped_alarm_logic_equals_held_states(k, n, m):
+    from pumpdiag_cli.diagnosis.verdict import held_states
+
+    rng = np.random.default_rng(k * 100 + n * 10 + m)
+    assessed = rng.choice([-1, 0, 0, 0, 1, 2], size=(40, 120), p=[0.1, 0.2, 0.3, 0.1, 0.2, 0.1])
+    expected = held_states(assessed, k, n, m)
+    state = initial_alarm((40,), n)
+    pieces = []
+    cuts = [0, 1, 7, 8, 50, 51, 120]
+    for a, b in zip(cuts[:-1], cuts[1:]):   # in uneven pieces, as batches arrive
+        state, held = run_held(state, assessed[:, a:b], k, n, m)
+        pieces.append(held)
+    np.testing.assert_array_equal(np.concatenate(pieces, axis=1), expected)
+
+
+# ---------------------------------------------------------------- the same numbers as diagnose
+
+@pytest.mark.parametrize("name", ["one", "fleet"])
+def test_stdin_equals_diagnose(work, name):
+    reference = _diagnose(work, name)
+    history = work / f"stdin-{name}.sqlite"
+    history.unlink(missing_ok=True)
+    run = _monitor(work, "--source", "-", "--history", str(history), stdin=(work / f"{name}.csv").read_text())
+    assert run.returncode == 0, run.stderr
+    events = _events(run.stdout)
+    assert_same_as_diagnose(reference, history, events)
+    assert not [e for e in events if e["event"] == "sample_dropped"]
+
+
+def test_follow_equals_diagnose_through_rotation(work):
+    """A file written while monitor follows it, rotated half-way (renamed, a new file at the path)."""
+    reference = _diagnose(work, "fleet")
+    lines = (work / "fleet.csv").read_text().splitlines(keepends=True)
+    live = work / "live.csv"
+    live.unlink(missing_ok=True)
+    history = work / "follow.sqlite"
+    history.unlink(missing_ok=True)
+    proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
+                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", str(live), "--follow",
+                             "--idle-exit", "3", "--history", str(history)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=work, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    half = len(lines) // 2
+    with open(live, "w") as fh:
+        for i in range(0, half, 100):
+            fh.write("".join(lines[i:min(i + 100, half)]))
+            fh.flush()
+            time.sleep(0.2)
+    time.sleep(1.0)
+    live.rename(work / "live.csv.1")
+    with open(live, "w") as fh:   # the new file starts with its own header
+        fh.write(lines[0] + "".join(lines[half:]))
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert_same_as_diagnose(reference, history, _events(out))
+
+
+# ---------------------------------------------------------------- restarts
+
+def _table(history: Path, name: str) -> pd.DataFrame:
+    with sqlite3.connect(history) as db:
+        frame = pd.read_sql(f"SELECT * FROM {name}", db)
+    return frame.sort_values(list(frame.columns[:2])).reset_index(drop=True)
+
+
+@pytest.mark.parametrize("kill_after", [60, 333, 520])
+def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, kill_after):
+    text = (work / "fleet.csv").read_text()
+    whole = work / f"whole-{kill_after}"
+    shutil.rmtree(whole, ignore_errors=True)
+    uninterrupted = _monitor(work, "--source", "-", "--state", str(whole), stdin=text)
+    assert uninterrupted.returncode == 0, uninterrupted.stderr
+    state = work / f"killed-{kill_after}"
+    shutil.rmtree(state, ignore_errors=True)
+    killed = _monitor(work, "--source", "-", "--state", str(state), stdin=text,
+                      env={"PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
+    assert killed.returncode == -signal.SIGKILL
+    resumed = _monitor(work, "--source", "-", "--state", str(state), stdin=text)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming from" in resumed.stderr
+    assert _events(killed.stdout) + _events(resumed.stdout) == _events(uninterrupted.stdout)
+    for table in ("events", "probabilities", "pumps"):
+        pd.testing.assert_frame_equal(_table(state / "history.sqlite", table), _table(whole / "history.sqlite", table))
+
+
+def test_state_of_another_config_is_refused_naming_what_differs(work):
+    state = work / "state-config"
+    shutil.rmtree(state, ignore_errors=True)
+    text = (work / "one.csv").read_text()
+    assert _monitor(work, "--source", "-", "--state", str(state), stdin=text).returncode == 0
+    again = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=["diagnosis.threshold=0.9"])
+    assert again.returncode == 2
+    assert "another config" in again.stderr and "diagnosis.threshold is 0.95 there, 0.9 now" in again.stderr
+    assert "Traceback" not in again.stderr
+    # the monitor section changes no number: a checkpoint resumes under another one
+    assert _monitor(work, "--source", "-", "--state", str(state), stdin=text,
+                    extra=["monitor.report_every=7"]).returncode == 0
+
+
+def test_report_gives_each_pumps_state_now(work):
+    history = work / "stdin-fleet.sqlite"
+    if not history.exists():
+        test_stdin_equals_diagnose(work, "fleet")
+    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", "--report", str(history), "--format",
+                          "json"], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert run.returncode == 0, run.stderr
+    rows = {r["pump"]: r for r in json.loads(run.stdout)}
+    assert sorted(rows) == [f"p{i}" for i in range(5)]
+    probabilities = pd.read_parquet(_diagnose(work, "fleet") / "probabilities.parquet")
+    last = probabilities[(probabilities["method"] == "SVM-MM") & (probabilities["alpha_p"] == 0.98)]
+    last = last.sort_values("step").groupby("run").tail(1).set_index("run")
+    for pump, r in rows.items():
+        assert r["step"] == 140 and r["status"] == "active"
+        assert r["held"]["SVM-MM(0.98)"]["state"] == last.loc[pump, "held"]
+
+
+# ---------------------------------------------------------------- bad input never stops a stream
+
+BAD_LINES = [
+    ("p0,not-a-time,1,2,3,4,5", "time 'not-a-time' is not a number"),
+    ("p0,1.0,2.0", "malformed line: 3 fields"),
+    ('{"run": "p0", "time": 3', "malformed JSON"),
+    ("bad pump!,9.9,{N},{M},{p_i},{p_o},{q}", "not a safe name"),
+]
+
+
+def test_each_bad_input_is_dropped_and_reported_and_the_stream_goes_on(work):
+    lines = (work / "one.csv").read_text().splitlines()
+    header, rows = lines[0], lines[1:]
+    values = dict(zip(header.split(","), rows[10].split(",")))
+    stream = [header, *rows[:20]]
+    stream += [b.format(**values) for b, _ in BAD_LINES]
+    stream.append(rows[5])                                                   # time goes backwards
+    stream.append(rows[19])                                                  # the same time again
+    cells = rows[20].split(",")
+    stream.append(",".join(cells[:4] + ["abc"] + cells[5:]))                 # p_o not a number: dropped channel
+    cells = rows[21].split(",")
+    stream.append(",".join(cells[:6] + [""]))                                # q missing
+    stream += rows[22:]
+    run = _monitor(work, "--source", "-", stdin="\n".join(stream) + "\n", extra=["monitor.report_every=10"])
+    assert run.returncode == 0, run.stderr
+    events = _events(run.stdout)
+    dropped = [e for e in events if e["event"] == "sample_dropped"]
+    reasons = [e["reason"] for e in dropped]
+    for _, reason in BAD_LINES:
+        assert any(reason in r for r in reasons), (reason, reasons)
+    assert any("goes backwards" in r for r in reasons) and any("duplicate time" in r for r in reasons)
+    assert any(r == "p_o 'abc' is not a number" for r in reasons) and any(r == "q missing" for r in reasons)
+    assert len(dropped) == len(BAD_LINES) + 4
+    # every good sample made a step (the two with a channel dropped too): 140 steps, alarms after the bad lines
+    status = [e for e in events if e["event"] == "status"]
+    assert status[-1]["step"] == 139 and status[-1]["samples_dropped"] == 3   # pump p0's own: bad time, backwards, duplicate
+    assert any(e["event"] == "alarm_raised" and e["seq"] > 30 for e in events)
+
+
+def test_wrong_units_refuse_one_pump_once_and_the_others_go_on(work):
+    frame = pd.read_csv(work / "fleet.csv")
+    frame.loc[frame["run"] == "p3", "p_o"] *= 10.0            # pump p3 reports p_o in bar
+    run = _monitor(work, "--source", "-", stdin=frame.to_csv(index=False))
+    assert run.returncode == 0, run.stderr
+    events = _events(run.stdout)
+    wrong = [e for e in events if e["event"] == "wrong_units"]
+    assert len(wrong) == 1 and wrong[0]["pump"] == "p3"
+    assert "p_o" in wrong[0]["message"] and "--units p_o=bar" in wrong[0]["message"]
+    assert not [e for e in events if e["pump"] == "p3" and e["event"] in ALARMS]
+    assert {e["pump"] for e in events if e["event"] == "alarm_raised"} >= {"p0", "p1", "p2", "p4"}
+
+
+def test_a_plant_far_from_the_model_is_reported_as_model_misfit(work):
+    """Noise 6 × what the model assumes: the best model's NIS leaves its band; the matched-ish
+    recordings above never raised it."""
+    from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+
+    config = load_config(None, [*SETS, "plant.relative_sigma=0.06", "schedule.normal_steps=300"])
+    y = simulate(config, scenario_by_name(config, "S2"), [0])[0]
+    frame = pd.DataFrame({c: y[:, j] for j, c in enumerate(("N", "M", "p_i", "p_o", "q"))})
+    run = _monitor(work, "--source", "-", stdin=frame.to_csv(index=False), extra=["monitor.nis_window=50"])
+    assert run.returncode == 0, run.stderr
+    misfit = [e for e in _events(run.stdout) if e["event"] == "model_misfit"]
+    assert misfit and misfit[0]["message"] == "model no longer fits: recalibrate"
+    assert misfit[0]["nis"] > misfit[0]["bound"]
+    calm = _monitor(work, "--source", "-", stdin=(work / "fleet.csv").read_text(), extra=["monitor.nis_window=50"])
+    assert not [e for e in _events(calm.stdout) if e["event"] == "model_misfit"]
+
+
+def test_quiet_prints_only_alarms_and_text_is_readable(work):
+    text = (work / "one.csv").read_text()
+    quiet = _monitor(work, "--source", "-", "-q", stdin=text)
+    events = _events(quiet.stdout)
+    assert events and all(e["event"] in ALARMS for e in events)
+    readable = _monitor(work, "--source", "-", "-q", "--format", "text", stdin=text)
+    first = readable.stdout.splitlines()[0]
+    assert " p0 alarm_raised [" in first and "S0 →" in first and "p = " in first
+
+
+def test_replay_plays_the_recording_back_line_for_line(work):
+    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "one.csv"), "--rate", "2000"],
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert run.returncode == 0, run.stderr
+    assert run.stdout == (work / "one.csv").read_text()
+    assert subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "nope.csv")],
+                          capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}).returncode == 2
+
+
+# ---------------------------------------------------------------- a real MQTT broker
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def broker(tmp_path):
+    """A Mosquitto process of its own on 127.0.0.1 (installed by .ci/run)."""
+    exe = shutil.which("mosquitto") or next((p for p in ("/usr/sbin/mosquitto",) if Path(p).exists()), None)
+    if exe is None:
+        pytest.skip("mosquitto is not installed (.ci/run installs it with apt-get)")
+    pytest.importorskip("paho.mqtt.client")
+    port = _free_port()
+    conf = tmp_path / "mosquitto.conf"
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n")
+    proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for _ in range(100):
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        time.sleep(0.05)
+    else:
+        proc.kill()
+        pytest.fail("mosquitto did not start")
+    yield f"mqtt://127.0.0.1:{port}"
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def test_broker_recording_gives_diagnoses_alarms(work, broker):
+    """replay publishes the 5-pump recording into the broker (a topic per pump, QoS 1);
+    monitor, subscribed first, gives diagnose's probabilities and alarm episodes."""
+    reference = _diagnose(work, "fleet")
+    history = work / "broker.sqlite"
+    history.unlink(missing_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
+                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", broker,
+                             "--idle-exit", "3", "--history", str(history), "--client-id", "pumpdiag-test"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
+    deadline = time.monotonic() + 60
+    while "mqtt: connected" not in _read_available(proc) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "fleet.csv"), "--rate", "0",
+                          "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+    assert pub.returncode == 0, pub.stderr
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    events = _events(out)
+    assert any(e["event"] == "alarm_raised" for e in events)
+    assert_same_as_diagnose(reference, history, events)
+
+
+_seen_stderr: dict[int, str] = {}
+
+
+def _read_available(proc) -> str:
+    """What the process has written on stderr so far (without blocking)."""
+    import fcntl
+
+    fd = proc.stderr.fileno()
+    flags = fcntl.fcntl(fd, fcntl.F_GETFL)
+    fcntl.fcntl(fd, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+    try:
+        chunk = os.read(fd, 65536).decode()
+    except BlockingIOError:
+        chunk = ""
+    finally:
+        fcntl.fcntl(fd, fcntl.F_SETFL, flags)
+    _seen_stderr[proc.pid] = _seen_stderr.get(proc.pid, "") + chunk
+    return _seen_stderr[proc.pid]
