@@ -159,6 +159,7 @@ def test_follow_equals_diagnose_through_rotation(work):
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", str(live), "--follow",
                              "--idle-exit", "3", "--history", str(history)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=work, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    _wait_for(proc, "watching")
     half = len(lines) // 2
     with open(live, "w") as fh:
         for i in range(0, half, 100):
@@ -182,7 +183,7 @@ def _table(history: Path, name: str) -> pd.DataFrame:
     return frame.sort_values(list(frame.columns[:2])).reset_index(drop=True)
 
 
-@pytest.mark.parametrize("kill_after", [60, 333, 520])
+@pytest.mark.parametrize("kill_after", [30, 100, 333, 520])
 def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, kill_after):
     text = (work / "fleet.csv").read_text()
     whole = work / f"whole-{kill_after}"
@@ -196,7 +197,7 @@ def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, k
     assert killed.returncode == -signal.SIGKILL
     resumed = _monitor(work, "--source", "-", "--state", str(state), stdin=text)
     assert resumed.returncode == 0, resumed.stderr
-    assert "resuming from" in resumed.stderr
+    assert ("resuming from" in resumed.stderr) == (kill_after > 50)   # a checkpoint every 50 records
     assert _events(killed.stdout) + _events(resumed.stdout) == _events(uninterrupted.stdout)
     for table in ("events", "probabilities", "pumps"):
         pd.testing.assert_frame_equal(_table(state / "history.sqlite", table), _table(whole / "history.sqlite", table))
@@ -239,20 +240,19 @@ BAD_LINES = [
     ("p0,not-a-time,1,2,3,4,5", "time 'not-a-time' is not a number"),
     ("p0,1.0,2.0", "malformed line: 3 fields"),
     ('{"run": "p0", "time": 3', "malformed JSON"),
-    ("bad pump!,9.9,{N},{M},{p_i},{p_o},{q}", "not a safe name"),
+    ("bad pump!,9.9,4900,3.5,0.28,16,7", "not a safe name"),
 ]
 
 
 def test_each_bad_input_is_dropped_and_reported_and_the_stream_goes_on(work):
     lines = (work / "one.csv").read_text().splitlines()
     header, rows = lines[0], lines[1:]
-    values = dict(zip(header.split(","), rows[10].split(",")))
     stream = [header, *rows[:20]]
-    stream += [b.format(**values) for b, _ in BAD_LINES]
+    stream += [bad for bad, _ in BAD_LINES]
     stream.append(rows[5])                                                   # time goes backwards
     stream.append(rows[19])                                                  # the same time again
     cells = rows[20].split(",")
-    stream.append(",".join(cells[:4] + ["abc"] + cells[5:]))                 # p_o not a number: dropped channel
+    stream.append(",".join(cells[:5] + ["abc"] + cells[6:]))                 # p_o not a number: dropped channel
     cells = rows[21].split(",")
     stream.append(",".join(cells[:6] + [""]))                                # q missing
     stream += rows[22:]
@@ -286,20 +286,22 @@ def test_wrong_units_refuse_one_pump_once_and_the_others_go_on(work):
 
 
 def test_a_plant_far_from_the_model_is_reported_as_model_misfit(work):
-    """Noise 6 × what the model assumes: the best model's NIS leaves its band; the matched-ish
-    recordings above never raised it."""
+    """A healthy pump with 3 × the sensor noise the model assumes: its normal model's NIS
+    leaves its band; a healthy pump of the plant of the other tests (1.3 % noise, a bias on M) does not."""
     from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
 
-    config = load_config(None, [*SETS, "plant.relative_sigma=0.06", "schedule.normal_steps=300"])
-    y = simulate(config, scenario_by_name(config, "S2"), [0])[0]
-    frame = pd.DataFrame({c: y[:, j] for j, c in enumerate(("N", "M", "p_i", "p_o", "q"))})
-    run = _monitor(work, "--source", "-", stdin=frame.to_csv(index=False), extra=["monitor.nis_window=50"])
-    assert run.returncode == 0, run.stderr
-    misfit = [e for e in _events(run.stdout) if e["event"] == "model_misfit"]
+    def healthy(*sets):
+        config = load_config(None, [*SETS, "schedule.normal_steps=300", *sets])
+        y = simulate(config, scenario_by_name(config, "S2"), [0])[0][:300]
+        frame = pd.DataFrame({c: y[:, j] for j, c in enumerate(("N", "M", "p_i", "p_o", "q"))})
+        run = _monitor(work, "--source", "-", stdin=frame.to_csv(index=False), extra=["monitor.nis_window=50"])
+        assert run.returncode == 0, run.stderr
+        return [e for e in _events(run.stdout) if e["event"] == "model_misfit"]
+
+    misfit = healthy("plant.relative_sigma=0.03")
     assert misfit and misfit[0]["message"] == "model no longer fits: recalibrate"
     assert misfit[0]["nis"] > misfit[0]["bound"]
-    calm = _monitor(work, "--source", "-", stdin=(work / "fleet.csv").read_text(), extra=["monitor.nis_window=50"])
-    assert not [e for e in _events(calm.stdout) if e["event"] == "model_misfit"]
+    assert not healthy()
 
 
 def test_quiet_prints_only_alarms_and_text_is_readable(work):
@@ -365,9 +367,7 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker):
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", broker,
                              "--idle-exit", "3", "--history", str(history), "--client-id", "pumpdiag-test"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
-    deadline = time.monotonic() + 60
-    while "mqtt: connected" not in _read_available(proc) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    _wait_for(proc, "mqtt: connected")
     pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "fleet.csv"), "--rate", "0",
                           "--to", broker], capture_output=True, text=True, env=env, timeout=120)
     assert pub.returncode == 0, pub.stderr
@@ -379,6 +379,13 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker):
 
 
 _seen_stderr: dict[int, str] = {}
+
+
+def _wait_for(proc, text: str, seconds: float = 60) -> None:
+    deadline = time.monotonic() + seconds
+    while text not in _read_available(proc):
+        assert time.monotonic() < deadline and proc.poll() is None, _seen_stderr.get(proc.pid)
+        time.sleep(0.1)
 
 
 def _read_available(proc) -> str:

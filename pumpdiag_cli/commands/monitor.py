@@ -145,6 +145,7 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     stale_after = config.monitor.stale_after
     last_seen: dict[int, float] = {}
     stale: set[int] = set()
+    log(f"watching {source}" + (f" (topic {topic})" if source.startswith("mqtt://") else ""))
     with _Stop() as stop:
         chunks = _open(source, follow, position, idle_exit, stop, topic, client_id, log, config.monitor.batch_records)
         try:

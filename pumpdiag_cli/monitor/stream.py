@@ -291,7 +291,7 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     full = np.concatenate([before[:, methods, None], held[:, methods]], axis=-1)
     fleet.alarms[slots] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
     ev.transitions(core, [fleet.ids[s] for s in slots], before, held, p, seqs, labels, k0, out.events)
-    _model_fit(core, fleet, slots, bank.loglik, y, k0, seqs, labels, out.events)
+    _model_fit(core, fleet, slots, bank.loglik, y, held, k0, seqs, labels, out.events)
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
@@ -320,24 +320,27 @@ def _features(core: Core, fleet: Fleet, slots: np.ndarray, residual: np.ndarray,
     return sums / count
 
 
-def _model_fit(core: Core, fleet: Fleet, slots, loglik, y, k0, seqs, labels, events) -> None:
-    """The running mean NIS of the best-fitting model (an exponential mean over
-    ``monitor.nis_window`` samples): ``model_misfit`` when it leaves its band, ``model_fits``
-    when it is back. wᵀw = −2 log f − log|P_yy| − 5 log 2π with the shared rows' log|P_yy|
-    (after a missing channel the steady one: the filters return to it within a window)."""
+def _model_fit(core: Core, fleet: Fleet, slots, loglik, y, held, k0, seqs, labels, events) -> None:
+    """The running mean NIS of the normal model while the pump is held normal (an exponential
+    mean over ``monitor.nis_window`` samples; the held state of the first event method):
+    ``model_misfit`` when it exceeds ``monitor.nis_ratio`` × what the filters expect of the
+    configured sensor noise, ``model_fits`` when it is back. A pump judged healthy whose
+    healthy model's innovations are that large is not the pump the model describes
+    (during a fault's ramp no model of the bank fits, so the check waits while an alarm is held).
+    wᵀw = −2 log f − log|P_yy| − 5 log 2π with the shared rows' log|P_yy| (after a missing
+    channel the steady one: the filters return to it within a window)."""
     window = core.monitor.nis_window
     beta = 2.0 / (window + 1.0)
     n = loglik.shape[1]
-    rows, rec = core.cov.rows(0, 1)
-    logdet = rec["logdet"]
+    logdet = core.cov.rows(0, 1)[1]["logdet"][:, 0]
     index = np.minimum(k0[:, None] + np.arange(n)[None], len(logdet) - 1)       # (G, n)
-    nis = (-2.0 * loglik - logdet[index] - 5 * LOG_2PI).min(axis=-1)          # (G, n)
-    complete = ~np.isnan(y).any(axis=-1)
+    nis = -2.0 * loglik[..., 0] - logdet[index] - 5 * LOG_2PI                  # (G, n)
+    use = ~np.isnan(y).any(axis=-1) & (held[:, core.event_methods[0]] == 0)
     bound = core.monitor.nis_ratio * core.expected_nis
     running = fleet.nis[slots].copy()
     flagged = fleet.misfit[slots].copy()
     for i in range(n):
-        running = np.where(complete[:, i], (1.0 - beta) * running + beta * nis[:, i], running)
+        running = np.where(use[:, i], (1.0 - beta) * running + beta * nis[:, i], running)
         settled = k0 + i + 1 >= window
         up = settled & ~flagged & (running > bound)
         down = flagged & (running <= bound)
