@@ -56,6 +56,9 @@ def _option_names(command) -> list[str]:
     for param in command.params:
         if getattr(param, "hidden", False):
             continue
+        if getattr(param, "param_type_name", "option") == "argument":   # shown by its metavar, FILE
+            names.append((getattr(param, "metavar", None) or param.name).upper())
+            continue
         names += list(getattr(param, "opts", [])) + list(getattr(param, "secondary_opts", []))
     return names
 
@@ -91,6 +94,10 @@ def test_cli_reference_shows_an_options_default_and_type():
         body = next(b for h, b in sections.items() if f"`pumpdiag {name}`" in h)
         rows = {line.split("|")[1]: line for line in body.splitlines() if line.startswith("| `")}
         for param in command.params:
+            if getattr(param, "param_type_name", "option") == "argument":   # a row of its own, FILE (argument)
+                label = (getattr(param, "metavar", None) or param.name).upper()
+                assert any(f"`{label}` (argument)" in k for k in rows), f"{name}: no row for {label}"
+                continue
             row = next((r for k, r in rows.items() if f"`{param.opts[-1]}`" in k), None)
             assert row is not None, f"{name}: no row for {param.opts}"
             choices = getattr(getattr(param, "type", None), "choices", None)

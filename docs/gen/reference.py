@@ -136,7 +136,8 @@ def _options_table(command: Any, ctx: Any) -> list[str]:
         if getattr(param, "param_type_name", "option") == "argument":
             name = (getattr(param, "metavar", None) or param.name).upper()
             rows.append(f"| {_code(name)} (argument) | {_cell(_option_type(param, declaration))} | "
-                        f"{'required' if param.required else _cell(_default_text(param))} | |")
+                        f"{'required' if param.required else _cell(_default_text(param))} | "
+                        f"{_cell(getattr(param, 'help', None) or '')} |")
             continue
         names = list(param.opts)
         if getattr(param, "secondary_opts", None):
