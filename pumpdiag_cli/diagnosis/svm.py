@@ -188,7 +188,23 @@ class _PairLayout(NamedTuple):
     second: np.ndarray
 
 
+_LAYOUTS: dict[int, tuple[PosteriorModel, _PairLayout]] = {}
+
+
 def _pair_layout(model: PosteriorModel) -> _PairLayout:
+    """The one-vs-one layout of ``model``, worked out once per model object (a stream
+    evaluates the same model on a few samples at a time)."""
+    known = _LAYOUTS.get(id(model))
+    if known is not None and known[0] is model:
+        return known[1]
+    layout = _new_pair_layout(model)
+    if len(_LAYOUTS) > 16:
+        _LAYOUTS.clear()
+    _LAYOUTS[id(model)] = (model, layout)
+    return layout
+
+
+def _new_pair_layout(model: PosteriorModel) -> _PairLayout:
     n_classes = len(model.classes)
     first, second = np.triu_indices(n_classes, k=1)     # libsvm's pair order (0,1), (0,2), …
     nonzero = model.ovo.T != 0.0

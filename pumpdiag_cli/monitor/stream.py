@@ -22,14 +22,16 @@ import numpy as np
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis.probability import assess, initial_prior, mm_recursion
 from pumpdiag_cli.diagnosis.svm import posterior, posterior_model
+from pumpdiag_cli.errors import NumericalError
 from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
 from pumpdiag_cli.filters.ukf import LOG_2PI
 from pumpdiag_cli.monitor import events as ev
 from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
 from pumpdiag_cli.monitor.parse import Record
-from pumpdiag_cli.pump.model import measurement_model, nominal_measurement
+from pumpdiag_cli.pump.model import affine_form, measurement_model, nominal_measurement
 
 #: Samples of a new pump held back for the unit check before its first step (as files need).
 UNIT_CHECK_SAMPLES = 30
@@ -48,6 +50,7 @@ class Core:
         self.models = measurement_model(model_set.thetas, config.pump)
         self.tuning = filter_tuning(config)
         self.cov = covariances(self.models, self.tuning)
+        self.H, self.b = (np.ascontiguousarray(a) for a in affine_form(self.models))
         self.svm = posterior_model(svm_model)
         d = config.diagnosis
         self.floor, self.feedback, self.threshold = d.floor, d.feedback, d.threshold
@@ -267,15 +270,20 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
         bank = run_fast_bank(y, core.models, core.tuning, shared=False, state=state)
         fleet.general[slots] = True
         fleet.P[slots] = bank.state.P
-    else:
-        k = int(k0[0])
-        state = None if k == 0 else BankState(fleet.x[slots], _shared_P(core, k), k)
-        bank = run_fast_bank(y, core.models, core.tuning, shared=True, state=state)
-    fleet.x[slots] = bank.state.x
-    residual = bank.residual_normal
+        fleet.x[slots] = bank.state.x
+        loglik, residual = bank.loglik, bank.residual_normal
+    else:   # the shared path's own kernel (run_fast_bank's), on the pump's rows of the recursion
+        row, rec = core.cov.rows(int(k0[0]), n)
+        x = np.ascontiguousarray(fleet.x[slots])
+        loglik, residual, _, finite = bank_kernels.shared_means(y, core.H, core.b, rec["K"], rec["whiten"],
+                                                                rec["logdet"], row, x, False)
+        if not finite:
+            raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
+                                 "(Q, R, initial covariance) and the measurement scale")
+        fleet.x[slots] = x
     features = _features(core, fleet, slots, residual, k0)
     p_svm = posterior(core.svm, features, core.m)
-    rec = mm_recursion(bank.loglik, core.floor, p_svm, core.rec_alphas, core.feedback, prior=fleet.prior[slots])
+    rec = mm_recursion(loglik, core.floor, p_svm, core.rec_alphas, core.feedback, prior=fleet.prior[slots])
     fleet.prior[slots] = rec.prior
     p = np.concatenate([rec.p_fused[:, :1], p_svm[:, None], rec.p_fused[:, 1:]], axis=1)   # (G, methods, n, m)
     assessed = assess(p, core.threshold)
@@ -291,7 +299,7 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     full = np.concatenate([before[:, methods, None], held[:, methods]], axis=-1)
     fleet.alarms[slots] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
     ev.transitions(core, [fleet.ids[s] for s in slots], before, held, p, seqs, labels, k0, out.events)
-    _model_fit(core, fleet, slots, bank.loglik, y, held, k0, seqs, labels, out.events)
+    _model_fit(core, fleet, slots, loglik, y, held, k0, seqs, labels, out.events)
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
