@@ -62,6 +62,7 @@ nav:
       - Severity, RUL and limits: how-to/severity.md
       - Measurement files and units: how-to/measurements.md
       - Bad input: how-to/bad-input.md
+      - Watch a running pump: how-to/monitor.md
   - Reference:
       - Command line: reference/cli.md
       - Run folders and conventions: reference/conventions.md

@@ -1,0 +1,217 @@
+"""`pumpdiag monitor` (issue 26): one pump's sample-to-event time through stdin, a fleet's time
+per pump-sample against `diagnose` on the same data as one file, publish-to-event on the MQTT
+loopback, and peak memory against the stream's length and the number of pumps.
+
+    python benchmarks/bench_monitor.py                 # 1,000 pumps × 200 steps, 2,000 paced samples
+    python benchmarks/bench_monitor.py --quick         # 100 pumps, 300 paced samples
+    python benchmarks/bench_monitor.py --skip-mqtt     # without the broker (needs mosquitto and paho-mqtt)
+
+Targets (2-core machine): ≤ 200 µs per sample for one pump, ≤ 3 × diagnose's time per
+pump-sample for the fleet, ≤ 50 ms publish-to-event, memory flat in the length and linear in
+the pumps. Every figure is printed with the load average it was measured under.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+CLI = [sys.executable, "-m", "pumpdiag_cli"]
+CHANNELS = ("N", "M", "p_i", "p_o", "q")
+
+
+def load() -> str:
+    return "load average " + ", ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def recording(config, pumps: int, steps: int, path: Path) -> Path:
+    """``pumps`` runs of fault S2 (seeds 0…), ``steps`` steps each, interleaved by step."""
+    from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+
+    y = simulate(config, scenario_by_name(config, "S2"), range(pumps))[:, :steps]
+    step = np.tile(np.arange(steps), pumps)
+    frame = pd.DataFrame({"run": np.repeat([f"p{i}" for i in range(pumps)], steps), "time": step,
+                          **{c: y[..., j].reshape(-1) for j, c in enumerate(CHANNELS)}})
+    frame = frame.iloc[np.lexsort((np.repeat(np.arange(pumps), steps), step))]
+    frame.to_csv(path, index=False, float_format="%.10g")
+    return path
+
+
+def timed(cmd: list[str], stdin: Path | None = None) -> tuple[float, int]:
+    """Wall time and peak RSS (bytes, from /proc while it runs) of a command."""
+    t = time.perf_counter()
+    with open(stdin, "rb") if stdin else open(os.devnull, "rb") as fh:
+        proc = subprocess.Popen(cmd, stdin=fh, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
+        peak = 0
+        while proc.poll() is None:
+            try:
+                for line in Path(f"/proc/{proc.pid}/status").read_text().splitlines():
+                    if line.startswith("VmHWM:"):
+                        peak = max(peak, int(line.split()[1]) * 1024)
+            except OSError:
+                pass
+            time.sleep(0.02)
+        err = proc.stderr.read().decode()
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed: {err}")
+    return time.perf_counter() - t, peak
+
+
+def paced_latency(model: Path, sets: list[str], one: Path, samples: int) -> np.ndarray:
+    """One pump through stdin, one sample at a time: write a line, read its event
+    (monitor.report_every = 1 gives one status event per sample); seconds per sample."""
+    lines = one.read_text().splitlines()
+    proc = subprocess.Popen([*CLI, "monitor", *sets, "--set", "monitor.report_every=1", "--model", str(model),
+                             "--source", "-"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, bufsize=1, env=ENV)
+    proc.stdin.write(lines[0] + "\n")
+    proc.stdin.flush()
+    out = []
+    for i, line in enumerate(lines[1:samples + 1]):
+        t = time.perf_counter()
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+        while True:
+            event = json.loads(proc.stdout.readline())
+            if event["event"] == "status":
+                break
+        if i >= 40:   # the unit check holds a pump's first 30 samples back
+            out.append(time.perf_counter() - t)
+    proc.stdin.close()
+    proc.wait(timeout=60)
+    return np.array(out)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def mqtt_latency(model: Path, sets: list[str], one: Path, samples: int, rate: float) -> np.ndarray | None:
+    exe = shutil.which("mosquitto") or ("/usr/sbin/mosquitto" if Path("/usr/sbin/mosquitto").exists() else None)
+    try:
+        import paho.mqtt.client as mqtt
+    except ImportError:
+        mqtt = None
+    if exe is None or mqtt is None:
+        print("MQTT: skipped (needs mosquitto and paho-mqtt)")
+        return None
+    port = free_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        conf = Path(tmp) / "m.conf"
+        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\n")
+        broker = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(0.5)
+        proc = subprocess.Popen([*CLI, "monitor", *sets, "--set", "monitor.report_every=1", "--model", str(model),
+                                 "--source", f"mqtt://127.0.0.1:{port}", "--client-id", f"bench-{port}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        received: dict[int, float] = {}
+
+        def read():
+            for line in proc.stdout:
+                e = json.loads(line)
+                if e["event"] == "status":
+                    received[e["step"]] = time.perf_counter()
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        buffer = ""
+        while "mqtt: connected" not in buffer:
+            buffer += proc.stderr.readline()
+        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+        client.connect("127.0.0.1", port)
+        client.loop_start()
+        frame = pd.read_csv(one)
+        sent = {}
+        for i, row in enumerate(frame.head(samples).itertuples(index=False)):
+            payload = json.dumps({"time": row.time, **{c: getattr(row, c) for c in CHANNELS}})
+            sent[i] = time.perf_counter()
+            client.publish("pumpdiag/p0/samples", payload, qos=1)
+            time.sleep(1.0 / rate)
+        time.sleep(1.0)
+        client.loop_stop()
+        proc.terminate()
+        proc.wait(timeout=30)
+        broker.terminate()
+        broker.wait(timeout=10)
+    return np.array([received[k] - sent[k] for k in sorted(received) if k in sent and k >= 40])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--pumps", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--paced", type=int, default=2000)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--skip-mqtt", action="store_true")
+    args = ap.parse_args()
+    if args.quick:
+        args.pumps, args.paced = 100, 300
+    from pumpdiag_cli.config import load_config
+
+    sets = ["--set", "schedule.normal_steps=1000", "--set", "schedule.ramp_steps=2000", "--set",
+            "schedule.fault_steps=1000", "--set", "monitor.stale_after=0"]
+    config = load_config(None, [s for s in sets if s != "--set"])
+    with tempfile.TemporaryDirectory(prefix="bench-monitor-") as tmp:
+        tmp = Path(tmp)
+        subprocess.run([*CLI, "train-svm", *sets, "-o", str(tmp / "svm"), "-q"], check=True, env=ENV,
+                       stdout=subprocess.DEVNULL)
+        model = tmp / "svm" / "svm.skops"
+        print(f"# pumpdiag monitor benchmark ({os.cpu_count()} cores)")
+
+        one = recording(config, 1, 4000, tmp / "one.csv")
+        lat = paced_latency(model, sets, one, args.paced)
+        print(f"one pump, paced through stdin ({len(lat)} samples, {load()}): sample → event median "
+              f"{np.median(lat) * 1e6:.0f} µs, p95 {np.percentile(lat, 95) * 1e6:.0f} µs (target ≤ 200 µs)")
+
+        base = [*CLI, "monitor", *sets, "--model", str(model), "--source"]
+        tiny = recording(config, 1, 40, tmp / "tiny.csv")
+        t0, _ = timed([*base, "-"], tiny)
+        for n in (4000, 40000):
+            long = recording(config, 1, n, tmp / f"long{n}.csv")
+            t, rss = timed([*base, "-"], long)
+            print(f"one pump, {n} samples piped at once ({load()}): {(t - t0) / n * 1e6:.1f} µs per sample "
+                  f"(wall {t:.2f} s less {t0:.2f} s start-up), peak RSS {rss / 2**20:.0f} MiB")
+
+        fleet = recording(config, args.pumps, args.steps, tmp / "fleet.csv")
+        small = recording(config, max(args.pumps // 10, 1), args.steps, tmp / "fleet_small.csv")
+        diag = [*CLI, "diagnose", *sets, "--set", "prognosis.write=false", "--model", str(model), "--no-figures",
+                "--probabilities", "none", "-q", "--force", "--measurements"]
+        d0, _ = timed([*diag, str(tiny), "-o", str(tmp / "d0")])
+        m0 = t0
+        d, d_rss = timed([*diag, str(fleet), "-o", str(tmp / "d1")])
+        m, m_rss = timed([*base, str(fleet)])
+        _, m_rss_small = timed([*base, str(small)])
+        samples = args.pumps * args.steps
+        per_m, per_d = (m - m0) / samples, (d - d0) / samples
+        print(f"fleet of {args.pumps} pumps × {args.steps} steps interleaved ({load()}): monitor "
+              f"{per_m * 1e6:.2f} µs per pump-sample (wall {m:.2f} s), diagnose {per_d * 1e6:.2f} µs (wall {d:.2f} s); "
+              f"ratio {per_m / per_d:.2f} (target ≤ 3); start-ups {m0:.2f} s and {d0:.2f} s taken off; "
+              f"wall ratio {m / d:.2f}")
+        print(f"peak RSS: monitor {m_rss / 2**20:.0f} MiB at {args.pumps} pumps, {m_rss_small / 2**20:.0f} MiB at "
+              f"{max(args.pumps // 10, 1)}; diagnose {d_rss / 2**20:.0f} MiB")
+        if not args.skip_mqtt:
+            lat = mqtt_latency(model, sets, one, args.paced, rate=100.0)
+            if lat is not None and len(lat):
+                print(f"MQTT loopback, 100 samples/s ({len(lat)} samples, {load()}): publish → event median "
+                      f"{np.median(lat) * 1e3:.1f} ms, p95 {np.percentile(lat, 95) * 1e3:.1f} ms (target ≤ 50 ms)")
+
+
+if __name__ == "__main__":
+    main()
