@@ -411,12 +411,6 @@ def reproduce(
     execute(open_session("reproduce", quiet, verbose, as_json), body)
 
 
-from pumpdiag_cli.cli import streaming  # noqa: E402 (the stream commands, in their own module)
-
-app.command()(streaming.monitor)
-app.command()(streaming.replay)
-
-
 def _config_alphas(cfg) -> list[float]:
     from pumpdiag_cli.config import alpha_grid
 

@@ -1,6 +1,7 @@
-"""The typer commands of the streams, ``monitor`` and ``replay`` (registered on the app by
-:mod:`pumpdiag_cli.cli.app`); each parses its options and calls one function of
-:mod:`pumpdiag_cli.commands`. Events go to stdout one line each, flushed as they come."""
+"""The typer commands of the streams, ``monitor`` and ``replay``, registered on the app of
+:mod:`pumpdiag_cli.cli.app` (at the end of this module, which :mod:`pumpdiag_cli.cli` imports);
+each parses its options and calls one function of :mod:`pumpdiag_cli.commands`. Events go
+to stdout one line each, flushed as they come."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from pumpdiag_cli.cli.app import app
 from pumpdiag_cli.cli.session import Session, call_command, execute, open_session
 from pumpdiag_cli.errors import InputError
 
@@ -96,3 +98,7 @@ def replay(
         call_command(run_replay, s, file=file, rate=rate, target=to, topic=topic, emit=_emit)
 
     execute(open_session("replay", quiet, False, False), body)
+
+
+app.command()(monitor)
+app.command()(replay)
