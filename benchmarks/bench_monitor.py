@@ -79,19 +79,19 @@ def paced_latency(model: Path, sets: list[str], one: Path, samples: int) -> np.n
     proc = subprocess.Popen([*CLI, "monitor", *sets, "--set", "monitor.report_every=1", "--model", str(model),
                              "--source", "-"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, bufsize=1, env=ENV)
-    proc.stdin.write(lines[0] + "\n")
+    # the unit check holds a pump's first 30 samples back: send 40, take their events
+    proc.stdin.write("\n".join(lines[:41]) + "\n")
     proc.stdin.flush()
+    while json.loads(proc.stdout.readline()).get("step") != 39:
+        pass
     out = []
-    for i, line in enumerate(lines[1:samples + 1]):
+    for line in lines[41:samples + 41]:
         t = time.perf_counter()
         proc.stdin.write(line + "\n")
         proc.stdin.flush()
-        while True:
-            event = json.loads(proc.stdout.readline())
-            if event["event"] == "status":
-                break
-        if i >= 40:   # the unit check holds a pump's first 30 samples back
-            out.append(time.perf_counter() - t)
+        while json.loads(proc.stdout.readline())["event"] != "status":
+            pass
+        out.append(time.perf_counter() - t)
     proc.stdin.close()
     proc.wait(timeout=60)
     return np.array(out)

@@ -147,6 +147,47 @@ def test_stdin_equals_diagnose(work, name):
     assert not [e for e in events if e["event"] == "sample_dropped"]
 
 
+def test_stdin_equals_diagnose_with_missing_channels(work):
+    """Empty cells (a channel missing; a whole row missing): the pumps concerned leave the
+    shared covariances for their own, as diagnose's general path does; reported, not dropped."""
+    frame = pd.read_csv(work / "fleet.csv", dtype={"run": str})
+    rows = frame.index[frame["run"] == "p1"]
+    frame.loc[rows[50:53], "q"] = np.nan
+    frame.loc[rows[90], ["N", "M", "p_i", "p_o", "q"]] = np.nan
+    frame.loc[frame.index[frame["run"] == "p3"][70], "p_i"] = np.nan
+    frame.to_csv(work / "gaps.csv", index=False, float_format="%.17g")
+    reference = _diagnose(work, "gaps")
+    history = work / "stdin-gaps.sqlite"
+    history.unlink(missing_ok=True)
+    run = _monitor(work, "--source", "-", "--history", str(history), stdin=(work / "gaps.csv").read_text())
+    assert run.returncode == 0, run.stderr
+    events = _events(run.stdout)
+    assert_same_as_diagnose(reference, history, events)
+    dropped = [e for e in events if e["event"] == "sample_dropped"]
+    assert len(dropped) == 5 and {e["what"] for e in dropped} == {"channels"}
+
+
+def test_stdin_equals_diagnose_with_a_residual_window(work, tmp_path_factory):
+    """svm.residual_window = 3: the SVM's mean of the last residuals runs across batches."""
+    from pumpdiag_cli.commands.diagnose import run_diagnose
+    from pumpdiag_cli.commands.train_svm import run_train_svm
+
+    root = tmp_path_factory.mktemp("window")
+    sets = [*SETS, "svm.residual_window=3"]
+    config = load_config(None, sets)
+    run_train_svm(config=config, out=root / "svm")
+    source = work / "fleet.csv"
+    run_diagnose(config=config, out=root / "diagnose", model=root / "svm" / "svm.skops", measurements=source,
+                 fmt="parquet", figures=False)
+    history = root / "history.sqlite"
+    run = subprocess.run([*[sys.executable, "-m", "pumpdiag_cli", "monitor"], *[a for x in sets for a in ("--set", x)],
+                          "--model", str(root / "svm" / "svm.skops"), "--method", "all", "--source", "-",
+                          "--history", str(history)], input=source.read_text(), capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert_same_as_diagnose(root / "diagnose", history, _events(run.stdout))
+
+
 def test_follow_equals_diagnose_through_rotation(work):
     """A file written while monitor follows it, rotated half-way (renamed, a new file at the path)."""
     reference = _diagnose(work, "fleet")
