@@ -40,9 +40,14 @@ def load() -> str:
 
 
 def recording(config, pumps: int, steps: int, path: Path) -> Path:
-    """``pumps`` runs of fault S2 (seeds 0…), ``steps`` steps each, interleaved by step."""
+    """``pumps`` runs of fault S2 (seeds 0…), ``steps`` steps each (the fault's ramp over the
+    middle half), interleaved by step."""
+    from pumpdiag_cli.config import load_config
     from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
 
+    quarter = max(steps // 4, 1)
+    config = load_config(None, [f"schedule.normal_steps={quarter}", f"schedule.ramp_steps={2 * quarter}",
+                                f"schedule.fault_steps={steps - 3 * quarter}"])
     y = simulate(config, scenario_by_name(config, "S2"), range(pumps))[:, :steps]
     step = np.tile(np.arange(steps), pumps)
     frame = pd.DataFrame({"run": np.repeat([f"p{i}" for i in range(pumps)], steps), "time": step,
@@ -181,31 +186,32 @@ def main() -> None:
               f"{np.median(lat) * 1e6:.0f} µs, p95 {np.percentile(lat, 95) * 1e6:.0f} µs (target ≤ 200 µs)")
 
         base = [*CLI, "monitor", *sets, "--model", str(model), "--source"]
-        tiny = recording(config, 1, 40, tmp / "tiny.csv")
-        t0, _ = timed([*base, "-"], tiny)
-        for n in (4000, 40000):
+        runs = {}
+        for n in (4000, 40000):   # two lengths: the difference is the time per sample, start-up cancelled
             long = recording(config, 1, n, tmp / f"long{n}.csv")
-            t, rss = timed([*base, "-"], long)
-            print(f"one pump, {n} samples piped at once ({load()}): {(t - t0) / n * 1e6:.1f} µs per sample "
-                  f"(wall {t:.2f} s less {t0:.2f} s start-up), peak RSS {rss / 2**20:.0f} MiB")
+            runs[n] = timed([*base, "-"], long)
+        (t1, r1), (t2, r2) = runs[4000], runs[40000]
+        print(f"one pump piped at once ({load()}): {(t2 - t1) / 36000 * 1e6:.1f} µs per sample (wall {t1:.2f} s at "
+              f"4,000 samples, {t2:.2f} s at 40,000); peak RSS {r1 / 2**20:.0f} MiB and {r2 / 2**20:.0f} MiB "
+              f"(ratio {r2 / r1:.2f}: 1.00 is flat in the length)")
 
+        n_small = max(args.pumps // 10, 1)
         fleet = recording(config, args.pumps, args.steps, tmp / "fleet.csv")
-        small = recording(config, max(args.pumps // 10, 1), args.steps, tmp / "fleet_small.csv")
+        small = recording(config, n_small, args.steps, tmp / "fleet_small.csv")
         diag = [*CLI, "diagnose", *sets, "--set", "prognosis.write=false", "--model", str(model), "--no-figures",
                 "--probabilities", "none", "-q", "--force", "--measurements"]
-        d0, _ = timed([*diag, str(tiny), "-o", str(tmp / "d0")])
-        m0 = t0
+        d_small, _ = timed([*diag, str(small), "-o", str(tmp / "d0")])
         d, d_rss = timed([*diag, str(fleet), "-o", str(tmp / "d1")])
+        m_small, m_rss_small = timed([*base, str(small)])
         m, m_rss = timed([*base, str(fleet)])
-        _, m_rss_small = timed([*base, str(small)])
-        samples = args.pumps * args.steps
-        per_m, per_d = (m - m0) / samples, (d - d0) / samples
+        samples = (args.pumps - n_small) * args.steps
+        per_m, per_d = (m - m_small) / samples, (d - d_small) / samples
         print(f"fleet of {args.pumps} pumps × {args.steps} steps interleaved ({load()}): monitor "
-              f"{per_m * 1e6:.2f} µs per pump-sample (wall {m:.2f} s), diagnose {per_d * 1e6:.2f} µs (wall {d:.2f} s); "
-              f"ratio {per_m / per_d:.2f} (target ≤ 3); start-ups {m0:.2f} s and {d0:.2f} s taken off; "
+              f"{per_m * 1e6:.2f} µs per pump-sample (wall {m:.2f} s), diagnose on the same file {per_d * 1e6:.2f} µs "
+              f"(wall {d:.2f} s); ratio {per_m / per_d:.2f} (target ≤ 3; the {n_small}-pump runs' times taken off); "
               f"wall ratio {m / d:.2f}")
         print(f"peak RSS: monitor {m_rss / 2**20:.0f} MiB at {args.pumps} pumps, {m_rss_small / 2**20:.0f} MiB at "
-              f"{max(args.pumps // 10, 1)}; diagnose {d_rss / 2**20:.0f} MiB")
+              f"{n_small}; diagnose {d_rss / 2**20:.0f} MiB at {args.pumps}")
         if not args.skip_mqtt:
             lat = mqtt_latency(model, sets, one, args.paced, rate=100.0)
             if lat is not None and len(lat):

@@ -64,6 +64,9 @@ class Core:
         self.names = {"S0": "normal", **{k: f.name for k, f in config.faults.items()}}
         self.expected_nis = _expected_nis(self)
         self.monitor = config.monitor
+        #: log|P_yy| of the normal model at each row of the covariance recursion (to its steady state)
+        self.logdet0 = np.ascontiguousarray(self.cov.rows(0, 1)[1]["logdet"][:, 0])
+        self.nis_bound = config.monitor.nis_ratio * self.expected_nis
 
     def label(self, j: int) -> str:
         method, alpha = self.labels[j]
@@ -253,7 +256,7 @@ def _groups(core: Core, fleet: Fleet, ready: dict[int, list]):
             key = (False, min(k, last_row) if steady and k > last_row else k, len(samples))
         groups.setdefault(key, []).append(slot)
     for (general, _, n), slots in groups.items():
-        yield np.array(slots), (general, n)
+        yield np.sort(np.array(slots)), (general, n)
 
 
 def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[list], kind: tuple,
@@ -262,50 +265,53 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     y = np.array([[s[3] for s in pump] for pump in samples])            # (G, n, 5)
     seqs = np.array([[s[0] for s in pump] for pump in samples])
     labels = [[s[2] for s in pump] for pump in samples]
-    k0 = fleet.steps[slots]
+    # the pumps as a slice when they are all of them, in order (a fleet in step, one pump):
+    # views instead of copies of every array gathered and scattered below
+    sel = slice(None) if len(slots) == len(fleet.ids) and bool((slots == np.arange(len(slots))).all()) else slots
+    k0 = fleet.steps[sel].copy()
     if general:
-        P = np.where(fleet.general[slots, None, None, None], fleet.P[slots],
+        P = np.where(fleet.general[sel, None, None, None], fleet.P[sel],
                      np.stack([_shared_P(core, int(k)) for k in k0]))
-        state = BankState(fleet.x[slots], P, int(k0[0]))
+        state = BankState(fleet.x[sel], P, int(k0[0]))
         bank = run_fast_bank(y, core.models, core.tuning, shared=False, state=state)
-        fleet.general[slots] = True
-        fleet.P[slots] = bank.state.P
-        fleet.x[slots] = bank.state.x
+        fleet.general[sel] = True
+        fleet.P[sel] = bank.state.P
+        fleet.x[sel] = bank.state.x
         loglik, residual = bank.loglik, bank.residual_normal
     else:   # the shared path's own kernel (run_fast_bank's), on the pump's rows of the recursion
         row, rec = core.cov.rows(int(k0[0]), n)
-        x = np.ascontiguousarray(fleet.x[slots])
+        x = np.ascontiguousarray(fleet.x[sel])
         loglik, residual, _, finite = bank_kernels.shared_means(y, core.H, core.b, rec["K"], rec["whiten"],
                                                                 rec["logdet"], row, x, False)
         if not finite:
             raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
                                  "(Q, R, initial covariance) and the measurement scale")
-        fleet.x[slots] = x
-    features = _features(core, fleet, slots, residual, k0)
+        fleet.x[sel] = x
+    features = _features(core, fleet, sel, residual, k0)
     p_svm = posterior(core.svm, features, core.m)
-    rec = mm_recursion(loglik, core.floor, p_svm, core.rec_alphas, core.feedback, prior=fleet.prior[slots])
-    fleet.prior[slots] = rec.prior
+    rec = mm_recursion(loglik, core.floor, p_svm, core.rec_alphas, core.feedback, prior=fleet.prior[sel])
+    fleet.prior[sel] = rec.prior
     p = np.concatenate([rec.p_fused[:, :1], p_svm[:, None], rec.p_fused[:, 1:]], axis=1)   # (G, methods, n, m)
     assessed = assess(p, core.threshold)
-    alarm = AlarmState(fleet.recent[slots], fleet.normal_run[slots], fleet.alarmed[slots], fleet.value[slots])
+    alarm = AlarmState(fleet.recent[sel], fleet.normal_run[sel], fleet.alarmed[sel], fleet.value[sel])
     alarm, held = run_held(alarm, assessed, *core.alarm)
-    fleet.recent[slots], fleet.normal_run[slots], fleet.alarmed[slots], fleet.value[slots] = alarm
-    before = fleet.held[slots]
-    fleet.held[slots] = held[..., -1]
+    fleet.recent[sel], fleet.normal_run[sel], fleet.alarmed[sel], fleet.value[sel] = alarm
+    before = fleet.held[sel].copy()
+    fleet.held[sel] = held[..., -1]
     last = held[..., -1]
-    fleet.held_p[slots] = np.where(last < 0, p[:, :, -1].max(axis=-1),
+    fleet.held_p[sel] = np.where(last < 0, p[:, :, -1].max(axis=-1),
                                    np.take_along_axis(p[:, :, -1], np.maximum(last, 0)[..., None], axis=-1)[..., 0])
     methods = core.event_methods
     full = np.concatenate([before[:, methods, None], held[:, methods]], axis=-1)
-    fleet.alarms[slots] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
+    fleet.alarms[sel] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
     ev.transitions(core, [fleet.ids[s] for s in slots], before, held, p, seqs, labels, k0, out.events)
-    _model_fit(core, fleet, slots, loglik, y, held, k0, seqs, labels, out.events)
+    _model_fit(core, fleet, slots, sel, loglik, y, held, k0, seqs, labels, out.events)
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
     if keep:
         ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
-    fleet.steps[slots] = k0 + n
+    fleet.steps[sel] = k0 + n
 
 
 def _shared_P(core: Core, k: int) -> np.ndarray:
@@ -313,7 +319,7 @@ def _shared_P(core: Core, k: int) -> np.ndarray:
     return core.cov.posterior(k - 1) if k else np.broadcast_to(core.tuning.P0, (core.m, 3, 3))
 
 
-def _features(core: Core, fleet: Fleet, slots: np.ndarray, residual: np.ndarray, k0: np.ndarray) -> np.ndarray:
+def _features(core: Core, fleet: Fleet, slots, residual: np.ndarray, k0: np.ndarray) -> np.ndarray:
     """:func:`pipeline.svm_features` of the run so far, for this batch's steps only: the
     mean of the last L residuals (fewer at the run's start), the last L − 1 carried over."""
     L = core.window
@@ -328,7 +334,7 @@ def _features(core: Core, fleet: Fleet, slots: np.ndarray, residual: np.ndarray,
     return sums / count
 
 
-def _model_fit(core: Core, fleet: Fleet, slots, loglik, y, held, k0, seqs, labels, events) -> None:
+def _model_fit(core: Core, fleet: Fleet, slots, sel, loglik, y, held, k0, seqs, labels, events) -> None:
     """The running mean NIS of the normal model while the pump is held normal (an exponential
     mean over ``monitor.nis_window`` samples; the held state of the first event method):
     ``model_misfit`` when it exceeds ``monitor.nis_ratio`` × what the filters expect of the
@@ -340,13 +346,13 @@ def _model_fit(core: Core, fleet: Fleet, slots, loglik, y, held, k0, seqs, label
     window = core.monitor.nis_window
     beta = 2.0 / (window + 1.0)
     n = loglik.shape[1]
-    logdet = core.cov.rows(0, 1)[1]["logdet"][:, 0]
+    logdet = core.logdet0
     index = np.minimum(k0[:, None] + np.arange(n)[None], len(logdet) - 1)       # (G, n)
     nis = -2.0 * loglik[..., 0] - logdet[index] - 5 * LOG_2PI                  # (G, n)
     use = ~np.isnan(y).any(axis=-1) & (held[:, core.event_methods[0]] == 0)
-    bound = core.monitor.nis_ratio * core.expected_nis
-    running = fleet.nis[slots].copy()
-    flagged = fleet.misfit[slots].copy()
+    bound = core.nis_bound
+    running = fleet.nis[sel].copy()
+    flagged = fleet.misfit[sel].copy()
     for i in range(n):
         running = np.where(use[:, i], (1.0 - beta) * running + beta * nis[:, i], running)
         settled = k0 + i + 1 >= window
@@ -358,5 +364,5 @@ def _model_fit(core: Core, fleet: Fleet, slots, loglik, y, held, k0, seqs, label
                                    nis=float(running[g]), bound=float(bound),
                                    message="model no longer fits: recalibrate" if up[g] else "back within its band"))
         flagged = (flagged | up) & ~down
-    fleet.nis[slots] = running
-    fleet.misfit[slots] = flagged
+    fleet.nis[sel] = running
+    fleet.misfit[sel] = flagged
