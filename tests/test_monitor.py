@@ -135,8 +135,14 @@ def test_stepped_alarm_logic_equals_held_states(k, n, m):
 
 # ---------------------------------------------------------------- the same numbers as diagnose
 
-@pytest.mark.parametrize("name", ["one", "fleet"])
+@pytest.mark.parametrize("name", ["one", "fleet", "joined"])
 def test_stdin_equals_diagnose(work, name):
+    """1 pump, 5 interleaved, and 5 of which one joins half-way (its first sample at step 70)."""
+    if name == "joined" and not (work / "joined.csv").exists():
+        frame = pd.read_csv(work / "fleet.csv", dtype={"run": str})
+        late = frame["run"] == "p4"
+        frame = frame[~late | (frame["time"] >= 7.0)]
+        frame.to_csv(work / "joined.csv", index=False, float_format="%.17g")
     reference = _diagnose(work, name)
     history = work / f"stdin-{name}.sqlite"
     history.unlink(missing_ok=True)
@@ -217,6 +223,44 @@ def test_follow_equals_diagnose_through_rotation(work):
 
 
 # ---------------------------------------------------------------- restarts
+
+def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work):
+    """--follow with --state: SIGTERM stops it between batches with a checkpoint (exit 0); the
+    restart reads on from the file offset, and the history equals an uninterrupted run's. A
+    pump that sends nothing for monitor.stale_after seconds is reported stale."""
+    whole = work / "term-whole"
+    shutil.rmtree(whole, ignore_errors=True)
+    text = (work / "fleet.csv").read_text()
+    assert _monitor(work, "--source", "-", "--state", str(whole), stdin=text).returncode == 0
+    lines = text.splitlines(keepends=True)
+    live = work / "term.csv"
+    live.write_text("".join(lines[:400]))
+    state = work / "term-state"
+    shutil.rmtree(state, ignore_errors=True)
+    args = [sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(["monitor.stale_after=1"]), "--model",
+            str(work / "svm" / "svm.skops"), "--method", "all", "--source", str(live), "--follow", "--state", str(state)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
+    _wait_for(proc, "watching")
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "stopped by SIGTERM; checkpoint written" in _seen_stderr.get(proc.pid, "") + err
+    first = _events(out)
+    assert {e["pump"] for e in first if e["event"] == "stale"} == {f"p{i}" for i in range(5)}
+    with open(live, "a") as fh:
+        fh.write("".join(lines[400:]))
+    again = subprocess.run([*args, "--idle-exit", "2"], capture_output=True, text=True, cwd=work, env=env, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert "resuming from" in again.stderr
+    for table in ("events", "probabilities"):
+        got = _table(state / "history.sqlite", table)
+        expected = _table(whole / "history.sqlite", table)
+        if table == "events":
+            got = got[got["event"] != "stale"].reset_index(drop=True)   # wall-clock events: not in the other run
+        pd.testing.assert_frame_equal(got, expected)
+
 
 def _table(history: Path, name: str) -> pd.DataFrame:
     with sqlite3.connect(history) as db:

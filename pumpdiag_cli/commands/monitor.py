@@ -221,6 +221,8 @@ def _stale(fleet, last_seen, stale, after, fmt, alarms_only, emit, store) -> Non
             found.append(ev.event("stale", fleet.ids[slot], fleet.seq - 1, int(fleet.steps[slot]) - 1,
                                   None if np.isnan(t) else float(t), seconds=round(now - seen, 3)))
     if found:
+        if store is not None:
+            store.write(found, [], [])
         _print(found, -1, fmt, alarms_only, emit)
 
 
