@@ -27,12 +27,17 @@ from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UnitError, factor
 #: PUMPDIAG_MONITOR_KILL_AFTER=N: SIGKILL this process right after the batch that takes the
 #: N-th record (its events written and printed, no checkpoint after it): the tests' kill points.
 KILL_ENV = "PUMPDIAG_MONITOR_KILL_AFTER"
+#: The methods a stream diagnoses (diagnose's IMM, log-linear and detectors are not streamed yet).
+STREAMED = ("MM", "SVM", "SVM-MM")
 
 
-def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None) -> list[int]:
-    """Indices of ``--method`` values (MM, SVM, SVM-MM = at the first α_p, SVM-MM(0.95), all)."""
+def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None,
+                  reported: tuple[str, float] = ("SVM-MM", float("nan"))) -> list[int]:
+    """Indices of ``--method`` values (MM, SVM, SVM-MM = at the first α_p, SVM-MM(0.95), all);
+    without any, the verdict line's method (``diagnosis.verdict_method``) where the stream
+    has it, else SVM-MM at the first α_p."""
     if not wanted:
-        return [2]
+        return [core_labels.index(reported)] if reported in core_labels else [2]
     labels = [f"SVM-MM({a:g})" if m == "SVM-MM" else m for m, a in core_labels]
     out: list[int] = []
     for w in wanted:
@@ -126,7 +131,10 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     with tempfile.TemporaryDirectory(prefix="pumpdiag-monitor-") as scratch:
         models = load_or_train(config, model, Path(state_dir or scratch), log)
     core = Core(config, models["S0"], None)
-    core.event_methods = event_methods(core.labels, methods)
+    core.event_methods = event_methods(core.labels, methods, config.diagnosis.reported())
+    others = [m for m in config.diagnosis.methods if m not in STREAMED]
+    if others:
+        log(f"note: monitor streams {', '.join(STREAMED)}; diagnosis.methods' {', '.join(others)} are not streamed")
     fleet, header, position = Fleet.empty(core), None, {}
     if state_dir is not None:
         loaded = state.load(state_dir, core)

@@ -23,7 +23,7 @@ from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis.probability import assess, initial_prior, mm_recursion
 from pumpdiag_cli.diagnosis.svm import posterior, posterior_model
 from pumpdiag_cli.errors import NumericalError
-from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.experiments.pipeline import single_model_set, without_missing
 from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
@@ -289,7 +289,8 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
         fleet.x[sel] = x
     features = _features(core, fleet, sel, residual, k0)
     p_svm = posterior(core.svm, features, core.m)
-    rec = mm_recursion(loglik, core.floor, p_svm, core.rec_alphas, core.feedback, prior=fleet.prior[sel])
+    rec = mm_recursion(loglik, core.floor, without_missing(p_svm, y), core.rec_alphas, core.feedback,
+                       prior=fleet.prior[sel])   # a sample missing a channel: no SVM evidence, as in diagnose
     fleet.prior[sel] = rec.prior
     p = np.concatenate([rec.p_fused[:, :1], p_svm[:, None], rec.p_fused[:, 1:]], axis=1)   # (G, methods, n, m)
     assessed = assess(p, core.threshold)
