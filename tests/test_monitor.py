@@ -463,6 +463,40 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker):
     assert_same_as_diagnose(reference, history, events)
 
 
+def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
+    """QoS 1 in a persistent session: SIGTERM the monitor half-way (a checkpoint), publish the
+    rest while it is down, restart it: the history is diagnose's, nothing lost or doubled."""
+    reference = _diagnose(work, "fleet")
+    lines = (work / "fleet.csv").read_text().splitlines(keepends=True)
+    half = len(lines) // 2
+    (work / "fleet_a.csv").write_text("".join(lines[:half]))
+    (work / "fleet_b.csv").write_text(lines[0] + "".join(lines[half:]))
+    state = work / "broker-state"
+    shutil.rmtree(state, ignore_errors=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    args = [sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model", str(work / "svm" / "svm.skops"),
+            "--method", "all", "--source", broker, "--state", str(state), "--client-id", "pumpdiag-down"]
+
+    def publish(name):
+        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / name), "--rate", "0",
+                              "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+        assert pub.returncode == 0, pub.stderr
+
+    first = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
+    _wait_for(first, "mqtt: connected")
+    publish("fleet_a.csv")
+    time.sleep(3.0)
+    first.send_signal(signal.SIGTERM)
+    out_a, err_a = first.communicate(timeout=60)
+    assert first.returncode == 0, err_a
+    publish("fleet_b.csv")                      # while no monitor is connected
+    second = subprocess.run([*args, "--idle-exit", "3"], capture_output=True, text=True, cwd=work, env=env,
+                            timeout=120)
+    assert second.returncode == 0, second.stderr
+    assert "resuming from" in second.stderr
+    assert_same_as_diagnose(reference, state / "history.sqlite", _events(out_a) + _events(second.stdout))
+
+
 _seen_stderr: dict[int, str] = {}
 
 

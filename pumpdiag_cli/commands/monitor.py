@@ -176,14 +176,16 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
                     if store is not None:
                         store.write(out.events, out.probabilities, _pump_rows(core, fleet, touched))
                     _print(out.events, printed_upto, fmt, alarms_only, emit)
+                    if hasattr(chunks, "ack"):   # taken in: the broker need not send these again
+                        chunks.ack(chunk)
                     if kill_after and fleet.seq >= kill_after:
                         os.kill(os.getpid(), signal.SIGKILL)
                     if state_dir is not None and fleet.seq >= next_checkpoint:
-                        state.save(state_dir, core, fleet, parser.header, chunk.position)
+                        state.save(state_dir, core, fleet, parser.header, _position(chunk))
                         next_checkpoint = fleet.seq + every
                 if stale_after:
                     _stale(fleet, last_seen, stale, stale_after, fmt, alarms_only, emit, store)
-                position = chunk.position
+                position = _position(chunk)
         finally:
             chunks.close()
         if state_dir is not None:
@@ -195,6 +197,10 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
         store.close()
     log(f"{fleet.seq} records, {len(fleet.ids)} pump(s), {int(fleet.dropped.sum()) + fleet.unassigned_dropped} dropped")
     return fleet.seq
+
+
+def _position(chunk) -> dict:
+    return {k: v for k, v in chunk.position.items() if k != "acks"}
 
 
 def _open(source, follow, position, idle_exit, stop, topic, client_id, log, limit):

@@ -132,13 +132,29 @@ def follow_source(path: Path, position: dict | None = None, idle_exit: float = 0
         handle.close()
 
 
+class Chunks:
+    """A source's chunks with ``ack(chunk)``: what the consumer calls once a chunk is taken in
+    (its events written). Only the MQTT source acknowledges; the others have nothing to say."""
+
+    def __init__(self, chunks: Iterator[Chunk], ack=lambda chunk: None):
+        self._chunks, self.ack = chunks, ack
+
+    def __iter__(self):
+        return self._chunks
+
+    def close(self) -> None:
+        self._chunks.close()
+
+
 def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, stop=lambda: False,
-                log=lambda _: None, limit: int = 1024) -> Iterator[Chunk]:
+                log=lambda _: None, limit: int = 1024) -> Chunks:
     """Messages of an MQTT broker (``mqtt://host:port``), QoS 1 in a persistent session
     (``client_id``, clean session off): what arrives while the monitor is down waits on the
-    broker. A message's payload is one or more JSON lines; a topic ``…/<pump>/…`` matched by
-    a ``+`` of ``topic`` names the pump of lines that name none. A lost connection is
-    reconnected with backoff (1 s doubling to 30 s)."""
+    broker. A message is acknowledged only once its chunk is taken in (``Chunks.ack``), so
+    what was received but not yet taken in when the monitor stops (a signal) is sent again.
+    A message's payload is one or more JSON lines; a topic ``…/<pump>/…`` matched by a ``+``
+    of ``topic`` names the pump of lines that name none. A lost connection is reconnected
+    with backoff (1 s doubling to 30 s)."""
     try:
         import paho.mqtt.client as mqtt
     except ImportError:
@@ -146,7 +162,8 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
     host, port = _broker(url)
     plus = [i for i, part in enumerate(topic.split("/")) if part == "+"]
     inbox: queue.Queue = queue.Queue()
-    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, clean_session=False)
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, clean_session=False,
+                         manual_ack=True)
     client.reconnect_delay_set(1, 30)
 
     def on_connect(c, userdata, flags, reason, properties):
@@ -155,40 +172,50 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
         log(f"mqtt: connected to {host}:{port} ({reason})")
 
     def on_message(c, userdata, message):
-        inbox.put((message.topic, message.payload))
+        inbox.put((message.topic, message.payload, message.mid, message.qos))
 
     client.on_connect = on_connect
     client.on_message = on_message
     client.on_disconnect = lambda c, u, flags, reason, properties: log(f"mqtt: disconnected ({reason}); reconnecting")
     client.connect_async(host, port, keepalive=30)
     client.loop_start()
-    received, last_data = 0, time.monotonic()
-    try:
-        while not stop():
-            try:
-                first = inbox.get(timeout=TICK)
-            except queue.Empty:
-                if idle_exit and received and time.monotonic() - last_data > idle_exit:
-                    break
-                yield Chunk([], {"kind": "mqtt", "client_id": client_id, "messages": received})
-                continue
-            messages = [first]
-            while len(messages) < limit:
+
+    def chunks() -> Iterator[Chunk]:
+        received, last_data = 0, time.monotonic()
+        try:
+            while not stop():
                 try:
-                    messages.append(inbox.get_nowait())
+                    first = inbox.get(timeout=TICK)
                 except queue.Empty:
-                    break
-            lines = []
-            for name, payload in messages:
-                parts = name.split("/")
-                pump = parts[plus[0]] if plus and len(parts) > plus[0] else None
-                lines += [(line, pump) for line in payload.decode("utf-8", errors="replace").splitlines()]
-            received += len(messages)
-            last_data = time.monotonic()
-            yield Chunk(lines, {"kind": "mqtt", "client_id": client_id, "messages": received})
-    finally:
-        client.loop_stop()
-        client.disconnect()
+                    if idle_exit and received and time.monotonic() - last_data > idle_exit:
+                        break
+                    yield Chunk([], {"kind": "mqtt", "client_id": client_id, "messages": received})
+                    continue
+                messages = [first]
+                while len(messages) < limit:
+                    try:
+                        messages.append(inbox.get_nowait())
+                    except queue.Empty:
+                        break
+                lines = []
+                for name, payload, _, _ in messages:
+                    parts = name.split("/")
+                    pump = parts[plus[0]] if plus and len(parts) > plus[0] else None
+                    lines += [(line, pump) for line in payload.decode("utf-8", errors="replace").splitlines()]
+                received += len(messages)
+                last_data = time.monotonic()
+                yield Chunk(lines, {"kind": "mqtt", "client_id": client_id, "messages": received,
+                                    "acks": [(mid, qos) for _, _, mid, qos in messages]})
+        finally:
+            client.loop_stop()
+            client.disconnect()
+
+    def ack(chunk: Chunk) -> None:
+        for mid, qos in chunk.position.get("acks", ()):
+            if qos:
+                client.ack(mid, qos)
+
+    return Chunks(chunks(), ack)
 
 
 def _broker(url: str) -> tuple[str, int]:
