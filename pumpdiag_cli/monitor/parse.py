@@ -71,6 +71,12 @@ def _time(value) -> tuple[float | None, str | None]:
 
 def _channels(values: list, factors: np.ndarray) -> tuple[np.ndarray, str | None]:
     """The five channels (internal units, NaN where missing or bad) and what was left out."""
+    try:   # the usual sample: five numbers, all finite and not negative
+        numbers = [float(v) for v in values if not isinstance(v, bool)]
+        if len(numbers) == len(CHANNELS) and min(numbers) >= 0.0 and math.isfinite(sum(numbers)):
+            return np.array(numbers) * factors, None
+    except (TypeError, ValueError):
+        pass
     y = np.full(len(CHANNELS), np.nan)
     bad = []
     for c, v in enumerate(values):

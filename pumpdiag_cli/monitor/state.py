@@ -55,8 +55,8 @@ def save(folder: Path, core: Core, fleet: Fleet, header: list[str] | None, posit
     meta = {"format": FORMAT, "config": config_record(core), "model": model_digest(core), "ids": fleet.ids,
             "seq": fleet.seq, "unassigned_dropped": fleet.unassigned_dropped, "header": header,
             "position": position,
-            "pending": [[(int(s), None if t is None else float(t), _label(lab), [float(v) for v in y])
-                         for s, t, lab, y in buffer] for buffer in fleet.pending]}
+            "pending": [[(int(s), None if t is None else float(t), _label(lab), [float(v) for v in y], bool(gap))
+                         for s, t, lab, y, gap in buffer] for buffer in fleet.pending]}
     arrays = {name: getattr(fleet, name) for name in _ARRAYS}
     with atomic_path(folder / FILE) as tmp:
         with open(tmp, "wb") as fh:
@@ -94,7 +94,7 @@ def load(folder: Path, core: Core) -> tuple[Fleet, list[str] | None, dict] | Non
         setattr(fleet, name, value)
     fleet.ids, fleet.seq = list(meta["ids"]), int(meta["seq"])
     fleet.unassigned_dropped = int(meta["unassigned_dropped"])
-    fleet.pending = [[(s, t, lab, np.array(y)) for s, t, lab, y in buffer] for buffer in meta["pending"]]
+    fleet.pending = [[(s, t, lab, np.array(y), gap) for s, t, lab, y, gap in buffer] for buffer in meta["pending"]]
     return fleet, meta["header"], meta["position"]
 
 

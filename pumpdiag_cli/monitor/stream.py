@@ -109,7 +109,7 @@ class Fleet:
     dropped: np.ndarray = None         # (P,) samples dropped
     nis: np.ndarray = None             # (P,) running mean NIS of the best model
     misfit: np.ndarray = None          # (P,) bool: model_misfit reported, not yet back in band
-    pending: list = field(default_factory=list)   # per pump: [(seq, time, label, y)] before the unit check
+    pending: list = field(default_factory=list)   # per pump: [(seq, time, label, y, gap)] before the unit check
     seq: int = 0                       # records read so far (each record's number)
     unassigned_dropped: int = 0        # dropped lines that named no pump
 
@@ -200,7 +200,7 @@ def advance(core: Core, fleet: Fleet, records: list[Record], keep_probabilities:
             continue
         if r.channels_dropped:
             out.events.append(ev.dropped(r.pump, seq, r.label, r.channels_dropped, step=None, channels=True))
-        accepted.setdefault(slot, []).append((seq, r.time, r.label, r.y))
+        accepted.setdefault(slot, []).append((seq, r.time, r.label, r.y, r.channels_dropped is not None))
     ready: dict[int, list] = {}
     for slot, samples in accepted.items():
         if fleet.status[slot] == ACTIVE:
@@ -228,7 +228,7 @@ def advance(core: Core, fleet: Fleet, records: list[Record], keep_probabilities:
     later: dict[int, list] = {}
     for slot, samples in list(ready.items()):
         if not fleet.general[slot]:
-            gap = next((i for i, s in enumerate(samples) if np.isnan(s[3]).any()), None)
+            gap = next((i for i, s in enumerate(samples) if s[4]), None)   # s[4]: a channel is missing
             if gap is not None:
                 later[slot] = samples[gap:]
                 if gap:
@@ -250,7 +250,7 @@ def _groups(core: Core, fleet: Fleet, ready: dict[int, list]):
     last_row = len(core.cov) - 1
     for slot, samples in ready.items():
         k = int(fleet.steps[slot])
-        if fleet.general[slot] or any(np.isnan(s[3]).any() for s in samples):
+        if fleet.general[slot] or any(s[4] for s in samples):
             key = (True, -1, len(samples))
         else:
             key = (False, min(k, last_row) if steady and k > last_row else k, len(samples))
