@@ -165,6 +165,7 @@ def main() -> None:
     ap.add_argument("--paced", type=int, default=2000)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-mqtt", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each fleet command (the fastest counts)")
     args = ap.parse_args()
     if args.quick:
         args.pumps, args.paced = 100, 300
@@ -200,15 +201,20 @@ def main() -> None:
         small = recording(config, n_small, args.steps, tmp / "fleet_small.csv")
         diag = [*CLI, "diagnose", *sets, "--set", "prognosis.write=false", "--model", str(model), "--no-figures",
                 "--probabilities", "none", "-q", "--force", "--measurements"]
-        d_small, _ = timed([*diag, str(small), "-o", str(tmp / "d0")])
-        d, d_rss = timed([*diag, str(fleet), "-o", str(tmp / "d1")])
-        m_small, m_rss_small = timed([*base, str(small)])
-        m, m_rss = timed([*base, str(fleet)])
+        # the fastest of --repeat runs of each, alternating: the machine is shared
+        d_small, d, m_small, m = ((1e9, 0),) * 4
+        for _ in range(args.repeat):
+            d_small = min(d_small, timed([*diag, str(small), "-o", str(tmp / "d0")]))
+            d = min(d, timed([*diag, str(fleet), "-o", str(tmp / "d1")]))
+            m_small = min(m_small, timed([*base, str(small)]))
+            m = min(m, timed([*base, str(fleet)]))
+        (d_small, _), (d, d_rss), (m_small, m_rss_small), (m, m_rss) = d_small, d, m_small, m
         samples = (args.pumps - n_small) * args.steps
         per_m, per_d = (m - m_small) / samples, (d - d_small) / samples
         print(f"fleet of {args.pumps} pumps × {args.steps} steps interleaved ({load()}): monitor "
               f"{per_m * 1e6:.2f} µs per pump-sample (wall {m:.2f} s), diagnose on the same file {per_d * 1e6:.2f} µs "
-              f"(wall {d:.2f} s); ratio {per_m / per_d:.2f} (target ≤ 3; the {n_small}-pump runs' times taken off); "
+              f"(wall {d:.2f} s); ratio {per_m / per_d:.2f} (target ≤ 3; the {n_small}-pump runs' times taken off; the fastest "
+              f"of {args.repeat} runs each); "
               f"wall ratio {m / d:.2f}")
         print(f"peak RSS: monitor {m_rss / 2**20:.0f} MiB at {args.pumps} pumps, {m_rss_small / 2**20:.0f} MiB at "
               f"{n_small}; diagnose {d_rss / 2**20:.0f} MiB at {args.pumps}")
