@@ -47,7 +47,6 @@ from pumpdiag_cli.config.method import (  # noqa: F401
     DiagnosisConfig,
     FilterConfig,
     GlrDetector,
-    MonitorConfig,
     MonteCarloConfig,
     PrognosisConfig,
     RateChange,
@@ -58,6 +57,7 @@ from pumpdiag_cli.config.method import (  # noqa: F401
     method_label,
     method_names,
 )
+from pumpdiag_cli.config.monitor import MonitorConfig  # noqa: F401
 from pumpdiag_cli.config.plant import (  # noqa: F401
     CalibrationConfig,
     ExponentialProfile,

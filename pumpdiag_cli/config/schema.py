@@ -12,13 +12,13 @@ from pumpdiag_cli.config.method import (
     CompareConfig,
     DiagnosisConfig,
     FilterConfig,
-    MonitorConfig,
     MonteCarloConfig,
     PrognosisConfig,
     ScenariosConfig,
     SvmConfig,
     SweepConfig,
 )
+from pumpdiag_cli.config.monitor import MonitorConfig
 from pumpdiag_cli.config.plant import (
     CalibrationConfig,
     FaultChange,
