@@ -27,3 +27,17 @@ def manifest_paths(folder) -> list[str]:
             data = (Path(folder) / entry["path"]).read_bytes()
             assert (entry["size"], entry["sha256"]) == (len(data), hashlib.sha256(data).hexdigest()), entry
     return [entry["path"] for entry in entries]
+
+
+def assert_error(result, code: int, *needles: str, after_warnings: bool = False) -> str:
+    """Exit ``code``, one ``error: …`` message holding every needle, no traceback: the
+    message opens stderr, or with ``after_warnings`` ends it (warnings may come first)."""
+    assert result.exit_code == code, (result.exit_code, result.output, result.exception)
+    assert isinstance(result.exception, SystemExit), repr(result.exception)  # not an escaped bug
+    assert "Traceback" not in result.output
+    stderr = result.stderr
+    opening = stderr.splitlines()[-1] if after_warnings and stderr.strip() else stderr
+    assert opening.startswith("error: "), stderr
+    for needle in needles:
+        assert needle in stderr, f"{needle!r} not in {stderr!r}"
+    return stderr

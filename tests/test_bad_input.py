@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from helpers import manifest_paths
+from helpers import assert_error, manifest_paths
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -46,18 +46,6 @@ def _no_debug(monkeypatch):
 
 def invoke(*args: str):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_error(result, code: int, *needles: str) -> str:
-    """Exit ``code``, one ``error: …`` message holding every needle, no traceback."""
-    assert result.exit_code == code, (result.exit_code, result.output, result.exception)
-    assert isinstance(result.exception, SystemExit), repr(result.exception)  # not an escaped bug
-    assert "Traceback" not in result.output
-    stderr = result.stderr
-    assert stderr.startswith("error: "), stderr
-    for needle in needles:
-        assert needle in stderr, f"{needle!r} not in {stderr!r}"
-    return stderr
 
 
 # ====================================================================== 1. configs

@@ -10,6 +10,7 @@ import typing
 
 import pytest
 import yaml
+from helpers import assert_error
 from pydantic import BaseModel
 from typer.testing import CliRunner
 
@@ -29,17 +30,6 @@ def _no_debug(monkeypatch):
 
 def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_error(result, code: int, *needles: str) -> str:
-    assert result.exit_code == code, (result.exit_code, result.output, result.exception)
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output
-    stderr = result.stderr
-    assert stderr.startswith("error: "), stderr
-    for needle in needles:
-        assert needle in stderr, f"{needle!r} not in {stderr!r}"
-    return stderr
 
 
 # ---------------------------------------------------------------- M1: one size check for every command

@@ -8,6 +8,7 @@ using what was planted).
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_error as assert_error_opening
 from helpers import manifest_paths
 from typer.testing import CliRunner
 
@@ -33,6 +35,8 @@ FAST_CONFIG = load_config(None, ["svm.train_steps_per_state=100"])
 SIM = ["simulate", "--seeds", 1, "--set", "schedule.ramp_steps=20", "--set", "schedule.fault_steps=5"]
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
+#: the refusal ends stderr (warnings may come first)
+assert_error = functools.partial(assert_error_opening, after_warnings=True)
 
 
 @pytest.fixture(autouse=True)
@@ -42,16 +46,6 @@ def _no_debug(monkeypatch):
 
 def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_error(result, code: int, *needles: str) -> str:
-    assert result.exit_code == code, (result.exit_code, result.output, result.exception)
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output
-    assert result.stderr.splitlines()[-1].startswith("error: "), result.stderr   # after any warning
-    for needle in needles:
-        assert needle in result.stderr, f"{needle!r} not in {result.stderr!r}"
-    return result.stderr
 
 
 def sha(data: bytes) -> str:
