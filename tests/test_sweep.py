@@ -421,7 +421,8 @@ def test_a_sweep_of_a_config_trained_before_reuses_its_svm(tmp_path, monkeypatch
     assert (tmp_path / "b" / "svm_report.md").read_text() == (tmp_path / "a" / "svm_report.md").read_text()
     run("c", "--set", "svm.C=20")                                     # another config: trained
     assert len(trained) == 2
-    (entry,) = [p for p in (tmp_path / "cache").iterdir() if (p / "svm.skops").read_bytes() == first[2]]
+    entries = [p for p in (tmp_path / "cache").iterdir() if p.is_dir()]   # not the cache's .lock
+    (entry,) = [p for p in entries if (p / "svm.skops").read_bytes() == first[2]]
     (entry / "posterior.npz").write_bytes(b"not an npz")
     assert run("d")[1] == first[1] and len(trained) == 3              # damaged: trained again, same sweep
     monkeypatch.setenv("PUMPDIAG_CACHE", "0")
