@@ -56,6 +56,7 @@ nav:
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce.md
       - Diagnose your own pump: tutorials/own-pump.md
+      - Watch a running pump: tutorials/monitor.md
   - How-to guides:
       - Sweeps and clusters: how-to/sweeps.md
       - Compare methods: how-to/compare.md
