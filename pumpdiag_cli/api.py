@@ -175,7 +175,7 @@ def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None
     or taken from the cache when omitted). ``probabilities`` is ``all``, ``decisions`` (the
     steps where a state changes) or ``none``. Writes no file."""
     from pumpdiag_cli.commands.diagnose import diagnose_runs, time_unit
-    from pumpdiag_cli.commands.run_tables import batch_verdicts, sensor_notes, summary_json, verdict_lines
+    from pumpdiag_cli.commands.run_tables import batch_verdicts, fit_warning, sensor_notes, summary_json, verdict_lines
     from pumpdiag_cli.commands.severity_files import severity_frames
     from pumpdiag_cli.experiments.methods import configured
     from pumpdiag_cli.report.held_severity import held_estimates, with_severity
@@ -194,13 +194,16 @@ def diagnose(config: Config, data: Data, models: Mapping[str, Any] | None = None
         return pd.concat(present, ignore_index=True) if present else pd.DataFrame()
 
     verdicts = joined([r.summary for r in results])
+    warning = fit_warning(verdicts, "the recording")
+    if warning:   # the model does not fit some runs: what the command prints on stderr
+        log(warning)
     sev = prog = None
     table = verdicts   # summary.json's rows: with the held fault's severity and RUL, as the CLI writes them
     if severity and config.prognosis.write:
         sev, prog, _ = severity_frames(config, models, runs, [(b.run, b.d) for b in batches])
         table = with_severity(config, verdicts, held_estimates(config, sev)) if len(verdicts) else verdicts
     return DiagnosisResult(
-        verdicts=verdicts, alarms=joined([r.alarms for r in results]),
+        verdicts=table, alarms=joined([r.alarms for r in results]),
         probabilities=joined([r.probabilities for r in results]),
         metrics=joined([r.metrics for r in results]).drop(columns=["unknown_steps"], errors="ignore"),
         severity=sev, prognosis=prog, summary=json.loads(summary_json(config, table, unit, sensor_notes(batches))),
