@@ -21,6 +21,7 @@ from pumpdiag_cli.version import __version__
 if TYPE_CHECKING:
     from pumpdiag_cli.api import (
         DiagnosisResult,
+        Monitor,
         calibrate,
         diagnose,
         load_config,
@@ -30,8 +31,8 @@ if TYPE_CHECKING:
         train,
     )
 
-__all__ = ["DiagnosisResult", "__version__", "calibrate", "diagnose", "load_config", "read_measurements", "simulate",
-           "sweep", "train"]
+__all__ = ["DiagnosisResult", "Monitor", "__version__", "calibrate", "diagnose", "load_config", "read_measurements",
+           "simulate", "sweep", "train"]
 
 
 def __getattr__(name: str) -> Any:

@@ -234,5 +234,42 @@ def sweep(config: Config, *, alphas: Sequence[float] | None = None, seeds: int |
     return pd.concat(frames, ignore_index=True)
 
 
-__all__ = ["Data", "DiagnosisResult", "calibrate", "diagnose", "load_config", "read_measurements", "simulate",
+class Monitor:
+    """The streaming diagnosis of ``pumpdiag monitor``, fed from Python: lines in (a CSV header
+    first, then one row a sample, or JSON objects; a ``pump`` column or field for a fleet),
+    the events of the samples they carry out, as the command prints them (one dict each:
+    ``alarm_raised``, ``held_changed``, ``alarm_cleared``, ``status``, ``model_misfit``,
+    ``sample_dropped``, …). Each call continues every pump's filters, probabilities and alarm
+    logic from the calls before; the numbers are ``diagnose``'s on the same samples. No
+    source, history or checkpoint: those are the command's."""
+
+    def __init__(self, config: Config, models: Mapping[str, Any] | None = None, *,
+                 units: Mapping[str, str] | None = None, methods: Sequence[str] | None = None):
+        from pumpdiag_cli.commands.monitor import event_methods, input_factors
+        from pumpdiag_cli.monitor.parse import Parser
+        from pumpdiag_cli.monitor.stream import Core, Fleet
+
+        models = dict(models) if models is not None else train(config)
+        self._core = Core(config, models["S0"], None)
+        self._core.event_methods = event_methods(self._core.labels, list(methods) if methods else None,
+                                                 config.diagnosis.reported())
+        self._fleet = Fleet.empty(self._core)
+        self._parser = Parser(input_factors(config, dict(units) if units else None))
+
+    def feed(self, lines: str | Sequence[str]) -> list[dict[str, Any]]:
+        """Take ``lines`` (or one text of lines) in arrival order; the events they raise."""
+        from pumpdiag_cli.monitor.stream import advance
+
+        if isinstance(lines, str):
+            lines = lines.splitlines()
+        records = [r for r in map(self._parser.parse, lines) if r is not None]
+        return advance(self._core, self._fleet, records).events if records else []
+
+    @property
+    def pumps(self) -> list[str]:
+        """The pumps seen so far, in the order they joined."""
+        return list(self._fleet.ids)
+
+
+__all__ = ["Data", "DiagnosisResult", "Monitor", "calibrate", "diagnose", "load_config", "read_measurements", "simulate",
            "sweep", "train"]

@@ -5,8 +5,10 @@ with a warm cache trains nothing; importing the package stays light."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -115,3 +117,24 @@ def test_importing_the_package_loads_no_heavy_module():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     version, loaded = done.stdout.split(" ", 1)
     assert version == pdg.__version__ and loaded.strip() == "[]"
+
+
+def test_the_monitor_class_gives_the_commands_events(notebook, tmp_path):
+    """pdg.Monitor fed the recording's lines in two parts raises the events `pumpdiag monitor`
+    prints for the same stream (its filters and alarm logic carried across the calls)."""
+    config, recording, *_ , folder = notebook
+    stream = recording.assign(pump=recording["scenario"] + "_" + recording["seed"].astype(str))
+    stream = stream.iloc[stream.groupby("pump").cumcount().argsort(kind="stable")]   # the two pumps interleaved
+    stream.to_csv(tmp_path / "stream.csv", index=False)
+    text = (tmp_path / "stream.csv").read_text(encoding="utf-8").splitlines()
+    monitor = pdg.Monitor(config, pdg.train(config))
+    half = len(text) // 2
+    events = monitor.feed(text[:half]) + monitor.feed("\n".join(text[half:]))
+    assert set(monitor.pumps) == {"S2_0", "S2_1"} and any(e["event"] == "alarm_raised" for e in events)
+    cli = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", "--source", str(tmp_path / "stream.csv"),
+                          *SET, "-q"], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "PYTHONPATH": str(Path(pdg.__file__).parents[1])})
+    assert cli.returncode == 0, cli.stderr
+    printed = [json.loads(line) for line in cli.stdout.splitlines()]
+    alarms = ("alarm_raised", "held_changed", "alarm_cleared")
+    assert [e for e in events if e["event"] in alarms] == [e for e in printed if e["event"] in alarms]

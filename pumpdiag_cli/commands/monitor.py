@@ -53,7 +53,8 @@ def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None
     return list(dict.fromkeys(out))
 
 
-def _factors(config: Config, units: dict[str, str] | None) -> np.ndarray:
+def input_factors(config: Config, units: dict[str, str] | None) -> np.ndarray:
+    """Each channel's factor from the stream's units (``input_units``, then ``units``) to internal units."""
     chosen = {**config.input_units, **(units or {})}
     try:
         return np.array([factor(c, chosen.get(c, INTERNAL_UNITS[c])) for c in CHANNELS])
@@ -127,7 +128,7 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
         raise InputError(f"--format {fmt!r}: choose json or text")
     if source != "-" and not source.startswith("mqtt://") and not follow and not Path(source).is_file():
         raise InputError(f"--source {source}: not a file (use - for stdin, --follow for a file still being written)")
-    factors = _factors(config, units)
+    factors = input_factors(config, units)
     with tempfile.TemporaryDirectory(prefix="pumpdiag-monitor-") as scratch:
         models = load_or_train(config, model, Path(state_dir or scratch), log)
     core = Core(config, models["S0"], None)
