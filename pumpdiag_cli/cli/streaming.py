@@ -13,6 +13,7 @@ from typing import Annotated, Optional
 import typer
 
 from pumpdiag_cli.cli.app import app
+from pumpdiag_cli.cli.checks import _parse_units
 from pumpdiag_cli.cli.session import Session, call_command, execute, open_session
 from pumpdiag_cli.errors import InputError
 
@@ -28,16 +29,6 @@ def _emit(line: str) -> None:
         sys.stdout.flush()
     except BrokenPipeError:   # the reader went away: stop as on a signal
         raise KeyboardInterrupt from None
-
-
-def _units(units: list[str] | None) -> dict[str, str]:
-    parsed = {}
-    for item in units or []:
-        channel, sep, unit = item.partition("=")
-        if not sep or not channel.strip() or not unit.strip():
-            raise InputError(f"--units {item!r}: expected CHANNEL=UNIT, like p_o=bar")
-        parsed[channel.strip()] = unit.strip()
-    return parsed
 
 
 def monitor(
@@ -71,7 +62,7 @@ def monitor(
         from pumpdiag_cli.config import load_config
 
         cfg = load_config(config, set_ or [])
-        parsed = _units(units)
+        parsed = _parse_units(units)
         if model is not None and not model.is_file():
             raise InputError(f"model file not found: {model}")
         from pumpdiag_cli.commands.monitor import run_monitor
