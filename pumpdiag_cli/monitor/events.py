@@ -10,14 +10,11 @@ import math
 
 import numpy as np
 
-from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UNIT_FACTORS
+from pumpdiag_cli.io.plausibility import REFUSE_FACTOR, WARN_RELATIVE, unit_hint  # as a file is checked
+from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS
 
 #: Events ``-q`` prints (the alarms).
 ALARM_EVENTS = ("alarm_raised", "held_changed", "alarm_cleared")
-#: A channel's median this many times off the configured operating point refuses the pump
-#: (as :mod:`io.ingest` refuses a file); more than ``WARN_RELATIVE`` off is a warning.
-REFUSE_FACTOR = 2.0
-WARN_RELATIVE = 0.10
 
 
 def event(kind: str, pump: str | None, seq: int, step: int | None, time, **fields) -> dict:
@@ -108,7 +105,7 @@ def unit_check(core, y: np.ndarray) -> tuple[bool, str | None]:
         c = int(np.argmax(far))
         name = CHANNELS[c]
         return True, (f"{name}: median {medians[c]:.4g} is {ratio[c]:.3g}× the configured {core.nominal[c]:.4g} "
-                      f"{INTERNAL_UNITS[name]}{_unit_hint(name, medians[c], core.nominal[c])}; the pump's samples "
+                      f"{INTERNAL_UNITS[name]}{unit_hint(name, medians[c], INTERNAL_UNITS[name], core.nominal[c])}; the pump's samples "
                       "are dropped")
     off = np.abs(ratio - 1.0)
     if np.isfinite(off).any() and np.nanmax(off) > WARN_RELATIVE:
@@ -119,13 +116,3 @@ def unit_check(core, y: np.ndarray) -> tuple[bool, str | None]:
                        "`pumpdiag calibrate` on a healthy recording")
     return False, None
 
-
-def _unit_hint(channel: str, value: float, nominal: float) -> str:
-    best, best_off = None, math.log(1.5)
-    for name, f in UNIT_FACTORS[channel].items():
-        if f == 1.0 or value <= 0:
-            continue
-        off = abs(math.log(value * f / nominal))
-        if off < best_off:
-            best, best_off = name, off
-    return f": is it in {best}? pass --units {channel}={best}" if best else ": check the channel and its unit (--units)"
