@@ -194,13 +194,15 @@ def test_stdin_equals_diagnose_with_a_residual_window(work, tmp_path_factory):
     assert_same_as_diagnose(root / "diagnose", history, _events(run.stdout))
 
 
-def test_follow_equals_diagnose_through_rotation(work):
-    """A file written while monitor follows it, rotated half-way (renamed, a new file at the path)."""
-    reference = _diagnose(work, "fleet")
-    lines = (work / "fleet.csv").read_text().splitlines(keepends=True)
-    live = work / "live.csv"
+@pytest.mark.parametrize("name", ["one", "fleet"])
+def test_follow_equals_diagnose_through_rotation(work, name):
+    """A file of 1 or 5 pumps written while monitor follows it, rotated half-way (renamed, a
+    new file at the path)."""
+    reference = _diagnose(work, name)
+    lines = (work / f"{name}.csv").read_text().splitlines(keepends=True)
+    live = work / f"live-{name}.csv"
     live.unlink(missing_ok=True)
-    history = work / "follow.sqlite"
+    history = work / f"follow-{name}.sqlite"
     history.unlink(missing_ok=True)
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", str(live), "--follow",
@@ -209,12 +211,13 @@ def test_follow_equals_diagnose_through_rotation(work):
     _wait_for(proc, "watching")
     half = len(lines) // 2
     with open(live, "w") as fh:
-        for i in range(0, half, 100):
-            fh.write("".join(lines[i:min(i + 100, half)]))
+        step = max(half // 8, 1)   # in pieces, as a logger writes
+        for i in range(0, half, step):
+            fh.write("".join(lines[i:min(i + step, half)]))
             fh.flush()
             time.sleep(0.2)
     time.sleep(1.0)
-    live.rename(work / "live.csv.1")
+    live.rename(work / f"live-{name}.csv.1")
     with open(live, "w") as fh:   # the new file starts with its own header
         fh.write(lines[0] + "".join(lines[half:]))
     out, err = proc.communicate(timeout=120)
@@ -417,43 +420,52 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def broker(tmp_path):
-    """A Mosquitto process of its own on 127.0.0.1 (installed by .ci/run)."""
+def _mosquitto() -> str:
     exe = shutil.which("mosquitto") or next((p for p in ("/usr/sbin/mosquitto",) if Path(p).exists()), None)
     if exe is None:
         pytest.skip("mosquitto is not installed (.ci/run installs it with apt-get)")
     pytest.importorskip("paho.mqtt.client")
-    port = _free_port()
-    conf = tmp_path / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n")
+    return exe
+
+
+def _start_broker(exe: str, conf: Path, port: int) -> subprocess.Popen:
     proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     for _ in range(100):
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
-                break
+                return proc
         time.sleep(0.05)
-    else:
-        proc.kill()
-        pytest.fail("mosquitto did not start")
+    proc.kill()
+    pytest.fail("mosquitto did not start")
+
+
+@pytest.fixture
+def broker(tmp_path):
+    """A Mosquitto process of its own on 127.0.0.1 (installed by .ci/run)."""
+    exe = _mosquitto()
+    port = _free_port()
+    conf = tmp_path / "mosquitto.conf"
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n")
+    proc = _start_broker(exe, conf, port)
     yield f"mqtt://127.0.0.1:{port}"
     proc.terminate()
     proc.wait(timeout=10)
 
 
-def test_broker_recording_gives_diagnoses_alarms(work, broker):
-    """replay publishes the 5-pump recording into the broker (a topic per pump, QoS 1);
+@pytest.mark.parametrize("name", ["one", "fleet"])
+def test_broker_recording_gives_diagnoses_alarms(work, broker, name):
+    """replay publishes the recording of 1 or 5 pumps into the broker (a topic per pump, QoS 1);
     monitor, subscribed first, gives diagnose's probabilities and alarm episodes."""
-    reference = _diagnose(work, "fleet")
-    history = work / "broker.sqlite"
+    reference = _diagnose(work, name)
+    history = work / f"broker-{name}.sqlite"
     history.unlink(missing_ok=True)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", broker,
-                             "--idle-exit", "3", "--history", str(history), "--client-id", "pumpdiag-test"],
+                             "--idle-exit", "3", "--history", str(history), "--client-id", f"pumpdiag-test-{name}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(proc, "mqtt: connected")
-    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "fleet.csv"), "--rate", "0",
+    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / f"{name}.csv"), "--rate", "0",
                           "--to", broker], capture_output=True, text=True, env=env, timeout=120)
     assert pub.returncode == 0, pub.stderr
     out, err = proc.communicate(timeout=120)
@@ -495,6 +507,61 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
     assert second.returncode == 0, second.stderr
     assert "resuming from" in second.stderr
     assert_same_as_diagnose(reference, state / "history.sqlite", _events(out_a) + _events(second.stdout))
+
+
+def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(work, tmp_path):
+    """The broker (persistent, saved every second) is SIGKILLed half-way and restarted on the
+    same port; the rest is published at once, before the monitor is back (its QoS 1 session
+    holds them). The monitor reconnects by itself: its events and history equal an
+    uninterrupted run's, and diagnose's numbers."""
+    exe = _mosquitto()
+    reference = _diagnose(work, "fleet")
+    lines = (work / "fleet.csv").read_text().splitlines(keepends=True)
+    half = len(lines) // 2
+    (work / "fleet_a.csv").write_text("".join(lines[:half]))
+    (work / "fleet_b.csv").write_text(lines[0] + "".join(lines[half:]))
+    port = _free_port()
+    url = f"mqtt://127.0.0.1:{port}"
+    conf = tmp_path / "mosquitto.conf"
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\n"
+                    f"persistence_location {tmp_path}/\nautosave_interval 1\nmax_queued_messages 0\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    history = tmp_path / "history.sqlite"
+    uninterrupted = _monitor(work, "--source", "-", stdin=(work / "fleet.csv").read_text())
+    assert uninterrupted.returncode == 0, uninterrupted.stderr
+
+    def publish(name):
+        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / name), "--rate", "0",
+                              "--to", url], capture_output=True, text=True, env=env, timeout=120)
+        assert pub.returncode == 0, pub.stderr
+
+    broker = _start_broker(exe, conf, port)
+    proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
+                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", url, "--idle-exit", "8",
+                             "--history", str(history), "--client-id", "pumpdiag-reconnect"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
+    try:
+        _wait_for(proc, "mqtt: connected")
+        publish("fleet_a.csv")
+        time.sleep(3.0)                         # taken in and acknowledged; the broker has saved its state
+        broker.kill()
+        broker.wait(timeout=10)
+        _wait_for(proc, "reconnecting")
+        broker = _start_broker(exe, conf, port)
+        publish("fleet_b.csv")                  # before the monitor is back: queued in its session
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        broker.terminate()
+        broker.wait(timeout=10)
+    assert proc.returncode == 0, err
+    assert _seen_stderr[proc.pid].count("mqtt: connected") + err.count("mqtt: connected") == 2
+    events = _events(out)
+    # the same events of the same records (their order across pumps follows how the records were batched)
+    assert sorted(events, key=lambda e: e["seq"]) == sorted(_events(uninterrupted.stdout), key=lambda e: e["seq"])
+    assert not [e for e in events if e["event"] == "sample_dropped"]
+    assert_same_as_diagnose(reference, history, events)
 
 
 _seen_stderr: dict[int, str] = {}

@@ -1,7 +1,7 @@
 """The typer commands of the streams, ``monitor`` and ``replay``, registered on the app of
 :mod:`pumpdiag_cli.cli.app` (at the end of this module, which :mod:`pumpdiag_cli.cli` imports);
 each parses its options and calls one function of :mod:`pumpdiag_cli.commands`. Events go
-to stdout one line each, flushed as they come."""
+to stdout one line each, flushed once per batch of samples (replay's rows: each as it comes)."""
 
 from __future__ import annotations
 
@@ -28,6 +28,21 @@ def _emit(line: str) -> None:
         sys.stdout.write(line + "\n")
         sys.stdout.flush()
     except BrokenPipeError:   # the reader went away: stop as on a signal
+        raise KeyboardInterrupt from None
+
+
+def _write(line: str) -> None:
+    """An event line, flushed with its batch (:func:`_flush`)."""
+    try:
+        sys.stdout.write(line + "\n")
+    except BrokenPipeError:
+        raise KeyboardInterrupt from None
+
+
+def _flush() -> None:
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
         raise KeyboardInterrupt from None
 
 
@@ -69,7 +84,7 @@ def monitor(
 
         call_command(run_monitor, s, config=cfg, source=source, model=model, follow=follow, state_dir=state,
                      history=history, methods=method, units=parsed, fmt=format_.value, alarms_only=quiet,
-                     idle_exit=idle_exit, topic=topic, client_id=client_id, emit=_emit)
+                     idle_exit=idle_exit, topic=topic, client_id=client_id, emit=_write, flush=_flush)
 
     execute(open_session("monitor", quiet, verbose, False), body)
 

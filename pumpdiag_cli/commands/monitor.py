@@ -116,13 +116,15 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
                 state_dir: Path | None = None, history: Path | None = None, methods: list[str] | None = None,
                 units: dict[str, str] | None = None, fmt: str = "json", alarms_only: bool = False,
                 idle_exit: float = 0.0, topic: str = "pumpdiag/+/samples", client_id: str = "pumpdiag-monitor",
-                emit: Callable[[str], None] = print, log: Log = quiet) -> int:
+                emit: Callable[[str], None] = print, flush: Callable[[], None] = lambda: None,
+                log: Log = quiet) -> int:
     """Diagnose a stream until it ends or a signal comes; returns the records read.
 
     ``source``: ``-`` (stdin), a file (with ``follow``), or ``mqtt://host:port`` (``topic``).
-    Events go to ``emit`` as JSON lines (``fmt`` json) or text; ``alarms_only`` keeps the
-    alarm events. With ``state_dir`` a checkpoint is written every ``monitor.checkpoint_every``
-    records, at the end and on SIGTERM/SIGINT, and a restart continues from it. The history
+    Events go to ``emit`` as JSON lines (``fmt`` json) or text, one call per event, and
+    ``flush`` is called after each batch's events; ``alarms_only`` keeps the alarm events.
+    With ``state_dir`` a checkpoint is written every ``monitor.checkpoint_every`` records, at
+    the end and on SIGTERM/SIGINT, and a restart continues from it. The history
     (``history``, default ``<state_dir>/history.sqlite``) holds every event."""
     if fmt not in ("json", "text"):
         raise InputError(f"--format {fmt!r}: choose json or text")
@@ -160,12 +162,7 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
         try:
             for chunk in chunks:
                 if chunk.lines:
-                    records = []
-                    for line, pump in chunk.lines:
-                        parser.pump = pump
-                        r = parser.parse(line)
-                        if r is not None:
-                            records.append(r)
+                    records = _records(parser, chunk.lines)
                     out = advance(core, fleet, records, keep_probabilities=store is not None and store.probabilities)
                     now = time.monotonic()
                     index = fleet.index()
@@ -176,7 +173,8 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
                             stale.discard(slot)
                     if store is not None:
                         store.write(out.events, out.probabilities, _pump_rows(core, fleet, touched))
-                    _print(out.events, printed_upto, fmt, alarms_only, emit)
+                    if _print(out.events, printed_upto, fmt, alarms_only, emit):
+                        flush()
                     if hasattr(chunks, "ack"):   # taken in: the broker need not send these again
                         chunks.ack(chunk)
                     if kill_after and fleet.seq >= kill_after:
@@ -185,7 +183,7 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
                         state.save(state_dir, core, fleet, parser.header, _position(chunk))
                         next_checkpoint = fleet.seq + every
                 if stale_after:
-                    _stale(fleet, last_seen, stale, stale_after, fmt, alarms_only, emit, store)
+                    _stale(fleet, last_seen, stale, stale_after, fmt, alarms_only, emit, flush, store)
                 position = _position(chunk)
         finally:
             chunks.close()
@@ -198,6 +196,21 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
         store.close()
     log(f"{fleet.seq} records, {len(fleet.ids)} pump(s), {int(fleet.dropped.sum()) + fleet.unassigned_dropped} dropped")
     return fleet.seq
+
+
+def _records(parser: Parser, lines: list[tuple[str, str | None]]) -> list:
+    """The chunk's lines as records: in bulk when one pump's topic (or none) names them all."""
+    pumps = {pump for _, pump in lines}
+    if len(pumps) == 1:
+        parser.pump = pumps.pop()
+        return parser.parse_many([line for line, _ in lines])
+    records = []
+    for line, pump in lines:
+        parser.pump = pump
+        r = parser.parse(line)
+        if r is not None:
+            records.append(r)
+    return records
 
 
 def _position(chunk) -> dict:
@@ -219,14 +232,22 @@ def _open(source, follow, position, idle_exit, stop, topic, client_id, log, limi
                                  idle_exit=1e-9, stop=stop, limit=limit)
 
 
-def _print(events: list[dict], printed_upto: int, fmt: str, alarms_only: bool, emit) -> None:
+#: The events' JSON encoder, made once (``json.dumps`` with options makes one per call).
+_ENCODE = json.JSONEncoder(ensure_ascii=False).encode
+
+
+def _print(events: list[dict], printed_upto: int, fmt: str, alarms_only: bool, emit) -> int:
+    """Emit the events to print; how many."""
+    n = 0
     for e in events:
         if e["seq"] <= printed_upto or (alarms_only and e["event"] not in ev.ALARM_EVENTS):
             continue   # printed before the restart (its record re-read after the last checkpoint)
-        emit(json.dumps(e, ensure_ascii=False) if fmt == "json" else text_line(e))
+        emit(_ENCODE(e) if fmt == "json" else text_line(e))
+        n += 1
+    return n
 
 
-def _stale(fleet, last_seen, stale, after, fmt, alarms_only, emit, store) -> None:
+def _stale(fleet, last_seen, stale, after, fmt, alarms_only, emit, flush, store) -> None:
     now = time.monotonic()
     found = []
     for slot, seen in last_seen.items():
@@ -238,7 +259,8 @@ def _stale(fleet, last_seen, stale, after, fmt, alarms_only, emit, store) -> Non
     if found:
         if store is not None:
             store.write(found, [], [])
-        _print(found, -1, fmt, alarms_only, emit)
+        if _print(found, -1, fmt, alarms_only, emit):
+            flush()
 
 
 def _warm_up(core: Core) -> None:

@@ -119,6 +119,8 @@ class Parser:
         self.header = header
         self.pump = pump   # the pump of lines that name none (a topic per pump)
         self._layout = None if header is None else self._columns(header)
+        self._pumps: dict[str, str] = {}   # pump cells already found safe → the pump
+
 
     def _columns(self, header: list[str]):
         index = {name: i for i, name in enumerate(header)}
@@ -157,6 +159,52 @@ class Parser:
                 return Record(pump, None, label, None, problem)
         y, dropped = _channels([fields[i] if i is not None else None for i in channels], self.factors)
         return Record(pump, t, label, y, None, dropped)
+
+    def parse_many(self, lines: list[str]) -> list[Record]:
+        """:meth:`parse` of each line (the blank lines and the header left out), the usual
+        block — CSV rows of the header's width, every time and channel a finite number and
+        no channel negative — split and converted in bulk, with the same values; any other
+        block line by line."""
+        fast = self._block(lines) if self._layout is not None and len(lines) > 1 else None
+        if fast is not None:
+            return fast
+        return [r for r in map(self.parse, lines) if r is not None]
+
+    def _block(self, lines: list[str]) -> list[Record] | None:
+        channels, key, time_col, width = self._layout
+        if None in channels or any(not line or line[0] in "{ \t" or line[-1] in " \t" for line in lines):
+            return None
+        cells = ",".join(lines).split(",")
+        n = len(lines)
+        if len(cells) != width * n:
+            return None
+        try:
+            y = np.array([list(map(float, cells[c::width])) for c in channels]).T
+            if time_col is not None:
+                labels = [c.strip() for c in cells[time_col::width]]
+                times = list(map(float, labels))
+                if not math.isfinite(sum(times)):
+                    return None
+            else:
+                labels = times = [None] * n
+        except ValueError:
+            return None
+        if not (np.isfinite(y).all() and (y >= 0.0).all()):
+            return None
+        if key is None:
+            pumps = [self.pump or DEFAULT_PUMP] * n
+        else:
+            known = self._pumps
+            pumps = [known.get(c) for c in cells[key::width]]
+            if None in pumps:
+                for i, c in enumerate(cells[key::width]):
+                    if pumps[i] is None:
+                        pump, problem = _pump(c)
+                        if problem:
+                            return None
+                        known[c] = pumps[i] = pump
+        y = y * self.factors
+        return [Record(pump, t, label, row, None, None) for pump, t, label, row in zip(pumps, times, labels, y)]
 
     def _json(self, text: str) -> Record:
         try:

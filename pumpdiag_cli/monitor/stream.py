@@ -29,6 +29,7 @@ from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
 from pumpdiag_cli.filters.ukf import LOG_2PI
 from pumpdiag_cli.monitor import events as ev
+from pumpdiag_cli.monitor import fastpath
 from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
 from pumpdiag_cli.monitor.parse import Record
 from pumpdiag_cli.pump.model import affine_form, measurement_model, nominal_measurement
@@ -67,6 +68,8 @@ class Core:
         #: log|P_yy| of the normal model at each row of the covariance recursion (to its steady state)
         self.logdet0 = np.ascontiguousarray(self.cov.rows(0, 1)[1]["logdet"][:, 0])
         self.nis_bound = config.monitor.nis_ratio * self.expected_nis
+        #: the shared path's compiled calls (:mod:`.fastpath`), made on first use
+        self.fast: fastpath.SharedPath | None = None
 
     def label(self, j: int) -> str:
         method, alpha = self.labels[j]
@@ -269,6 +272,12 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     # views instead of copies of every array gathered and scattered below
     sel = slice(None) if len(slots) == len(fleet.ids) and bool((slots == np.arange(len(slots))).all()) else slots
     k0 = fleet.steps[sel].copy()
+    if not general:
+        if core.fast is None:
+            core.fast = fastpath.SharedPath(core)
+        if core.fast.usable:
+            fastpath.run(core.fast, core, fleet, slots, sel, y, seqs, labels, k0, n, out, keep, _features)
+            return
     if general:
         P = np.where(fleet.general[sel, None, None, None], fleet.P[sel],
                      np.stack([_shared_P(core, int(k)) for k in k0]))

@@ -1,0 +1,140 @@
+"""The stream's fast paths give the numbers of the plain ones: the compiled shared path
+(:mod:`pumpdiag_cli.monitor.fastpath`) against the numpy path of ``stream._diagnose_group``
+(with numba's loops, and with numpy's reference loops), and the bulk CSV parse against the
+line-by-line one."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pumpdiag_cli.config import load_config
+from pumpdiag_cli.monitor.parse import Parser
+
+pytest.importorskip("numba")
+
+#: A small SVM, the alarm logic on (2 of 3, clear after 2), a plant a little noisier than
+#: the model, a short NIS window, a status every 7 steps.
+SETS = ["svm.train_steps_per_state=60", "schedule.normal_steps=30", "schedule.ramp_steps=50",
+        "schedule.fault_steps=40", "diagnosis.alarm.confirm_steps=2", "diagnosis.alarm.window_steps=3",
+        "diagnosis.alarm.clear_steps=2", "plant.relative_sigma=0.012", "monitor.nis_window=10",
+        "monitor.nis_ratio=1.5", "monitor.report_every=7"]
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from pumpdiag_cli.commands.common import load_or_train, quiet
+    from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+
+    config = load_config(None, SETS)
+    models = load_or_train(config, None, tmp_path_factory.mktemp("svm"), quiet)
+    ys = [simulate(config, scenario_by_name(config, f), [i])[0] for i, f in enumerate(("S2", "S1", "S3"))]
+    # a burst of 4 % noise on pump p0 while it is healthy: model_misfit, then model_fits
+    ys[0][4:14] *= 1.0 + 0.04 * np.random.default_rng(1).standard_normal((10, 5))
+    lines = ["run,time,N,M,p_i,p_o,q"]
+    for k in range(len(ys[0])):
+        lines += [f"p{i},{k * 0.5!r}," + ",".join(repr(float(v)) for v in y[k]) for i, y in enumerate(ys)]
+    return config, models["S0"], lines
+
+
+def _stream(config, model, lines, fast: bool, cuts, monkeypatch=None):
+    from pumpdiag_cli.monitor import fastpath
+    from pumpdiag_cli.monitor.stream import Core, Fleet, advance
+
+    core = Core(config, model, [0, 1, 2, 3])
+    core.fast = fastpath.SharedPath(core)
+    assert core.fast.usable or not fast
+    core.fast.usable = fast
+    fleet, parser, events, probabilities = Fleet.empty(core), Parser(np.ones(5)), [], []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        out = advance(core, fleet, parser.parse_many(lines[a:b]), keep_probabilities=True)
+        events += out.events
+        probabilities += out.probabilities
+    return fleet, events, probabilities
+
+
+def _cuts(n: int, seed: int) -> list[int]:
+    """Batches of 1 to 20 lines, as a stream's reads come."""
+    ends = np.cumsum(np.random.default_rng(seed).integers(1, 21, size=n))
+    return [0, *ends[ends < n].tolist(), n]
+
+
+def _same(a, b, tol: float) -> None:
+    """Equal, floats to ``tol`` (relative to 1), everything else exactly."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _same(a[k], b[k], tol)
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            _same(x, y, tol)
+    elif isinstance(a, float) and not isinstance(b, str):
+        assert math.isclose(a, b, rel_tol=0, abs_tol=tol * max(1.0, abs(a))), (a, b)
+    else:
+        assert a == b
+
+
+@pytest.mark.parametrize("reference_loops", ["numba", "numpy"])
+def test_fast_shared_path_equals_the_numpy_path(setup, monkeypatch, reference_loops):
+    """Events (alarms, held changes, status, model_misfit / model_fits), every sample's
+    probabilities and the fleet's state after the stream: the same, states exactly and
+    probabilities to 1e-12 (to the bit against the same numba loops)."""
+    config, model, lines = setup
+    cuts = _cuts(len(lines), 3)
+    fleet, events, probabilities = _stream(config, model, lines, True, cuts)
+    if reference_loops == "numpy":
+        monkeypatch.setenv("PUMPDIAG_NUMBA", "0")
+    ref_fleet, ref_events, ref_probabilities = _stream(config, model, lines, False, cuts)
+    tol = 0.0 if reference_loops == "numba" else 1e-12
+    kinds = {e["event"] for e in events}
+    assert {"alarm_raised", "status", "model_misfit", "model_fits"} <= kinds, kinds
+    _same(events, ref_events, tol)
+    _same(probabilities, ref_probabilities, tol)
+    for name in ("status", "steps", "held", "alarms", "recent", "normal_run", "alarmed", "value", "misfit"):
+        np.testing.assert_array_equal(getattr(fleet, name), getattr(ref_fleet, name), err_msg=name)
+    for name in ("x", "prior", "held_p", "nis", "tail"):
+        np.testing.assert_allclose(getattr(fleet, name), getattr(ref_fleet, name), rtol=0, atol=tol, err_msg=name)
+
+
+def test_fast_path_on_some_pumps_of_a_fleet(setup):
+    """A pump that falls behind (its samples arrive later) is a group of its own, gathered
+    and scattered by its slot: the same as the numpy path."""
+    config, model, lines = setup
+    header, rows = lines[0], lines[1:]
+    late = [r for r in rows if r.startswith("p1,")]
+    early = [r for r in rows if not r.startswith("p1,")]
+    shuffled = [header, *early[:90], *late[:20], *early[90:], *late[20:]]
+    cuts = _cuts(len(shuffled), 5)
+    fleet, events, probabilities = _stream(config, model, shuffled, True, cuts)
+    ref_fleet, ref_events, ref_probabilities = _stream(config, model, shuffled, False, cuts)
+    assert events == ref_events and probabilities == ref_probabilities
+    np.testing.assert_array_equal(fleet.x, ref_fleet.x)
+    np.testing.assert_array_equal(fleet.prior, ref_fleet.prior)
+
+
+def test_bulk_parse_gives_each_lines_record():
+    """A block of plain rows is converted in bulk; a block with any unusual line (bad
+    number, missing or negative channel, bad pump, JSON, blank, another width, spaces)
+    line by line: either way the records of :meth:`Parser.parse`."""
+    rows = ["run,time,N,M,p_i,p_o,q", "p0,0.1,1450,12.5,0.28,16,7.1", "p1, 0.2 ,1450.5,12,0.3,16.5,7",
+            "p0,0.3,1e3,12.5,0.28,16,7.5"]
+    odd = ["p0,0.4,1450,,0.28,16,7", "p0,x,1450,12,0.28,16,7", "p0,0.5,1450,-1,0.28,16,7", "bad pump!,0.6,1,1,1,1,1",
+           '{"run": "p2", "time": 0.7, "N": 1, "M": 2, "p_i": 3, "p_o": 4, "q": 5}', "", "p0,0.8,1", " p0,0.9,1,1,1,1,1",
+           "p0,1.0,inf,1,1,1,1", "p0,1.1,nan,1,1,1,1"]
+    factors = np.array([1.0, 2.0, 1e5, 1e5, 1.0 / 60000])
+    for block in (rows[1:], rows[1:] + odd, odd[:1] + rows[1:], rows[1:] * 50):
+        bulk, single = Parser(factors), Parser(factors)
+        bulk.parse(rows[0])
+        single.parse(rows[0])
+        got = bulk.parse_many(block)
+        expected = [r for r in map(single.parse, block) if r is not None]
+        assert len(got) == len(expected)
+        for g, e in zip(got, expected):
+            assert (g.pump, g.time, g.label, g.problem, g.channels_dropped) == \
+                   (e.pump, e.time, e.label, e.problem, e.channels_dropped)
+            assert (g.y is None) == (e.y is None)
+            if g.y is not None:
+                np.testing.assert_array_equal(g.y, e.y)
