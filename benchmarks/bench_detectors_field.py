@@ -11,6 +11,10 @@ beside the target 1/ARL₀ and their ratio.
 
     python benchmarks/bench_detectors_field.py                 # 4 plants, 2,000 + 20,000 steps
     python benchmarks/bench_detectors_field.py --cal-steps 10000
+    python benchmarks/bench_detectors_field.py --pairs 0:1,4:5   # two (calibration, test) recordings per plant
+
+``--pairs`` names the simulated runs (seeds) calibrated on and diagnosed, as cal:test pairs;
+each pair is another calibration recording and another test recording of the same plant.
 """
 
 from __future__ import annotations
@@ -63,37 +67,47 @@ def main() -> None:
     ap.add_argument("--cal-steps", type=int, default=2000)
     ap.add_argument("--test-steps", type=int, default=20000)
     ap.add_argument("--arl0", type=float, default=1000.0)
+    ap.add_argument("--pairs", default="0:1", help="cal:test seeds, comma-separated (e.g. 0:1,2:3)")
     args = ap.parse_args()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.setdefault("PUMPDIAG_CACHE_DIR", tempfile.mkdtemp(prefix="pumpdiag-bench-cache-"))
     rows = []
     with tempfile.TemporaryDirectory(prefix="pumpdiag-bench-det-") as tmp:
         tmp = Path(tmp)
+        pairs = [tuple(int(v) for v in p.split(":")) for p in args.pairs.split(",")]
         for name in args.plants.split(","):
             t0 = time.perf_counter()
             config = pdg.load_config(None, PLANTS[name])
-            record = pdg.simulate(config, "S0", seeds=2, steps=max(args.cal_steps, args.test_steps))
-            cal_file, test_file = tmp / f"{name}_cal.csv", tmp / f"{name}_test.csv"
-            record[record["seed"] == 0].head(args.cal_steps).to_csv(cal_file, index=False)
-            record[record["seed"] == 1].head(args.test_steps).to_csv(test_file, index=False)
-            sets = [a for s in PLANTS[name] for a in ("--set", s)] + ["--set", f"diagnosis.target_arl0={args.arl0:g}"]
-            cli("calibrate", "--measurements", str(cal_file), "--out", str(tmp / f"{name}_cal"), "-q", *sets, env=env)
-            calibrated = tmp / f"{name}_cal" / "config.yaml"
-            out = tmp / f"{name}_diag"
-            cli("diagnose", "--config", str(calibrated), "--measurements", str(test_file), "--out", str(out),
-                "--method", "CUSUM", "--method", "chi2", "--method", "GLR", "--probabilities", "none",
-                "--no-figures", "--set", "prognosis.write=false", "-q", env=env)
-            alarms = pd.read_csv(out / "alarms.csv")
-            summary = json.loads((out / "summary.json").read_text())
-            thresholds = pdg.load_config(calibrated).diagnosis.detectors
-            for method in ("CUSUM", "chi2", "GLR-mean", "GLR-ramp"):
-                mine = alarms[alarms["method"] == method]
-                steps = int(mine["steps"].sum())
-                episodes = next(m["alarms"] for m in summary["runs"][0]["methods"] if m["label"] == method)
-                rate = steps / args.test_steps
-                rows.append({"plant": name, "method": method, "threshold": thresholds.of(method).threshold,
-                             "alarmed_steps": steps, "alarms": episodes, "rate": rate,
-                             "target": 1 / args.arl0, "ratio": rate * args.arl0})
+            record = pdg.simulate(config, "S0", seeds=1 + max(max(p) for p in pairs),
+                                  steps=max(args.cal_steps, args.test_steps))
+            for cal_seed, test_seed in pairs:
+                tag = f"{name}_{cal_seed}_{test_seed}"
+                cal_file, test_file = tmp / f"{tag}_cal.csv", tmp / f"{tag}_test.csv"
+                record[record["seed"] == cal_seed].head(args.cal_steps).to_csv(cal_file, index=False)
+                record[record["seed"] == test_seed].head(args.test_steps).to_csv(test_file, index=False)
+                sets = ([a for s in PLANTS[name] for a in ("--set", s)]
+                        + ["--set", f"diagnosis.target_arl0={args.arl0:g}"])
+                t1 = time.perf_counter()
+                cli("calibrate", "--measurements", str(cal_file), "--out", str(tmp / f"{tag}_cal"), "-q", *sets,
+                    env=env)
+                cal_time = time.perf_counter() - t1
+                calibrated = tmp / f"{tag}_cal" / "config.yaml"
+                out = tmp / f"{tag}_diag"
+                cli("diagnose", "--config", str(calibrated), "--measurements", str(test_file), "--out", str(out),
+                    "--method", "CUSUM", "--method", "chi2", "--method", "GLR", "--probabilities", "none",
+                    "--no-figures", "--set", "prognosis.write=false", "-q", env=env)
+                alarms = pd.read_csv(out / "alarms.csv")
+                summary = json.loads((out / "summary.json").read_text())
+                thresholds = pdg.load_config(calibrated).diagnosis.detectors
+                for method in ("CUSUM", "chi2", "GLR-mean", "GLR-ramp"):
+                    mine = alarms[alarms["method"] == method]
+                    steps = int(mine["steps"].sum())
+                    episodes = next(m["alarms"] for m in summary["runs"][0]["methods"] if m["label"] == method)
+                    rate = steps / args.test_steps
+                    rows.append({"plant": name, "cal": cal_seed, "test": test_seed, "method": method,
+                                 "threshold": thresholds.of(method).threshold, "alarmed_steps": steps,
+                                 "alarms": episodes, "rate": rate, "target": 1 / args.arl0,
+                                 "ratio": rate * args.arl0, "calibrate_s": cal_time})
             print(f"plant {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     table = pd.DataFrame(rows)
     print(f"calibrated on {args.cal_steps} healthy steps, diagnosed on another {args.test_steps} healthy steps "

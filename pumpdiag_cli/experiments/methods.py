@@ -138,10 +138,10 @@ def healthy_thresholds(config: Config, y: np.ndarray, settle: int = 20) -> dict[
     keep = ~np.isnan(y).any(axis=1)
     keep[:settle] = False
     target = config.diagnosis.target_arl0
-    stats = statistics(config, DETECTOR_METHODS, z)
-    fits = {"chi2": dt.chi2_fit(stats["chi2"][0, keep], target)}
-    charts = det.two_sided_charts(z.normalised)[0, keep]
-    fits["CUSUM"] = dt.cusum_fit(charts, config.diagnosis.detectors.cusum.drift, target)
+    stats = statistics(config, ("GLR-mean", "GLR-ramp"), z)
+    dets = config.diagnosis.detectors
+    fits = {"chi2": dt.chi2_fit(z.white[0, keep], dets.chi2.window, target),
+            "CUSUM": dt.cusum_fit(z.normalised[0, keep], dets.cusum.drift, target)}
     for m in ("GLR-mean", "GLR-ramp"):
         fits[m] = dt.tail_fit(stats[m][0, keep], target)
     return fits
