@@ -99,10 +99,11 @@ def _detector_section(cal: Calibration) -> list[str]:
             f"thresholds below, written to `diagnosis.detectors.<name>.threshold`, each for a false-alarm rate of "
             f"1/ARL₀ alarmed steps per step with ARL₀ = {d.target_arl0:g} steps (`diagnosis.target_arl0`), on the "
             f"calibrated filters' innovations over this recording (after {SETTLE_STEPS} settling steps). With "
-            f"{cal.steps} steps the recording holds only a few alarms at that rate, so each threshold extrapolates "
-            "the statistic's healthy distribution as the last column says; a load that wanders slowly makes rare "
-            "long excursions that a short recording under-samples: check the false alarms on a second, longer "
-            "healthy recording.", "",
+            f"{cal.steps} steps the recording holds only a few alarms at that rate, so each threshold comes from a "
+            "model of what the recording holds, as the last column says (for the CUSUM and χ², long synthetic "
+            "healthy series with the recording's serial correlation and tails); a load that wanders slowly makes "
+            "rare long excursions that a short recording under-samples: check the false alarms on a second, "
+            "longer healthy recording.", "",
             markdown_table(["detector", "threshold", "alarm rate on this recording", "how"], rows).rstrip(), ""]
 
 
