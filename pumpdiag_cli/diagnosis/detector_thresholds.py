@@ -42,9 +42,9 @@ from pumpdiag_cli.diagnosis import detectors as det
 MAX_ORDER = 40
 #: Synthetic healthy steps per unit of ARL₀, their replicates' length, burn-in and chunk.
 SIM_MULTIPLE = 250
-SIM_STEPS = 4000
+SIM_STEPS = 2000
 SIM_BURN = 500
-SIM_CHUNK = 64
+SIM_CHUNK = 128
 #: Cap on the synthetic steps (a very large ARL₀ gets fewer alarms at its target).
 SIM_MAX_STEPS = 2_000_000
 #: Fewest steps a channel's autoregression is fitted on; fewer: the closed-form fallbacks.
