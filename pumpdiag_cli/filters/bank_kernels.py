@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from pumpdiag_cli import compiled as compiled_loops
+from pumpdiag_cli.compiled import store_fence, stream_store
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -28,6 +29,24 @@ LANES = 16
 #: Steps per tile of the compiled loop: the lane buffers hold this many steps, so that
 #: together they stay in the L1 cache (~40 kB).
 TILE = 16
+
+
+def pump_form(H: np.ndarray, b: np.ndarray) -> bool:
+    """Whether H (models, 5, 3) and b (models, 5) have the pump's affine form
+    (:func:`pumpdiag_cli.pump.model.affine_form`): ŷ = (x₀, x₁, x₂, H₃₁ x₁ + x₂ + b₃, H₄₀ x₀).
+
+    The compiled loop reads only H₃₁, H₄₀ and b₃ and skips the products with the zeros and
+    ones, which gives the same numbers, bit for bit, as the full product in the same order
+    (1·x = x, x + 0·z = x for finite values); any other H runs the numpy reference.
+    """
+    H, b = np.asarray(H), np.asarray(b)
+    if H.ndim != 3 or H.shape[1:] != (5, 3) or b.shape != (H.shape[0], 5):
+        return False
+    free = np.zeros((5, 3), dtype=bool)
+    free[3, 1] = free[4, 0] = True
+    pattern = np.zeros((5, 3))
+    pattern[0, 0] = pattern[1, 1] = pattern[2, 2] = pattern[3, 2] = 1.0
+    return bool(np.all((H == pattern) | free) and np.all(b[:, [0, 1, 2, 4]] == 0.0))
 
 
 def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, keep_white):
@@ -50,6 +69,12 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
     arithmetic), so that no lane loop holds a branch. The arithmetic of each filter is
     the same, operation by operation, whatever the blocking (no reassociation, no fused
     multiply-add), so the results do not depend on it.
+
+    H must have the pump's form (:func:`pump_form`): only its two gains and b₃ are read.
+    The outputs are written with non-temporal stores (:func:`compiled.stream_store`), each
+    lane's steps of a tile as one contiguous run: they are not read again in the loop, and
+    streaming them saves reading each output line into the cache before it is written
+    (measured: 6.6 → 4.9 ns per filter step at B = 5,000, loop only).
     """
     n_seeds, steps, n_y = y.shape
     n_models = H.shape[0]
@@ -89,12 +114,7 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                     for c in range(5):
                         Y[t, c, l] = y[s0 + l, k0 + t, c]
             for m in range(n_models):
-                h00, h01, h02 = H[m, 0, 0], H[m, 0, 1], H[m, 0, 2]
-                h10, h11, h12 = H[m, 1, 0], H[m, 1, 1], H[m, 1, 2]
-                h20, h21, h22 = H[m, 2, 0], H[m, 2, 1], H[m, 2, 2]
-                h30, h31, h32 = H[m, 3, 0], H[m, 3, 1], H[m, 3, 2]
-                h40, h41, h42 = H[m, 4, 0], H[m, 4, 1], H[m, 4, 2]
-                b0, b1, b2, b3, b4 = b[m, 0], b[m, 1], b[m, 2], b[m, 3], b[m, 4]
+                h31, h40, b3 = H[m, 3, 1], H[m, 4, 0], b[m, 3]   # the pump's H: see PUMP_FORM
                 for t in range(nt):
                     r = row[k0 + t]
                     ld = logdet[r, m] + const
@@ -115,11 +135,11 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                             x0 = X[0, 0, l]
                             x1 = X[0, 1, l]
                             x2 = X[0, 2, l]
-                            e0 = Y[t, 0, l] - (h00 * x0 + h01 * x1 + h02 * x2 + b0)
-                            e1 = Y[t, 1, l] - (h10 * x0 + h11 * x1 + h12 * x2 + b1)
-                            e2 = Y[t, 2, l] - (h20 * x0 + h21 * x1 + h22 * x2 + b2)
-                            e3 = Y[t, 3, l] - (h30 * x0 + h31 * x1 + h32 * x2 + b3)
-                            e4 = Y[t, 4, l] - (h40 * x0 + h41 * x1 + h42 * x2 + b4)
+                            e0 = Y[t, 0, l] - x0
+                            e1 = Y[t, 1, l] - x1
+                            e2 = Y[t, 2, l] - x2
+                            e3 = Y[t, 3, l] - ((h31 * x1 + x2) + b3)
+                            e4 = Y[t, 4, l] - h40 * x0
                             X[0, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
                             X[0, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
                             X[0, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
@@ -146,11 +166,11 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                             x0 = X[m, 0, l]
                             x1 = X[m, 1, l]
                             x2 = X[m, 2, l]
-                            e0 = Y[t, 0, l] - (h00 * x0 + h01 * x1 + h02 * x2 + b0)
-                            e1 = Y[t, 1, l] - (h10 * x0 + h11 * x1 + h12 * x2 + b1)
-                            e2 = Y[t, 2, l] - (h20 * x0 + h21 * x1 + h22 * x2 + b2)
-                            e3 = Y[t, 3, l] - (h30 * x0 + h31 * x1 + h32 * x2 + b3)
-                            e4 = Y[t, 4, l] - (h40 * x0 + h41 * x1 + h42 * x2 + b4)
+                            e0 = Y[t, 0, l] - x0
+                            e1 = Y[t, 1, l] - x1
+                            e2 = Y[t, 2, l] - x2
+                            e3 = Y[t, 3, l] - ((h31 * x1 + x2) + b3)
+                            e4 = Y[t, 4, l] - h40 * x0
                             X[m, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
                             X[m, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
                             X[m, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
@@ -168,13 +188,13 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
                 lane = np.uint64(l)
                 q = np.uint64(((s0 + l) * steps + k0) * n_models)
                 for j in range(nt * n_models):
-                    flat_loglik[q + np.uint64(j)] = LL_rows[np.uint64(j), lane]
+                    stream_store(flat_loglik, q + np.uint64(j), LL_rows[np.uint64(j), lane])
                 q = np.uint64(((s0 + l) * steps + k0) * 5)
                 for j in range(nt * 5):
-                    flat_res0[q + np.uint64(j)] = E0_rows[np.uint64(j), lane]
+                    stream_store(flat_res0, q + np.uint64(j), E0_rows[np.uint64(j), lane])
                 if keep_white:
                     for j in range(nt * 5):
-                        flat_white0[q + np.uint64(j)] = W0_rows[np.uint64(j), lane]
+                        stream_store(flat_white0, q + np.uint64(j), W0_rows[np.uint64(j), lane])
         for l in range(nl):
             for m in range(n_models):
                 for a in range(3):
@@ -182,6 +202,7 @@ def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, 
             total += acc[l]
         for l in range(L):
             acc[l] = 0.0
+    store_fence()
     return total
 
 
@@ -207,7 +228,9 @@ def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, comp
     """Run the shared bank's mean loop; returns (loglik, res0, white0 or None, finite),
     updates ``x``. ``finite``: every log-likelihood is finite.
 
-    ``compiled`` (default: :func:`pumpdiag_cli.compiled.enabled`) picks the numba loop or the numpy reference.
+    ``compiled`` (default: :func:`pumpdiag_cli.compiled.enabled`) picks the numba loop or the
+    numpy reference; an H and b not of the pump's form (:func:`pump_form`) always take the
+    reference.
     """
     n_seeds, steps, n_y = y.shape
     n_models = H.shape[0]
@@ -216,7 +239,7 @@ def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, comp
     white0 = np.empty((n_seeds, steps, n_y)) if innovations else np.empty((0, 0, 0))
     args = (np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(H), np.ascontiguousarray(b),
             gains, whiten, logdet, np.ascontiguousarray(row, dtype=np.int64), x, loglik, res0, white0, innovations)
-    if compiled_loops.enabled() if compiled is None else compiled:
+    if (compiled_loops.enabled() if compiled is None else compiled) and pump_form(H, b):
         # the loop's sum is finite iff every term is, unless it overflowed: then look
         finite = math.isfinite(compiled_loops.jit(_shared_means)(*args)) or bool(np.isfinite(loglik).all())
     else:
