@@ -9,7 +9,10 @@ What is measured, and why:
 
 1. **Shared bank, per filter step, at B = 100, 5,000 and 100,000 filters** (20, 1,000 and
    20,000 seeds × 5 models × 400 steps): the whole :func:`run_fast_bank` call (what the
-   pipeline pays, outputs allocated included) on the compiled path (numba) and on the
+   pipeline pays: the steady-state covariances cached by an earlier call, the compiled loop
+   loaded, its outputs allocated and first touched in the call; timed by
+   ``bench_bank_floor.whole_and_loop``, so it is that script's "whole call", and printed with
+   its "loop only") on the compiled path (numba) and on the
    numpy path, side by side with a plain numpy batched UKF (the reference
    :func:`ukf.ukf_step` over the whole (seeds, models) batch, fewer steps at large B) and,
    with ``--before TREE``, the same call of an older checkout's bank (its whole package, so with its own
@@ -71,6 +74,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import NamedTuple
 
+import bench_bank_floor  # beside this file: the bank's own benchmark, whose timing section 1 shares
 import numpy as np
 
 from pumpdiag_cli import compiled as compiled_loops
@@ -95,6 +99,7 @@ SWEEP_ALPHAS = "0.90:1.00:0.005"  # 21 values
 SWEEP_JOBS = 2
 SWEEP_TIMEOUT_S = 1800.0
 COV_ENTRIES = 3 * 3 + 5 * 5      # P and S per filter step
+BANK_REPEATS = 7                 # section 1's compiled figure: best of 7, as bench_bank_floor.py
 
 
 @dataclass(frozen=True)
@@ -352,7 +357,13 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
         y = simulate_batch(setup.cfg, n_seeds)
         steps = y.shape[1]
         per = lambda seconds, s=steps: seconds / (n_seeds * n_models * s)  # noqa: E731
-        compiled = per(best_time(lambda: run_fast_bank(y, models, setup.tuning), repeats)[0])
+        if compiled_loops.enabled() and CLOCK["now"] is time.process_time:
+            # the same measurement as bench_bank_floor.py's (same inputs, clock, repeats):
+            # whole call (covariances cached, code loaded, outputs allocated) and loop only
+            compiled, loop_only = bench_bank_floor.whole_and_loop(n_seeds, max(repeats, BANK_REPEATS))
+        else:
+            compiled = per(best_time(lambda: run_fast_bank(y, models, setup.tuning), repeats)[0])
+            loop_only = None
         os.environ["PUMPDIAG_NUMBA"] = "0"
         try:
             numpy_path = per(best_time(lambda: run_fast_bank(y, models, setup.tuning), repeats)[0])
@@ -370,6 +381,8 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
         target = TARGET_NS.get(B)
         line("  shared bank, compiled (numba)", f"{compiled * 1e9:8.1f} ns" + (
             f"  (target <= {target:g} ns: {verdict(compiled * 1e9 <= target)})" if target else ""))
+        if loop_only is not None:
+            line("  of which the compiled loop alone (preallocated outputs)", f"{loop_only * 1e9:8.1f} ns")
         line("  shared bank, numpy path", f"{numpy_path * 1e9:8.1f} ns  ({numpy_path / compiled:.1f}x the compiled)")
         line(f"  numpy batched UKF (ukf_step over the batch, {ukf_steps} steps)",
              f"{numpy_ukf * 1e9:8.1f} ns  ({numpy_ukf / compiled:,.0f}x the compiled)")

@@ -7,7 +7,9 @@ seeds × 5 models), and times, per filter step (seed × step × model):
 
 * ``whole call``: ``run_fast_bank(y, models, tuning)`` as the pipeline calls it, with the
   steady-state covariances already cached in the process (as in every call after a
-  process's first) and the compiled code loaded; its output arrays allocated by the call;
+  process's first) and the compiled code loaded; its output arrays allocated (and first
+  touched) by the call. ``bench.py --bank-only`` reports this figure, measured by the same
+  function (:func:`whole_and_loop`);
 * ``first call``: the same in a fresh process, so with the covariance recursion computed,
   numba imported and the compiled loop loaded from its disk cache (a one-off per process,
   printed in ms, not per step);
@@ -191,6 +193,43 @@ def best(fn, repeats: int) -> float:
     return min(times)
 
 
+def whole_and_loop(n_seeds: int, repeats: int) -> tuple[float, float]:
+    """Seconds per filter step of the whole call and of the loop alone, best of ``repeats``
+    (alternating, CPU time), on the inputs of :func:`inputs`: what ``bench.py --bank-only``
+    reports too, so the two benchmarks time the same thing by construction.
+
+    Whole call: ``run_fast_bank(y, models, tuning)`` with the steady-state covariances
+    cached and the compiled loop loaded (both by a call before the timing); its outputs
+    allocated and first touched in the call. Loop only: the compiled loop on preallocated,
+    already touched outputs, the means reset before each call.
+    """
+    from pumpdiag_cli import compiled as compiled_loops
+    from pumpdiag_cli.filters import bank_kernels
+    from pumpdiag_cli.filters.fastbank import run_fast_bank
+
+    models, tuning, loop, x0 = inputs(n_seeds)
+    y = loop[0]
+    filter_steps = n_seeds * y.shape[1] * loop[1].shape[0]
+    kernel = compiled_loops.jit(bank_kernels._shared_means)
+    ll, e, x = np.empty((n_seeds, y.shape[1], loop[1].shape[0])), np.empty(y.shape), x0.copy()
+    white = np.empty((0, 0, 0))
+
+    def numba_loop():
+        x[...] = x0
+        kernel(*loop, x, ll, e, white, False)
+    run_fast_bank(y, models, tuning)
+    numba_loop()
+    whole = loop_only = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        run_fast_bank(y, models, tuning)
+        whole = min(whole, time.process_time() - start)
+        start = time.process_time()
+        numba_loop()
+        loop_only = min(loop_only, time.process_time() - start)
+    return whole / filter_steps, loop_only / filter_steps
+
+
 def first_call_ms() -> float:
     """A fresh process's first ``run_fast_bank`` call (20 seeds), in ms."""
     code = ("import time, numpy as np\n"
@@ -266,9 +305,12 @@ def main(argv: list[str] | None = None) -> int:
                        ce.ctypes.data, const)
                 rows[f"C floor, {name} (cc -O3 -march=native)"] = (c_loop, (cl, ce, cx))
             print(f"\nB = {B:,} ({n_seeds:,} seeds x {n_models} models x {steps} steps)")
+            repeats = args.repeats if B < 50_000 else max(3, args.repeats // 2)
+            # the whole call and the loop alone: bench.py's own measurement (alternating)
+            shared_timing = dict(zip(list(rows)[:2], whole_and_loop(n_seeds, repeats), strict=True))
             for label, (fn, outs) in rows.items():
                 fn()
-                seconds = best(fn, args.repeats if B < 50_000 else max(3, args.repeats // 2))
+                seconds = shared_timing[label] * filter_steps if label in shared_timing else best(fn, repeats)
                 if outs is None:
                     run = run_fast_bank(y, models, tuning)
                     outs = (run.loglik, run.residual_normal, run.state.x)

@@ -47,6 +47,36 @@ def test_compiled_bank_loop_equals_the_numpy_loop(n_seeds, steps, n_models):
         _assert_close(got, ref)
 
 
+def test_bank_loop_reads_every_entry_of_an_h_not_of_the_pumps_form():
+    """The compiled loop reads only the pump's two gains and b₃ of H (the rest are its zeros
+    and ones); an H with other entries (a cross term, an offset) must still give the full
+    product's results: it takes the numpy reference, which matches a direct H x + b filter."""
+    ms = single_model_set(CONFIG)
+    models = measurement_model(ms.thetas, CONFIG.pump)
+    tuning = filter_tuning(CONFIG)
+    y = simulate(CONFIG, single_fault(CONFIG, "S3"), range(19))[:, :60].copy()
+    H, b = affine_form(models)
+    assert bank_kernels.pump_form(H, b)
+    row, rec = covariances(models, tuning).rows(0, y.shape[1])
+    H2, b2 = H.copy(), b.copy()
+    H2[:, 0, 1], b2[:, 4] = 0.3, 0.05 * np.abs(y[..., 4]).mean()
+    assert not bank_kernels.pump_form(H2, b2) and not bank_kernels.pump_form(H2, b) and not bank_kernels.pump_form(H, b2)
+    x = np.broadcast_to(tuning.x0, (19, 5, 3)).copy()
+    loglik, res0, _, finite = bank_kernels.shared_means(y, H2, b2, rec["K"], rec["whiten"], rec["logdet"], row, x, False,
+                                                        compiled=True)
+    # the same recursion written directly: e = y − (H x + b), x ← x + K e, w = C⁻¹ e
+    xs = np.broadcast_to(tuning.x0, (19, 5, 3)).copy()
+    for k in range(y.shape[1]):
+        e = y[:, k, None, :] - (np.einsum("mca,sma->smc", H2, xs) + b2)
+        xs = xs + np.einsum("mac,smc->sma", rec["K"][row[k]], e)
+        w = np.einsum("mcd,smd->smc", rec["whiten"][row[k]], e)
+        expected = -0.5 * ((w * w).sum(axis=-1) + rec["logdet"][row[k]] + 5 * bank_kernels.LOG_2PI)
+        _assert_close(loglik[:, k], expected)
+        _assert_close(res0[:, k], e[:, 0])
+    _assert_close(x, xs)
+    assert finite
+
+
 def test_compiled_bank_loop_flags_non_finite_log_likelihoods_and_only_those():
     """The loop's own finiteness flag (the sum of what it wrote): a NaN measurement makes it
     False; log-likelihoods so large that their sum overflows leave it True."""
