@@ -343,7 +343,8 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
     models = measurement_model(setup.model_set.thetas, setup.cfg.pump)
     before = load_before(before_tree)
     n_models = setup.model_set.size
-    heading(f"1. shared bank (what the sweeps run), per filter step, whole call, best of {repeats}")
+    heading(f"1. shared bank (what the sweeps run), per filter step, whole call, best of {repeats} "
+            f"(the compiled figures: best of {max(repeats, BANK_REPEATS)}, as bench_bank_floor.py)")
     line("compiled loops available (numba)", "yes" if compiled_loops.enabled() else "NO: numpy path only")
     fastbank._COVARIANCE_CACHE.clear()
     small = simulate_batch(setup.cfg, 20)
