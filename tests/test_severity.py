@@ -105,6 +105,30 @@ def test_compiled_imm_equals_the_numpy_batch():
     np.testing.assert_allclose(fast.x, ref.x, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="numba (the fast extra) not installed"))])
+def test_a_filter_continued_from_its_final_state_is_the_one_run(compiled):
+    """What a stream relies on: the IMM run in three pieces, each started from the last
+    one's ``final`` state, gives the outputs of one run over all the steps (bit for bit:
+    the same arithmetic), missing data included."""
+    config = Config()
+    y = simulate(config, single_fault(config, "S3"), range(3))
+    y[1, 150:160, 3] = np.nan
+    y[2, 200, :] = np.nan
+    yy, base, delta = rows_for_faults(config, y, ("S1", "S3"))
+    whole = estimate_severity(config, yy, base, delta, compiled=compiled)
+    parts, state = [], None
+    for lo, hi in ((0, 1), (1, 173), (173, y.shape[1])):
+        run = estimate_severity(config, yy[:, lo:hi], base, delta, compiled=compiled, initial=state)
+        parts.append(run)
+        state = run.final
+    for name in ("s", "rate", "cov", "modes"):
+        np.testing.assert_array_equal(np.concatenate([getattr(r, name) for r in parts], axis=1), getattr(whole, name))
+    for a, b in zip(state, whole.final):
+        np.testing.assert_array_equal(a, b)
+    assert state[0].shape == (len(yy), 2, 5) and np.isfinite(whole.s).all()
+
+
 def test_imm_of_equal_models_is_the_single_filter_and_its_modes_follow_the_markov_chain():
     """Two equal models: every mixed estimate is that of the one filter (to 1e-12), and
     since their likelihoods are equal the model probabilities are μ₀ Πᵏ, the chain alone."""

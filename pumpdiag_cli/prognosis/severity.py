@@ -42,9 +42,9 @@ import numpy as np
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.filters.bank import filter_tuning
-from pumpdiag_cli.filters.ukf import JITTER, LOG_2PI, UnscentedWeights, ukf_step, unscented_weights
+from pumpdiag_cli.filters.ukf import JITTER, LOG_2PI, UnscentedWeights, unscented_weights
 from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
-from pumpdiag_cli.pump.model import measure, measurement_model
+from pumpdiag_cli.pump.model import measurement_model
 
 S, RATE = 3, 4
 #: Prior standard deviation of s where a filter starts: one catalogued change (wide; the data
@@ -261,7 +261,7 @@ def _moments(x, P, mu):
 def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, delta_theta: np.ndarray,
                       start: np.ndarray | None = None, reference: bool = False,
                       compiled: bool | None = None, tuning: SeverityTuning | None = None,
-                      dt: np.ndarray | None = None) -> SeverityRun:
+                      dt: np.ndarray | None = None, initial: tuple | None = None) -> SeverityRun:
     """Filter s and ṡ of fault change ``delta_theta`` (rows, 4) on top of ``base_theta``
     (rows, 4) from measurements ``y`` (rows, steps, 5); NaN channels are missing.
 
@@ -279,6 +279,11 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     process noise is the same continuous-time noise over Δt (:func:`noise_scale`), so the
     rate stays per nominal step and a RUL in nominal steps × the median Δt is in the file's
     time unit. None (or every Δt = 1) is the step filter, as without a time column.
+
+    ``initial``: each row's IMM state to start from, (x (rows, models, 5), P (rows, models,
+    5, 5), log μ (rows, models)) as a run's ``final`` holds it (default: the prior,
+    :func:`severity_kernel.prior_state`); not with ``reference``. A stream's batches so
+    continue one filter: the batches' outputs equal one run over all the samples.
     """
     y = np.asarray(y, dtype=float)
     rows, steps, _ = y.shape
@@ -293,7 +298,9 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
     out_cov = np.full((rows, steps, 2, 2), np.nan)
     out_modes = np.full((rows, steps, n_models), np.nan)
     if reference:
-        return _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
+        from pumpdiag_cli.prognosis.severity_reference import estimate_reference
+
+        return estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
                                    out_s, out_rate, out_cov, out_modes)
     if dt is not None and np.allclose(np.asarray(dt)[:, 1:], 1.0, rtol=0.0, atol=REGULAR_DT):
         dt = None          # regular sampling: the step filter, unchanged
@@ -305,14 +312,19 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
         from pumpdiag_cli.prognosis.severity_kernel import estimate_compiled
 
         return estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
-                                 out_s, out_rate, out_cov, out_modes)
+                                 out_s, out_rate, out_cov, out_modes, initial)
     batch = n_models * rows                 # model-major: column j·rows + r is model j of row r
     base = np.tile(np.asarray(base_theta, dtype=float).T, (1, n_models))      # (4, batch)
     delta = np.tile(np.asarray(delta_theta, dtype=float).T, (1, n_models))
     Q = np.ascontiguousarray(np.repeat(np.moveaxis(tuning.Q, 0, -1), rows, axis=-1))  # (5, 5, batch)
-    x = np.repeat(tuning.x0[:, None], batch, axis=1)
-    P = np.repeat(tuning.P0[..., None], batch, axis=2)
-    log_mu = np.full((n_models, rows), -np.log(n_models))
+    if initial is None:
+        x = np.repeat(tuning.x0[:, None], batch, axis=1)
+        P = np.repeat(tuning.P0[..., None], batch, axis=2)
+        log_mu = np.full((n_models, rows), -np.log(n_models))
+    else:   # (rows, models, …) → model-major columns
+        x = np.ascontiguousarray(np.swapaxes(initial[0], 0, 1).reshape(batch, N_AUG).T)
+        P = np.ascontiguousarray(np.moveaxis(np.swapaxes(initial[1], 0, 1).reshape(batch, N_AUG, N_AUG), 0, -1))
+        log_mu = np.ascontiguousarray(np.asarray(initial[2], dtype=float).T)
     obs = np.ascontiguousarray(np.moveaxis(y_obs, 0, -1))                    # (steps, 5, rows)
     present = np.moveaxis(present_all, 0, -1)
     jitter = 0
@@ -355,61 +367,10 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
         out_cov[:, k] = np.where(active[:, None, None], np.moveaxis(cov, -1, 0), np.nan)
         out_modes[:, k] = np.where(active[:, None], mu.T, np.nan)
     last, _ = _moments(x.reshape(N_AUG, n_models, rows), P.reshape(N_AUG, N_AUG, n_models, rows), np.exp(log_mu))
-    return SeverityRun(out_s, out_rate, out_cov, out_modes, last.T.copy(), jitter, out_loglik)
-
-
-def _estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate,
-                        out_cov, out_modes):
-    """The IMM of :func:`estimate_severity` the textbook way (Bar-Shalom, Li & Kirubarajan,
-    2001, §11.6.6), rows on the leading axis, one :func:`ukf_step` per model."""
-    from scipy.special import logsumexp
-
-    rows, steps, m = y_obs.shape
-    base = np.asarray(base_theta, dtype=float)[:, None, :]     # against (rows, 2n+1, 4)
-    delta = np.asarray(delta_theta, dtype=float)[:, None, :]
-    pump = config.pump
-    n_models = len(tuning.Q)
-    pi = np.exp(tuning.log_switch)
-
-    def h(chi: np.ndarray) -> np.ndarray:
-        return measure(chi[..., :3], base + chi[..., S:S + 1] * delta, pump)
-
-    x = np.broadcast_to(tuning.x0, (n_models, rows, N_AUG)).copy()
-    P = np.broadcast_to(tuning.P0, (n_models, rows, N_AUG, N_AUG)).copy()
-    mu = np.full((rows, n_models), 1.0 / n_models)
-    F, Ft = tuning.F, tuning.F.T
-    jitter = 0
-    for k in range(max(int(start.min()) if rows else steps, 0), steps):
-        active = start <= k
-        c = mu @ pi                                                  # (rows, j)
-        x_new, P_new, loglik = np.empty_like(x), np.empty_like(P), np.empty((rows, n_models))
-        for j in range(n_models):
-            w = mu * pi[:, j] / c[:, j:j + 1]                         # (rows, i)
-            x0 = np.einsum("ri,ira->ra", w, x)
-            d = x - x0[None]
-            P0 = np.einsum("ri,irab->rab", w, P + d[..., :, None] * d[..., None, :])
-            x_pred = x0 @ Ft
-            P_pred = F @ P0 @ Ft
-            y_pred = measure(x_pred[:, :3], base[:, 0] + x_pred[:, S:S + 1] * delta[:, 0], pump)
-            R = ((tuning.sigma * y_pred) ** 2)[..., :, None] * np.eye(m)
-            present = present_all[:, k]
-            step = ukf_step(x_pred, P_pred, y_obs[:, k], tuning.Q[j], R, tuning.weights, h,
-                            None if present.all() else present)
-            jitter += step.jitter
-            x_new[j], P_new[j], loglik[:, j] = step.x, step.P, step.loglik
-        log_post = np.log(c) + loglik
-        mu_new = np.exp(log_post - logsumexp(log_post, axis=1, keepdims=True))
-        x = np.where(active[None, :, None], x_new, x)
-        P = np.where(active[None, :, None, None], P_new, P)
-        mu = np.where(active[:, None], mu_new, mu)
-        mean = np.einsum("rj,jra->ra", mu, x)
-        d = x - mean[None]
-        cov = np.einsum("rj,jrab->rab", mu, P + d[..., :, None] * d[..., None, :])
-        out_s[active, k] = mean[active, S]
-        out_rate[active, k] = mean[active, RATE]
-        out_cov[active, k] = cov[active][:, 3:, 3:]
-        out_modes[active, k] = mu[active]
-    return SeverityRun(out_s, out_rate, out_cov, out_modes, np.einsum("rj,jra->ra", mu, x), jitter)
+    final = (x.reshape(N_AUG, n_models, rows).T.copy(),
+             np.moveaxis(P.reshape(N_AUG, N_AUG, n_models, rows), (0, 1, 2, 3), (2, 3, 1, 0)).copy(),
+             log_mu.T.copy())
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, last.T.copy(), jitter, out_loglik, final=final)
 
 
 def z_of(probability: float) -> float:

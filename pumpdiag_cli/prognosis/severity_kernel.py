@@ -42,10 +42,14 @@ def _cholesky_into(A, L, n):     # pragma: no cover (compiled)
     return jitter
 
 
-def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm, wc, scale, consts,
-              out_s, out_rate, out_cov, out_modes, out_x, out_loglik):     # pragma: no cover (compiled)
+def _imm_rows(obs, present, start, base, delta, x_init, P_init, logmu_init, Q, log_switch, sigma, wm, wc, scale,
+              consts, out_s, out_rate, out_cov, out_modes, out_x, out_loglik, out_xf, out_Pf,
+              out_logmuf):     # pragma: no cover (compiled)
     """The IMM of :func:`estimate_severity`, one row at a time with the row's numbers in
-    small local arrays (the numpy batch path is the reference; a test holds them equal)."""
+    small local arrays (the numpy batch path is the reference; a test holds them equal).
+    Row r starts from its models' means ``x_init[r]``, covariances ``P_init[r]`` and log
+    probabilities ``logmu_init[r]`` and leaves its last ones in ``out_xf``, ``out_Pf`` and
+    ``out_logmuf`` (a stream continues from them)."""
     rows, steps, m = obs.shape
     n_models = Q.shape[0]
     n = 5
@@ -73,11 +77,11 @@ def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm
     th = np.empty(4)
     for r in range(rows):
         for j in range(n_models):
-            log_mu[j] = -math.log(n_models)
+            log_mu[j] = logmu_init[r, j]
             for a in range(n):
-                x[j, a] = x0[a]
+                x[j, a] = x_init[r, j, a]
                 for b in range(n):
-                    P[j, a, b] = P0[a, b]
+                    P[j, a, b] = P_init[r, j, a, b]
         for k in range(max(start[r], 0), steps):
             # interaction: μ_{i|j} ∝ Π[i, j] μ_i, mixed means and covariances
             for j in range(n_models):
@@ -246,13 +250,21 @@ def _imm_rows(obs, present, start, base, delta, x0, P0, Q, log_switch, sigma, wm
             for j in range(n_models):
                 v += math.exp(log_mu[j]) * x[j, a]
             out_x[r, a] = v
+        for j in range(n_models):
+            out_logmuf[r, j] = log_mu[j]
+            for a in range(n):
+                out_xf[r, j, a] = x[j, a]
+                for b in range(n):
+                    out_Pf[r, j, a, b] = P[j, a, b]
     return jitter
 
 
 def estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_theta, start, out_s, out_rate,
-                      out_cov, out_modes) -> SeverityRun:
+                      out_cov, out_modes, initial=None) -> SeverityRun:
     """:func:`pumpdiag_cli.prognosis.severity.estimate_severity`'s IMM as one compiled loop over rows and
-    steps (compiled once per process; numba caches it on disk), into the ``out_*`` arrays."""
+    steps (compiled once per process; numba caches it on disk), into the ``out_*`` arrays.
+    ``initial``: each row's (models' means, covariances, log probabilities) to start from
+    (default the prior); the run's ``final`` holds the last ones."""
     if not _KERNEL:
         import numba
 
@@ -270,11 +282,25 @@ def estimate_compiled(config, tuning, y_obs, present_all, base_theta, delta_thet
                        1.0 / (math.pi * d ** 2 * r) / MPA_TO_PA,
                        pump.volumetric_efficiency, pump.hydromechanical_efficiency])
     w = tuning.weights
-    out_x = np.empty((len(y_obs), N_AUG))
+    rows, n_models = len(y_obs), len(tuning.Q)
+    if initial is None:
+        initial = prior_state(tuning, rows)
+    x_init, P_init, logmu_init = (np.ascontiguousarray(a, dtype=float) for a in initial)
+    out_x = np.empty((rows, N_AUG))
     out_loglik = np.full(out_s.shape, np.nan)
+    final = (np.empty((rows, n_models, N_AUG)), np.empty((rows, n_models, N_AUG, N_AUG)), np.empty((rows, n_models)))
     jitter = _KERNEL["imm"](np.ascontiguousarray(y_obs), np.ascontiguousarray(present_all), start.astype(np.int64),
                             np.ascontiguousarray(base_theta, dtype=float), np.ascontiguousarray(delta_theta, dtype=float),
-                            tuning.x0, tuning.P0, np.ascontiguousarray(tuning.Q), tuning.log_switch, tuning.sigma,
+                            x_init, P_init, logmu_init, np.ascontiguousarray(tuning.Q), tuning.log_switch, tuning.sigma,
                             np.asarray(w.wm, dtype=float), np.asarray(w.wc, dtype=float), float(w.scale), consts,
-                            out_s, out_rate, out_cov, out_modes, out_x, out_loglik)
-    return SeverityRun(out_s, out_rate, out_cov, out_modes, out_x, int(jitter), out_loglik)
+                            out_s, out_rate, out_cov, out_modes, out_x, out_loglik, *final)
+    return SeverityRun(out_s, out_rate, out_cov, out_modes, out_x, int(jitter), out_loglik, final=final)
+
+
+def prior_state(tuning, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every row's severity filter at its start: each model's mean x₀, covariance P₀ and
+    log probability −log(models) (the IMM's state, as :func:`estimate_compiled` takes it)."""
+    n_models = len(tuning.Q)
+    return (np.broadcast_to(tuning.x0, (rows, n_models, N_AUG)),
+            np.broadcast_to(tuning.P0, (rows, n_models, N_AUG, N_AUG)),
+            np.full((rows, n_models), -math.log(n_models)))

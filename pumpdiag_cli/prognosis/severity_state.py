@@ -24,3 +24,6 @@ class SeverityRun(NamedTuple):
     jitter: int
     loglik: np.ndarray | None = None   # (rows, steps) log p(y_k | y_<k) (None: the textbook reference)
     models: object = None              # the degradation models' runs and weights (prognosis.models)
+    #: the filters' last state, (x (rows, models, 5), P (rows, models, 5, 5), log μ (rows, models)):
+    #: where a stream's next batch starts (``estimate_severity(initial=...)``)
+    final: tuple | None = None
