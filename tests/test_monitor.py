@@ -194,6 +194,44 @@ def test_stdin_equals_diagnose_with_a_residual_window(work, tmp_path_factory):
     assert_same_as_diagnose(root / "diagnose", history, _events(run.stdout))
 
 
+@pytest.mark.parametrize("name", ["one", "gaps"])
+def test_severity_events_equal_diagnoses_severity_rows(work, name):
+    """With a severity event at every step (monitor.report_every=1), the events are
+    severity.csv's rows of the event methods, one for one (the same pumps, steps, methods
+    and faults), with ŝ, its interval, ṡ and the RUL (steps, interval, time) to 1e-9, and
+    limit_reached_step the first step so far whose ŝ reached the limit; "gaps" has
+    missing channels, so some pumps' filters leave the shared covariances."""
+    if name == "gaps" and not (work / "gaps.csv").exists():
+        test_stdin_equals_diagnose_with_missing_channels(work)
+    reference = _diagnose(work, name)
+    rows = pd.read_parquet(reference / "severity.parquet")
+    run = _monitor(work, "--source", "-", stdin=(work / f"{name}.csv").read_text(), extra=["monitor.report_every=1"])
+    assert run.returncode == 0, run.stderr
+    got = pd.DataFrame([{"run": e["pump"], "step": e["step"], "method": e["method"], "alpha_p": e["alpha_p"],
+                         "state": e["state"], "s_hat_m": e["estimate"], "s_lo_m": e["lo"], "s_hi_m": e["hi"],
+                         "s_rate_m": e["rate"], **{f"rul_{k}_m": e["rul"][k] for k in ("steps", "lo", "hi", "time")},
+                         "reached_m": e["rul"]["limit_reached_step"], "reason": e["reason"]}
+                        for e in _events(run.stdout) if e["event"] == "severity"])
+    both = rows.merge(got, on=["run", "step", "method", "alpha_p"], how="outer", indicator=True)
+    assert (both["_merge"] == "both").all(), both["_merge"].value_counts()
+    assert len(both) > 200 and (both["fault"] == both["state"]).all()
+    for col, mine in (("s_hat", "s_hat_m"), ("s_lo", "s_lo_m"), ("s_hi", "s_hi_m"), ("s_rate", "s_rate_m"),
+                      ("rul_steps", "rul_steps_m"), ("rul_lo", "rul_lo_m"), ("rul_hi", "rul_hi_m"),
+                      ("rul_time", "rul_time_m")):
+        expected = both[col].to_numpy(dtype=float)
+        value = both[mine].to_numpy(dtype=float)          # null (∞) → NaN
+        finite = np.isfinite(expected)
+        assert np.array_equal(finite, np.isfinite(value)), col
+        assert np.abs(value[finite] - expected[finite]).max() <= 1e-9 * max(1.0, np.abs(expected[finite]).max()), col
+    # limit_reached_step: the first step so far on which the method's ŝ of that fault reached s = 1
+    hit = rows[rows["s_hat"] >= 1.0].groupby(["run", "method", "alpha_p", "fault"])["step"].min()
+    first = [hit.get((r.run, r.method, r.alpha_p, r.fault), np.nan) for r in both.itertuples()]
+    expected = np.where(np.asarray(first) <= both["step"].to_numpy(), first, np.nan)
+    assert np.array_equal(expected, both["reached_m"].to_numpy(dtype=float), equal_nan=True)
+    assert (both["reason"] == "limit_reached").sum() == len(hit) > 0
+    assert (both["rul_steps"] > 0).any() and (both["rul_steps"] == 0).any()   # forecasts, and limits reached
+
+
 @pytest.mark.parametrize("name", ["one", "fleet"])
 def test_follow_equals_diagnose_through_rotation(work, name):
     """A file of 1 or 5 pumps written while monitor follows it, rotated half-way (renamed, a
@@ -273,20 +311,25 @@ def _table(history: Path, name: str) -> pd.DataFrame:
 
 @pytest.mark.parametrize("kill_after", [30, 100, 333, 520])
 def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, kill_after):
+    """The severity events too (one every 10 steps of a pump holding a fault, and when ŝ
+    reaches the limit): the severity filters are in the checkpoint."""
     text = (work / "fleet.csv").read_text()
+    every = ["monitor.report_every=10"]
     whole = work / f"whole-{kill_after}"
     shutil.rmtree(whole, ignore_errors=True)
-    uninterrupted = _monitor(work, "--source", "-", "--state", str(whole), stdin=text)
+    uninterrupted = _monitor(work, "--source", "-", "--state", str(whole), stdin=text, extra=every)
     assert uninterrupted.returncode == 0, uninterrupted.stderr
     state = work / f"killed-{kill_after}"
     shutil.rmtree(state, ignore_errors=True)
-    killed = _monitor(work, "--source", "-", "--state", str(state), stdin=text,
+    killed = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=every,
                       env={"PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
     assert killed.returncode == -signal.SIGKILL
-    resumed = _monitor(work, "--source", "-", "--state", str(state), stdin=text)
+    resumed = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=every)
     assert resumed.returncode == 0, resumed.stderr
     assert ("resuming from" in resumed.stderr) == (kill_after > 50)   # a checkpoint every 50 records
     assert _events(killed.stdout) + _events(resumed.stdout) == _events(uninterrupted.stdout)
+    severity = [e for e in _events(resumed.stdout) if e["event"] == "severity"]
+    assert len(severity) > 20 and {e["reason"] for e in severity} == {"report", "limit_reached"}
     for table in ("events", "probabilities", "pumps"):
         pd.testing.assert_frame_equal(_table(state / "history.sqlite", table), _table(whole / "history.sqlite", table))
 

@@ -18,7 +18,7 @@ from pumpdiag_cli.commands.common import Log, load_or_train, quiet
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.monitor import events as ev
-from pumpdiag_cli.monitor import sources, state
+from pumpdiag_cli.monitor import severity, sources, state
 from pumpdiag_cli.monitor.history import History, report
 from pumpdiag_cli.monitor.parse import Parser
 from pumpdiag_cli.monitor.stream import ACTIVE, PENDING, Core, Fleet, advance
@@ -138,6 +138,9 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     others = [m for m in config.diagnosis.methods if m not in STREAMED]
     if others:
         log(f"note: monitor streams {', '.join(STREAMED)}; diagnosis.methods' {', '.join(others)} are not streamed")
+    if config.prognosis.write:
+        for what in severity.unsupported(config):
+            log(f"note: monitor does not stream {what}")
     fleet, header, position = Fleet.empty(core), None, {}
     if state_dir is not None:
         loaded = state.load(state_dir, core)

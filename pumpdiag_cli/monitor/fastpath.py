@@ -222,9 +222,11 @@ def diagnose_shared(path: SharedPath, core, fleet, sel, y: np.ndarray, k0: np.nd
     return loglik, p, assessed, held, before, changes, fit_kind, fit_value, fits
 
 
-def run(path: SharedPath, core, fleet, slots, sel, y, seqs, labels, k0, n: int, out, keep: bool, features) -> None:
+def run(path: SharedPath, core, fleet, slots, sel, y, seqs, labels, k0, n: int, out, keep: bool,
+        features) -> np.ndarray:
     """:func:`stream._diagnose_group` on the shared path: the fleet updated, the events (and,
-    with ``keep``, the probability rows) appended to ``out``."""
+    with ``keep``, the probability rows) appended to ``out``; returns the Eq. 13 states
+    (G, methods, n), for the severity filters."""
     from pumpdiag_cli.monitor import events as ev
 
     path.methods = np.asarray(core.event_methods, dtype=np.int64)
@@ -245,3 +247,4 @@ def run(path: SharedPath, core, fleet, slots, sel, y, seqs, labels, k0, n: int, 
     if keep:
         ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
     fleet.steps[sel] = k0 + n
+    return assessed

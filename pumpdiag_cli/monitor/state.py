@@ -4,7 +4,7 @@
 A checkpoint holds every pump's filter means (and covariances where they left the shared
 recursion; otherwise the step count is the steady-state index), the recursion's priors,
 the SVM window's last residuals, the alarm logic, the running NIS, the samples held for the
-unit check, the CSV header and the source's position; and what made it: the config (every
+unit check, the severity filters, the CSV header and the source's position; and what made it: the config (every
 section but ``monitor``) and a digest of the SVM model, so that a restart under another
 config or model is refused, naming what differs.
 """
@@ -19,12 +19,13 @@ import numpy as np
 
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io.runfolder import atomic_path
+from pumpdiag_cli.monitor.severity import ARRAYS as SEVERITY_ARRAYS
 from pumpdiag_cli.monitor.stream import Core, Fleet
 
 FILE = "checkpoint.npz"
-FORMAT = 1
+FORMAT = 2          # 2: with the severity filters
 _ARRAYS = ("status", "steps", "general", "x", "P", "prior", "tail", "recent", "normal_run", "alarmed", "value",
-           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit")
+           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS)
 
 
 def config_record(core: Core) -> dict:

@@ -30,6 +30,7 @@ from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
 from pumpdiag_cli.filters.ukf import LOG_2PI
 from pumpdiag_cli.monitor import events as ev
 from pumpdiag_cli.monitor import fastpath
+from pumpdiag_cli.monitor import severity as sev
 from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
 from pumpdiag_cli.monitor.parse import Record
 from pumpdiag_cli.pump.model import affine_form, measurement_model, nominal_measurement
@@ -70,6 +71,8 @@ class Core:
         self.nis_bound = config.monitor.nis_ratio * self.expected_nis
         #: the shared path's compiled calls (:mod:`.fastpath`), made on first use
         self.fast: fastpath.SharedPath | None = None
+        #: the severity filters' constants (None: prognosis.write off), :mod:`.severity`
+        self.severity = sev.severity_core(config, self.states)
 
     def label(self, j: int) -> str:
         method, alpha = self.labels[j]
@@ -112,6 +115,12 @@ class Fleet:
     dropped: np.ndarray = None         # (P,) samples dropped
     nis: np.ndarray = None             # (P,) running mean NIS of the best model
     misfit: np.ndarray = None          # (P,) bool: model_misfit reported, not yet back in band
+    sev_x: np.ndarray = None           # (P, faults, models, 5) the severity filters (:mod:`.severity`)
+    sev_P: np.ndarray = None           # (P, faults, models, 5, 5)
+    sev_mu: np.ndarray = None          # (P, faults, models) their IMM's log model probabilities
+    sev_last: np.ndarray = None        # (P, methods) the last definite Eq. 13 state (−1: none yet)
+    sev_reached: np.ndarray = None     # (P, methods, faults) the step ŝ first reached the limit (−1)
+    sev_t0: np.ndarray = None          # (P,) the first sample's time (the mean Δt of the RUL's time)
     pending: list = field(default_factory=list)   # per pump: [(seq, time, label, y, gap)] before the unit check
     seq: int = 0                       # records read so far (each record's number)
     unassigned_dropped: int = 0        # dropped lines that named no pump
@@ -128,6 +137,8 @@ class Fleet:
         f.held, f.held_p, f.alarms = np.zeros((0, n_methods), np.int64), np.zeros((0, n_methods)), np.zeros(0, np.int64)
         f.last_time, f.dropped = np.zeros(0), np.zeros(0, np.int64)
         f.nis, f.misfit = np.zeros(0), np.zeros(0, bool)
+        for name, rows in sev.initial(core, 0).items():
+            setattr(f, name, rows)
         return f
 
     def index(self) -> dict[str, int]:
@@ -151,6 +162,7 @@ class Fleet:
             "nis": np.full(k, core.expected_nis), "misfit": np.zeros(k, bool),
         }
         grow.update(initial_alarm((k, n_methods), core.alarm[1])._asdict())
+        grow.update(sev.initial(core, k))
         for name, rows in grow.items():
             setattr(self, name, np.concatenate([getattr(self, name), rows]))
 
@@ -276,7 +288,9 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
         if core.fast is None:
             core.fast = fastpath.SharedPath(core)
         if core.fast.usable:
-            fastpath.run(core.fast, core, fleet, slots, sel, y, seqs, labels, k0, n, out, keep, _features)
+            assessed = fastpath.run(core.fast, core, fleet, slots, sel, y, seqs, labels, k0, n, out, keep, _features)
+            if core.severity is not None:
+                sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
             return
     if general:
         P = np.where(fleet.general[sel, None, None, None], fleet.P[sel],
@@ -316,6 +330,8 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     fleet.alarms[sel] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
     ev.transitions(core, [fleet.ids[s] for s in slots], before, held, p, seqs, labels, k0, out.events)
     _model_fit(core, fleet, slots, sel, loglik, y, held, k0, seqs, labels, out.events)
+    if core.severity is not None:
+        sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)

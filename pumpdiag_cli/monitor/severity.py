@@ -1,0 +1,168 @@
+"""Severity and RUL on a stream: the severity filters of ``diagnose`` continued sample by
+sample, and the ``severity`` events.
+
+As ``diagnose --measurements`` does (:func:`commands.severity.filter_single`), every pump
+runs one severity IMM per catalogued fault from its first step on (a filter started only
+once a fault is held would give other numbers than the file's: it would not have seen the
+healthy steps), carried across batches in the fleet's state (``sev_x``, ``sev_P``,
+``sev_mu``: each fault × IMM model's mean, covariance and log probability), so a checkpoint
+and restart continue them. What a method reports is diagnose's too: the fault of its last
+definite Eq. 13 state, held while the state is unknown, ended by normal
+(:func:`prognosis.rul.current_fault`, its last state carried in ``sev_last``). Its estimate,
+interval, rate and RUL are those of severity.csv's row of that step (the RUL's time is the
+steps × the pump's mean Δt so far; a file's is × its median Δt: the same for regular
+sampling). ``limit_reached_step`` is the first step the method's ŝ of that fault reached
+the limit (``sev_reached``), as summary.json has it.
+
+All pumps of a batch and all their faults are one call of the filter (rows = pumps ×
+faults); only the events are built per event.
+
+Not streamed: ``prognosis.models`` other than ``[linear]`` and ``prognosis.from_detection``'s
+candidates (see :func:`unsupported`); the Δt-aware filter of an irregular time column
+(a file's Δt is relative to its whole run's median, which a stream does not know yet).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.monitor.events import event, method_fields
+from pumpdiag_cli.prognosis.rul import current_fault, forecast, limit_severity
+from pumpdiag_cli.prognosis.severity import estimate_severity, severity_interval, severity_tuning
+from pumpdiag_cli.prognosis.severity_kernel import prior_state
+from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
+from pumpdiag_cli.pump.faults import combined_theta
+
+#: The fleet's arrays this module keeps (checkpointed with the rest).
+ARRAYS = ("sev_x", "sev_P", "sev_mu", "sev_last", "sev_reached", "sev_t0")
+
+
+class SeverityCore(NamedTuple):
+    """What the config fixes for every pump's severity filters."""
+
+    faults: tuple[str, ...]
+    tuning: object
+    delta: np.ndarray       # (F, 4) each fault's catalogued change
+    limits: np.ndarray      # (F,) the severity at which each reaches prognosis.limit
+    level: float            # prognosis.interval
+    every: int              # monitor.report_every
+
+
+def unsupported(config: Config) -> list[str]:
+    """What of the ``prognosis`` section a stream does not follow (said on stderr)."""
+    p = config.prognosis
+    out = []
+    if tuple(p.models) != ("linear",):
+        out.append(f"prognosis.models {list(p.models)} (the stream runs the linear IMM)")
+    if p.from_detection:
+        out.append("prognosis.from_detection (no candidates' forecast before isolation)")
+    return out
+
+
+def severity_core(config: Config, states: tuple[str, ...]) -> SeverityCore | None:
+    """None when ``prognosis.write`` is off: no severity filters, no events."""
+    if not config.prognosis.write:
+        return None
+    faults = tuple(states[1:])
+    delta = np.stack([combined_theta(config, (f,)) for f in faults])
+    limits = np.array([limit_severity(config, np.zeros(4), d) for d in delta])
+    return SeverityCore(faults, severity_tuning(config), delta, limits, config.prognosis.interval,
+                        config.monitor.report_every)
+
+
+def initial(core, k: int) -> dict[str, np.ndarray]:
+    """The severity arrays of ``k`` new pumps: every fault's filter at its prior."""
+    n_faults, n_methods = len(core.states) - 1, len(core.labels)
+    tuning = core.severity.tuning if core.severity is not None else severity_tuning(core.config)
+    x, P, mu = prior_state(tuning, k * n_faults)
+    models = len(tuning.Q)
+    return {"sev_x": np.array(x).reshape(k, n_faults, models, N_AUG),
+            "sev_P": np.array(P).reshape(k, n_faults, models, N_AUG, N_AUG),
+            "sev_mu": mu.reshape(k, n_faults, models),
+            "sev_last": np.full((k, n_methods), -1, np.int64),
+            "sev_reached": np.full((k, n_methods, n_faults), -1, np.int64),
+            "sev_t0": np.full(k, np.nan)}
+
+
+def advance(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assessed: np.ndarray, seqs: np.ndarray,
+            labels: list[list], k0: np.ndarray, events: list) -> None:
+    """The batch's samples ``y`` (G, n, 5) of the pumps ``slots`` through their severity
+    filters; ``assessed`` (G, methods, n) the Eq. 13 states. Appends the severity events."""
+    sc = core.severity
+    G, n, _ = y.shape
+    F = len(sc.faults)
+    models = len(sc.tuning.Q)
+    rows = G * F
+    initial_state = (fleet.sev_x[sel].reshape(rows, models, N_AUG), fleet.sev_P[sel].reshape(rows, models, N_AUG, N_AUG),
+                     fleet.sev_mu[sel].reshape(rows, models))
+    run: SeverityRun = estimate_severity(core.config, np.repeat(y, F, axis=0), np.zeros((rows, 4)),
+                                         np.tile(sc.delta, (G, 1)), tuning=sc.tuning, initial=initial_state)
+    fleet.sev_x[sel] = run.final[0].reshape(G, F, models, N_AUG)
+    fleet.sev_P[sel] = run.final[1].reshape(G, F, models, N_AUG, N_AUG)
+    fleet.sev_mu[sel] = run.final[2].reshape(G, F, models)
+    # the fault each method reports: its last definite state carried in, as current_fault over the whole run
+    carried = fleet.sev_last[sel]
+    joined = np.concatenate([carried[..., None], assessed], axis=-1)
+    current = current_fault(joined)[..., 1:] - 1                                  # (G, methods, n), −1 none
+    definite = assessed >= 0
+    has = definite.any(axis=-1)
+    last_definite = np.take_along_axis(assessed, (n - 1 - np.argmax(definite[..., ::-1], axis=-1))[..., None],
+                                       axis=-1)[..., 0]
+    fleet.sev_last[sel] = np.where(has, last_definite, carried)
+    times = np.array([[np.nan if s[1] is None else s[1] for s in pump] for pump in samples], dtype=float)
+    t0 = np.where(np.isnan(fleet.sev_t0[sel]) & (k0 == 0), times[:, 0], fleet.sev_t0[sel])
+    fleet.sev_t0[sel] = t0
+    methods = core.event_methods
+    reported = current[:, methods]                                                # (G, Me, n)
+    if not (reported >= 0).any():
+        return
+    est = {k: v.reshape(G, F, n) for k, v in severity_interval(run, sc.level).items()}
+    limit_rows = np.tile(sc.limits, G)[:, None]
+    fc = [a.reshape(G, F, n) for a in forecast(run.s, run.rate, run.cov, limit_rows, sc.level)]
+    step = k0[:, None] + np.arange(n)[None]                                       # (G, n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dt = np.where(np.isnan(times), 1.0, (times - t0[:, None]) / step)         # the mean Δt so far
+    g_, m_, i_ = np.nonzero(reported >= 0)
+    f_ = reported[g_, m_, i_]
+    s_now = est["s"][g_, f_, i_]
+    reached = fleet.sev_reached[sel][:, methods]                                  # (G, Me, F)
+    hit = s_now >= sc.limits[f_]
+    first = np.zeros(len(g_), bool)
+    for e in np.flatnonzero(hit):            # the first step each (pump, method, fault) reaches its limit
+        g, m, f = g_[e], m_[e], f_[e]
+        if reached[g, m, f] < 0:
+            reached[g, m, f] = step[g, i_[e]]
+            first[e] = True
+    full = fleet.sev_reached[sel]
+    full[:, methods] = reached
+    fleet.sev_reached[sel] = full
+    periodic = (sc.every > 0) & ((step[g_, i_] + 1) % max(sc.every, 1) == 0)
+    for e in np.flatnonzero(periodic | first):
+        g, m, i, f = g_[e], m_[e], i_[e], f_[e]
+        j = methods[m]
+        key = sc.faults[f]
+        median, lo, hi = (float(a[g, f, i]) for a in fc)
+        events.append(event("severity", fleet.ids[slots[g]], int(seqs[g, i]), int(step[g, i]), labels[g][i],
+                            **method_fields(core, j), reason="limit_reached" if first[e] else "report",
+                            state=key, state_name=core.names.get(key, key),
+                            estimate=float(est["s"][g, f, i]), lo=float(est["s_lo"][g, f, i]),
+                            hi=float(est["s_hi"][g, f, i]), rate=float(est["rate"][g, f, i]),
+                            rul={"steps": _finite(median), "lo": _finite(lo), "hi": _finite(hi),
+                                 "time": _finite(median * dt[g, i]) if step[g, i] else None,
+                                 "limit": _finite(sc.limits[f]),
+                                 "limit_reached_step": _reached(reached[g, m, f], step[g, i])}))
+
+
+def _reached(first: int, step: int) -> int | None:
+    """The first step ŝ reached the limit, as of ``step`` (a later step of the batch: not yet)."""
+    return int(first) if 0 <= first <= step else None
+
+
+def _finite(value: float) -> float | None:
+    """JSON's number, or null for ∞ (not reached at that probability) and NaN."""
+    value = float(value)
+    return value if math.isfinite(value) else None
