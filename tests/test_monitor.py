@@ -232,6 +232,35 @@ def test_severity_events_equal_diagnoses_severity_rows(work, name):
     assert (both["rul_steps"] > 0).any() and (both["rul_steps"] == 0).any()   # forecasts, and limits reached
 
 
+def test_severity_from_reported_starts_each_faults_filter_where_it_is_first_reported(work):
+    """monitor.severity_from=reported: a fault's filter starts at the step an event method
+    first reports it; its events equal the batch filter of the file started there."""
+    from pumpdiag_cli.prognosis.severity import estimate_severity
+    from pumpdiag_cli.pump.faults import combined_theta
+
+    extra = ["monitor.report_every=1", "monitor.severity_from=reported"]
+    run = _monitor(work, "--source", "-", stdin=(work / "one.csv").read_text(), extra=extra)
+    assert run.returncode == 0, run.stderr
+    events = [e for e in _events(run.stdout) if e["event"] == "severity"]
+    config = load_config(None, SETS)
+    y = pd.read_csv(work / "one.csv")[["N", "M", "p_i", "p_o", "q"]].to_numpy()[None]
+    faults = sorted({e["state"] for e in events})
+    assert len(faults) >= 2
+    for fault in faults:
+        mine = [e for e in events if e["state"] == fault]
+        first = min(e["step"] for e in mine)
+        ref = estimate_severity(config, y, np.zeros((1, 4)), combined_theta(config, (fault,))[None],
+                                np.array([first]))
+        steps = np.array([e["step"] for e in mine])
+        np.testing.assert_allclose([e["estimate"] for e in mine], ref.s[0, steps], rtol=0, atol=1e-9)
+    # it changes the severity numbers: a checkpoint made under the other is refused
+    state = work / "state-severity-from"
+    shutil.rmtree(state, ignore_errors=True)
+    assert _monitor(work, "--source", "-", "--state", str(state), stdin="N,M,p_i,p_o,q\n").returncode == 0
+    again = _monitor(work, "--source", "-", "--state", str(state), stdin="N,M,p_i,p_o,q\n", extra=extra)
+    assert again.returncode == 2 and 'monitor.severity_from is "start" there, "reported" now' in again.stderr
+
+
 @pytest.mark.parametrize("name", ["one", "fleet"])
 def test_follow_equals_diagnose_through_rotation(work, name):
     """A file of 1 or 5 pumps written while monitor follows it, rotated half-way (renamed, a
@@ -443,6 +472,10 @@ def test_quiet_prints_only_alarms_and_text_is_readable(work):
     readable = _monitor(work, "--source", "-", "-q", "--format", "text", stdin=text)
     first = readable.stdout.splitlines()[0]
     assert " p0 alarm_raised [" in first and "S0 →" in first and "p = " in first
+    severity = _monitor(work, "--source", "-", "--format", "text", stdin=text, extra=["monitor.report_every=20"])
+    lines = [line for line in severity.stdout.splitlines() if " severity [" in line]
+    assert lines and all(" S2 severity " in line and " to s = 1" in line and "rate " in line for line in lines)
+    assert any(" RUL " in line and " steps [" in line for line in lines)
 
 
 def test_replay_plays_the_recording_back_line_for_line(work):

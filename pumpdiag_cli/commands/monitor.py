@@ -67,13 +67,18 @@ def text_line(e: dict) -> str:
     when = e["time"] if e["time"] is not None else (f"step {e['step']}" if e["step"] is not None else "-")
     head = f"{when} {e['pump'] or '-'} {e['event']}"
     if e["event"] in ev.ALARM_EVENTS:
-        label = f"SVM-MM({e['alpha_p']:g})" if e["method"] == "SVM-MM" else e["method"]
-        return f"{head} [{label}] {e['previous']} → {e['state']} ({e['state_name']}, p = {e['p']:.3f})"
+        return f"{head} [{_label(e)}] {e['previous']} → {e['state']} ({e['state_name']}, p = {e['p']:.3f})"
     if e["event"] == "status":
         held = ", ".join(f"{k}: {v['state']} (p = {v['p']:.3f})" for k, v in e["held"].items())
         return f"{head} step {e['step']}: {held}; {e['samples_dropped']} dropped"
+    if e["event"] == "severity":
+        return f"{head} [{_label(e)}] " + severity.text(e)
     rest = {k: v for k, v in e.items() if k not in ("event", "pump", "seq", "step", "time")}
     return f"{head} " + "; ".join(f"{k} {v}" for k, v in rest.items())
+
+
+def _label(e: dict) -> str:
+    return f"SVM-MM({e['alpha_p']:g})" if e["method"] == "SVM-MM" else e["method"]
 
 
 def _pump_rows(core: Core, fleet: Fleet, touched: set[int]) -> list[tuple]:

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field
 
@@ -14,7 +14,7 @@ class MonitorConfig(Strict):
     """``pumpdiag monitor``: the streaming diagnosis (its events, history and checkpoints).
 
     None of these change a probability: a checkpoint made under one ``monitor`` section
-    resumes under another.
+    resumes under another (but for ``severity_from``, which changes the severity filters).
     """
 
     report_every: Annotated[int, Field(ge=0, le=10_000_000, strict=True)] = Field(
@@ -34,3 +34,8 @@ class MonitorConfig(Strict):
     nis_ratio: Annotated[float, Field(gt=1, le=1e6, allow_inf_nan=False)] = Field(
         3.0, description="model_misfit when that mean exceeds this many times the NIS the filters expect of the "
                          "configured sensor noise [dimensionless]")
+    severity_from: Literal["start", "reported"] = Field(
+        "start", description="Where each pump's severity filter of a fault starts: start (every fault's from the "
+                             "pump's first step, as diagnose runs them: diagnose's numbers) or reported (from the "
+                             "step an event method first reports the fault: about half the per-sample time, "
+                             "other numbers) [choice]")

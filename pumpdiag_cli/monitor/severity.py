@@ -14,6 +14,9 @@ steps × the pump's mean Δt so far; a file's is × its median Δt: the same for
 sampling). ``limit_reached_step`` is the first step the method's ŝ of that fault reached
 the limit (``sev_reached``), as summary.json has it.
 
+With ``monitor.severity_from: reported`` a fault's filter starts only at the step an event
+method first reports it (``sev_on``): less work per sample, and other numbers than the file's.
+
 All pumps of a batch and all their faults are one call of the filter (rows = pumps ×
 faults); only the events are built per event.
 
@@ -38,7 +41,7 @@ from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
 from pumpdiag_cli.pump.faults import combined_theta
 
 #: The fleet's arrays this module keeps (checkpointed with the rest).
-ARRAYS = ("sev_x", "sev_P", "sev_mu", "sev_last", "sev_reached", "sev_t0")
+ARRAYS = ("sev_x", "sev_P", "sev_mu", "sev_on", "sev_last", "sev_reached", "sev_t0")
 
 
 class SeverityCore(NamedTuple):
@@ -50,6 +53,7 @@ class SeverityCore(NamedTuple):
     limits: np.ndarray      # (F,) the severity at which each reaches prognosis.limit
     level: float            # prognosis.interval
     every: int              # monitor.report_every
+    from_reported: bool     # monitor.severity_from: reported (else start)
 
 
 def unsupported(config: Config) -> list[str]:
@@ -71,7 +75,7 @@ def severity_core(config: Config, states: tuple[str, ...]) -> SeverityCore | Non
     delta = np.stack([combined_theta(config, (f,)) for f in faults])
     limits = np.array([limit_severity(config, np.zeros(4), d) for d in delta])
     return SeverityCore(faults, severity_tuning(config), delta, limits, config.prognosis.interval,
-                        config.monitor.report_every)
+                        config.monitor.report_every, config.monitor.severity_from == "reported")
 
 
 def initial(core, k: int) -> dict[str, np.ndarray]:
@@ -83,6 +87,7 @@ def initial(core, k: int) -> dict[str, np.ndarray]:
     return {"sev_x": np.array(x).reshape(k, n_faults, models, N_AUG),
             "sev_P": np.array(P).reshape(k, n_faults, models, N_AUG, N_AUG),
             "sev_mu": mu.reshape(k, n_faults, models),
+            "sev_on": np.zeros((k, n_faults), bool),
             "sev_last": np.full((k, n_methods), -1, np.int64),
             "sev_reached": np.full((k, n_methods, n_faults), -1, np.int64),
             "sev_t0": np.full(k, np.nan)}
@@ -96,14 +101,6 @@ def advance(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assesse
     G, n, _ = y.shape
     F = len(sc.faults)
     models = len(sc.tuning.Q)
-    rows = G * F
-    initial_state = (fleet.sev_x[sel].reshape(rows, models, N_AUG), fleet.sev_P[sel].reshape(rows, models, N_AUG, N_AUG),
-                     fleet.sev_mu[sel].reshape(rows, models))
-    run: SeverityRun = estimate_severity(core.config, np.repeat(y, F, axis=0), np.zeros((rows, 4)),
-                                         np.tile(sc.delta, (G, 1)), tuning=sc.tuning, initial=initial_state)
-    fleet.sev_x[sel] = run.final[0].reshape(G, F, models, N_AUG)
-    fleet.sev_P[sel] = run.final[1].reshape(G, F, models, N_AUG, N_AUG)
-    fleet.sev_mu[sel] = run.final[2].reshape(G, F, models)
     # the fault each method reports: its last definite state carried in, as current_fault over the whole run
     carried = fleet.sev_last[sel]
     joined = np.concatenate([carried[..., None], assessed], axis=-1)
@@ -118,17 +115,42 @@ def advance(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assesse
     fleet.sev_t0[sel] = t0
     methods = core.event_methods
     reported = current[:, methods]                                                # (G, Me, n)
+    # the filters that run: every fault's from the pump's first step (severity_from: start, diagnose's
+    # numbers), or (reported) each fault's from the step an event method first reports it
+    on = fleet.sev_on[sel]                                                        # (G, F)
+    start = np.zeros((G, F), np.int64)
+    if sc.from_reported:
+        is_f = reported[:, :, :, None] == np.arange(F)                            # (G, Me, n, F)
+        seen = is_f.any(axis=1)                                                   # (G, n, F)
+        new = ~on & seen.any(axis=1)
+        start = np.where(new, np.argmax(seen, axis=1), 0)
+        run_rows = (on | new).reshape(-1)
+        fleet.sev_on[sel] = on | new
+    else:
+        run_rows = np.ones(G * F, bool)
+        fleet.sev_on[sel] = True
+    index = np.where(run_rows, np.cumsum(run_rows) - 1, -1)                       # (G·F,) row in the run
+    if run_rows.any():
+        pick = np.flatnonzero(run_rows)
+        gs = pick // F
+        initial_state = (fleet.sev_x[sel].reshape(G * F, models, N_AUG)[pick],
+                         fleet.sev_P[sel].reshape(G * F, models, N_AUG, N_AUG)[pick],
+                         fleet.sev_mu[sel].reshape(G * F, models)[pick])
+        run: SeverityRun = estimate_severity(core.config, y[gs], np.zeros((len(pick), 4)), sc.delta[pick % F],
+                                             start.reshape(-1)[pick], tuning=sc.tuning, initial=initial_state)
+        for name, value in zip(("sev_x", "sev_P", "sev_mu"), run.final):
+            whole = getattr(fleet, name)[sel]
+            flat = whole.reshape(G * F, *whole.shape[2:])
+            flat[pick] = value
+            getattr(fleet, name)[sel] = whole
     if not (reported >= 0).any():
         return
-    est = {k: v.reshape(G, F, n) for k, v in severity_interval(run, sc.level).items()}
-    limit_rows = np.tile(sc.limits, G)[:, None]
-    fc = [a.reshape(G, F, n) for a in forecast(run.s, run.rate, run.cov, limit_rows, sc.level)]
     step = k0[:, None] + np.arange(n)[None]                                       # (G, n)
     with np.errstate(invalid="ignore", divide="ignore"):
         dt = np.where(np.isnan(times), 1.0, (times - t0[:, None]) / step)         # the mean Δt so far
     g_, m_, i_ = np.nonzero(reported >= 0)
     f_ = reported[g_, m_, i_]
-    s_now = est["s"][g_, f_, i_]
+    s_now = run.s[index[g_ * F + f_], i_]
     reached = fleet.sev_reached[sel][:, methods]                                  # (G, Me, F)
     hit = s_now >= sc.limits[f_]
     first = np.zeros(len(g_), bool)
@@ -141,20 +163,44 @@ def advance(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assesse
     full[:, methods] = reached
     fleet.sev_reached[sel] = full
     periodic = (sc.every > 0) & ((step[g_, i_] + 1) % max(sc.every, 1) == 0)
-    for e in np.flatnonzero(periodic | first):
+    emit = np.flatnonzero(periodic | first)
+    if not len(emit):
+        return
+    # the interval and the RUL of the emitted (pump, fault, step)s only (severity.csv's numbers of them)
+    row, at = index[g_[emit] * F + f_[emit]], i_[emit]
+    picked = SeverityRun(run.s[row, at], run.rate[row, at], run.cov[row, at], None, None, 0)
+    est = severity_interval(picked, sc.level)
+    fc = forecast(picked.s, picked.rate, picked.cov, sc.limits[f_[emit]], sc.level)
+    for q, e in enumerate(emit):
         g, m, i, f = g_[e], m_[e], i_[e], f_[e]
         j = methods[m]
         key = sc.faults[f]
-        median, lo, hi = (float(a[g, f, i]) for a in fc)
+        median, lo, hi = (float(a[q]) for a in fc)
         events.append(event("severity", fleet.ids[slots[g]], int(seqs[g, i]), int(step[g, i]), labels[g][i],
                             **method_fields(core, j), reason="limit_reached" if first[e] else "report",
                             state=key, state_name=core.names.get(key, key),
-                            estimate=float(est["s"][g, f, i]), lo=float(est["s_lo"][g, f, i]),
-                            hi=float(est["s_hi"][g, f, i]), rate=float(est["rate"][g, f, i]),
+                            estimate=float(est["s"][q]), lo=float(est["s_lo"][q]), hi=float(est["s_hi"][q]),
+                            rate=float(est["rate"][q]),
                             rul={"steps": _finite(median), "lo": _finite(lo), "hi": _finite(hi),
                                  "time": _finite(median * dt[g, i]) if step[g, i] else None,
                                  "limit": _finite(sc.limits[f]),
                                  "limit_reached_step": _reached(reached[g, m, f], step[g, i])}))
+
+
+def text(e: dict) -> str:
+    """A severity event as ``--format text`` prints it, e.g. "S2 severity 0.72 [0.65, 0.80],
+    rate 0.012/step, RUL 23 steps [12, 61] to s = 1"."""
+    rul = e["rul"]
+    out = f"{e['state']} severity {e['estimate']:.3g} [{e['lo']:.3g}, {e['hi']:.3g}], rate {e['rate']:.3g}/step, "
+    if rul["limit_reached_step"] is not None:
+        out += f"limit reached at step {rul['limit_reached_step']}"
+    elif rul["steps"] is None:
+        out += "RUL not in sight (the severity is not growing)"
+    else:
+        hi = "∞" if rul["hi"] is None else f"{rul['hi']:.0f}"
+        out += f"RUL {rul['steps']:.0f} steps [{rul['lo']:.0f}, {hi}]"
+    limit = "∞" if rul["limit"] is None else f"{rul['limit']:.3g}"
+    return out + f" to s = {limit}"
 
 
 def _reached(first: int, step: int) -> int | None:

@@ -29,9 +29,11 @@ _ARRAYS = ("status", "steps", "general", "x", "P", "prior", "tail", "recent", "n
 
 
 def config_record(core: Core) -> dict:
-    """The config a checkpoint's numbers depend on: all of it but the ``monitor`` section."""
+    """The config a checkpoint's numbers depend on: all of it but the ``monitor`` section
+    (of which only ``severity_from`` changes a number)."""
     data = core.config.model_dump(mode="json")
-    data.pop("monitor", None)
+    monitor = data.pop("monitor", {})
+    data["monitor.severity_from"] = monitor.get("severity_from", "start")   # it changes the severity filters
     return data
 
 

@@ -118,6 +118,7 @@ class Fleet:
     sev_x: np.ndarray = None           # (P, faults, models, 5) the severity filters (:mod:`.severity`)
     sev_P: np.ndarray = None           # (P, faults, models, 5, 5)
     sev_mu: np.ndarray = None          # (P, faults, models) their IMM's log model probabilities
+    sev_on: np.ndarray = None          # (P, faults) bool: the fault's filter has started
     sev_last: np.ndarray = None        # (P, methods) the last definite Eq. 13 state (−1: none yet)
     sev_reached: np.ndarray = None     # (P, methods, faults) the step ŝ first reached the limit (−1)
     sev_t0: np.ndarray = None          # (P,) the first sample's time (the mean Δt of the RUL's time)
