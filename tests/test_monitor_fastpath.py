@@ -91,7 +91,13 @@ def test_fast_shared_path_equals_the_numpy_path(setup, monkeypatch, reference_lo
     tol = 0.0 if reference_loops == "numba" else 1e-12
     kinds = {e["event"] for e in events}
     assert {"alarm_raised", "status", "model_misfit", "model_fits"} <= kinds, kinds
-    _same(events, ref_events, tol)
+    # the severity filters' numpy batch and compiled loop agree to ~1e-12 in ŝ, which the RUL's
+    # quadratic can amplify ×100: their events to 1e-9 against numpy's loops
+    severity = [e for e in events if e["event"] == "severity"]
+    ref_severity = [e for e in ref_events if e["event"] == "severity"]
+    assert severity
+    _same(severity, ref_severity, tol and 1e-9)
+    _same([e for e in events if e["event"] != "severity"], [e for e in ref_events if e["event"] != "severity"], tol)
     _same(probabilities, ref_probabilities, tol)
     for name in ("status", "steps", "held", "alarms", "recent", "normal_run", "alarmed", "value", "misfit"):
         np.testing.assert_array_equal(getattr(fleet, name), getattr(ref_fleet, name), err_msg=name)

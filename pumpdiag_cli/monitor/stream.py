@@ -331,11 +331,11 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     fleet.alarms[sel] += ((full[..., 1:] != 0) & (full[..., :-1] == 0)).sum(axis=(1, 2))
     ev.transitions(core, [fleet.ids[s] for s in slots], before, held, p, seqs, labels, k0, out.events)
     _model_fit(core, fleet, slots, sel, loglik, y, held, k0, seqs, labels, out.events)
-    if core.severity is not None:
-        sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
+    if core.severity is not None:   # after the status events, as on the fast path
+        sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
     if keep:
         ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
     fleet.steps[sel] = k0 + n
