@@ -18,7 +18,7 @@ from pumpdiag_cli.commands.common import Log, load_or_train, quiet
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.monitor import events as ev
-from pumpdiag_cli.monitor import sources, state
+from pumpdiag_cli.monitor import severity, sources, state
 from pumpdiag_cli.monitor.history import History, report
 from pumpdiag_cli.monitor.parse import Parser
 from pumpdiag_cli.monitor.stream import ACTIVE, PENDING, Core, Fleet, advance
@@ -67,13 +67,18 @@ def text_line(e: dict) -> str:
     when = e["time"] if e["time"] is not None else (f"step {e['step']}" if e["step"] is not None else "-")
     head = f"{when} {e['pump'] or '-'} {e['event']}"
     if e["event"] in ev.ALARM_EVENTS:
-        label = f"SVM-MM({e['alpha_p']:g})" if e["method"] == "SVM-MM" else e["method"]
-        return f"{head} [{label}] {e['previous']} → {e['state']} ({e['state_name']}, p = {e['p']:.3f})"
+        return f"{head} [{_label(e)}] {e['previous']} → {e['state']} ({e['state_name']}, p = {e['p']:.3f})"
     if e["event"] == "status":
         held = ", ".join(f"{k}: {v['state']} (p = {v['p']:.3f})" for k, v in e["held"].items())
         return f"{head} step {e['step']}: {held}; {e['samples_dropped']} dropped"
+    if e["event"] == "severity":
+        return f"{head} [{_label(e)}] " + severity.text(e)
     rest = {k: v for k, v in e.items() if k not in ("event", "pump", "seq", "step", "time")}
     return f"{head} " + "; ".join(f"{k} {v}" for k, v in rest.items())
+
+
+def _label(e: dict) -> str:
+    return f"SVM-MM({e['alpha_p']:g})" if e["method"] == "SVM-MM" else e["method"]
 
 
 def _pump_rows(core: Core, fleet: Fleet, touched: set[int]) -> list[tuple]:
@@ -138,6 +143,9 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     others = [m for m in config.diagnosis.methods if m not in STREAMED]
     if others:
         log(f"note: monitor streams {', '.join(STREAMED)}; diagnosis.methods' {', '.join(others)} are not streamed")
+    if config.prognosis.write:
+        for what in severity.unsupported(config):
+            log(f"note: monitor does not stream {what}")
     fleet, header, position = Fleet.empty(core), None, {}
     if state_dir is not None:
         loaded = state.load(state_dir, core)
