@@ -280,3 +280,50 @@ def test_calibrate_carries_its_uncertainty_into_the_severity_filters_r(how):
     else:
         assert cal.config.prognosis.model_uncertainty is None
         np.testing.assert_allclose(r_sigma, sigma, rtol=1e-6)
+
+
+def _two_candidates(loglik_isolated: float) -> tuple:
+    """One seed, two faults, one method, 8 steps: alarm from step 1, fault 1 isolated from
+    step 3; fault 0's filter heads for its limit in 40 steps, fault 1's in 4; per step,
+    fault 0's filter has log-likelihood 0 and fault 1's ``loglik_isolated``."""
+    from pumpdiag_cli.commands.candidates import windows
+    from pumpdiag_cli.prognosis.severity_state import SeverityRun
+
+    steps = 8
+    s = np.array([np.full(steps, 0.6), np.full(steps, 0.6)])
+    rate = np.array([np.full(steps, 0.01), np.full(steps, 0.1)])
+    cov = np.broadcast_to(np.diag([1e-4, 1e-8]), (2, steps, 2, 2)).copy()
+    loglik = np.array([np.zeros(steps), np.full(steps, loglik_isolated)])
+    run = SeverityRun(s, rate, cov, np.ones((2, steps, 1)), np.zeros((2, 5)), 0, loglik)
+    p = np.zeros((1, steps, 3))
+    p[:, 0, 0] = 1.0
+    p[:, 1:, 2] = 0.9          # the method's probabilities: fault 1 (state 2) from the first alarm
+    p[:, 1:, 1] = 0.1 - 1e-3
+    p[:, 1:, 0] = 1e-3
+    current = np.where(np.arange(steps) >= 3, 1, -1)[None, None]
+    return run, windows(Config(), [p], current)
+
+
+@pytest.mark.parametrize("confirm", [0.1, 0.0])
+def test_candidates_go_on_after_an_isolation_their_own_filters_contradict(confirm):
+    """prognosis.confirm_weight: when the isolated fault's own severity filter explains the
+    data far worse than another candidate's, the forecast from detection on stays the
+    candidates' mixture after isolation (and is the other candidate's RUL); with 0, or when
+    the isolated fault's filter explains the data as well, it ends at isolation."""
+    from pumpdiag_cli.commands.candidates import candidates
+
+    config = load_config(None, ["prognosis.from_detection=true", f"prognosis.confirm_weight={confirm}"])
+    limits = np.ones(2)
+    run, wins = _two_candidates(-5.0)
+    c = candidates(config, run, np.arange(2), 2, limits, *wins)
+    window = c.window[0, 0]
+    assert window[1:3].all() and not window[0]
+    if confirm:
+        assert window[3:].all()
+        np.testing.assert_allclose(c.mix.median[0, 0, 3:], 40.0, rtol=1e-3)   # fault 0's (0.4 / 0.01)
+        np.testing.assert_allclose(np.nansum(c.weight[0, 0, 3:], axis=-1), 1.0)
+    else:
+        assert not window[3:].any()
+    run, wins = _two_candidates(0.0)   # fault 1's filter as good as fault 0's: confirmed
+    c = candidates(config, run, np.arange(2), 2, limits, *wins)
+    assert not c.window[0, 0, 3:].any()

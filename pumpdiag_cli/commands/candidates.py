@@ -53,25 +53,33 @@ class Candidates(NamedTuple):
 
 
 def windows(config: Config, probabilities: list[np.ndarray], current: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(window, alarmed, weights) of each method's probabilities (seeds, steps, states)
-    stacked on axis 1; ``current`` (seeds, methods, steps) the fault it reports (−1 none)."""
+    """(window, alarmed, weights, isolated) of each method's probabilities (seeds, steps,
+    states) stacked on axis 1; ``current`` (seeds, methods, steps) the fault it reports (−1
+    none). The weights are given on every step after the first alarm, ``isolated`` is the
+    reported fault on those steps (−1 elsewhere): :func:`candidates` keeps the window open
+    after an isolation the candidates' own filters do not confirm."""
     threshold = config.diagnosis.threshold
     p = np.stack([np.nan_to_num(q) for q in probabilities], axis=1)          # (seeds, methods, steps, states)
     alarmed = assess(p, threshold) != 0
     after = np.logical_or.accumulate(alarmed, axis=-1)
-    window = after & (current[:, :p.shape[1]] < 0)
+    reported = current[:, :p.shape[1]]
+    window = after & (reported < 0)
     faults = p[..., 1:]
     with np.errstate(invalid="ignore", divide="ignore"):
         weight = faults / faults.sum(axis=-1, keepdims=True)
-    weight = np.where(window[..., None] & np.isfinite(weight), weight, np.nan)
-    return window, alarmed, weight
+    weight = np.where(after[..., None] & np.isfinite(weight), weight, np.nan)
+    return window, alarmed, weight, np.where(after, reported, -1)
 
 
 def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.ndarray,
-               window: np.ndarray, alarmed: np.ndarray, weight: np.ndarray) -> Candidates:
+               window: np.ndarray, alarmed: np.ndarray, weight: np.ndarray,
+               isolated: np.ndarray | None = None) -> Candidates:
     """Each fault's forecast and the mixture on the window (``run`` the filters of the rows
     ``rows`` (seeds·faults,) maps to, −1 not filtered: every fault of a seed with a window
-    is)."""
+    is). With ``isolated`` (:func:`windows`), the window also holds the steps after an
+    isolation that is not confirmed: the isolated fault's own filter has a weight below
+    ``prognosis.confirm_weight`` among the candidates' (their likelihoods, each severity
+    free; module docstring)."""
     level = config.prognosis.interval
     seeds, methods, steps = window.shape
     idx = rows.reshape(seeds, n_faults)
@@ -89,13 +97,18 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
     fc = Forecast(*(gather(a) for a in fc_rows))
     cov = gather(run.cov)
     how = config.prognosis.candidate_weights
-    if how != "diagnosis" and run.loglik is not None:   # each candidate's own evidence, its severity free
+    if run.loglik is not None:   # each candidate's own evidence, its severity free
         from pumpdiag_cli.prognosis.degradation import model_weights
 
         own = model_weights(np.moveaxis(gather(run.loglik), 1, 0), config.prognosis.model_switch)   # (seeds, steps, f)
-        own = np.moveaxis(own, 1, 2)[:, None]                                  # (seeds, 1, faults, steps)
-        own = np.moveaxis(own, 2, 3)                                            # (seeds, 1, steps, faults)
-        weight = np.where(np.isnan(weight), np.nan, own if how == "severity" else np.nan_to_num(weight) * own)
+        own = own[:, None]                                                      # (seeds, 1, steps, faults)
+        if isolated is not None and config.prognosis.confirm_weight > 0:
+            iso = np.take_along_axis(np.broadcast_to(own, (*isolated.shape, n_faults)),
+                                     np.maximum(isolated, 0)[..., None], axis=-1)[..., 0]
+            window = window | ((isolated >= 0) & (iso < config.prognosis.confirm_weight))
+        if how != "diagnosis":
+            weight = np.where(np.isnan(weight), np.nan, own if how == "severity" else np.nan_to_num(weight) * own)
+    weight = np.where(window[..., None], weight, np.nan)
     si, mi, k = np.nonzero(window)
     m_s, rate, c = est["s"][si, :, k], est["rate"][si, :, k], cov[si, :, k]
     lim = np.asarray(limits, dtype=float)[None]
@@ -207,7 +220,7 @@ def detection_metrics(config: Config, c: Candidates, mi: int, reported_fault: np
     ``true_rul`` (steps,): NaN where there is no end of life ahead."""
     seeds, _, steps = c.window.shape
     k = np.arange(steps)
-    rul = np.where(reported_fault >= 0, reported_rul, c.mix.median[:, mi])
+    rul = np.where(c.window[:, mi], c.mix.median[:, mi], np.where(reported_fault >= 0, reported_rul, np.nan))
     has = (reported_fault >= 0) | c.window[:, mi]
     alarm = c.alarmed[:, mi] & (k[None] >= onset)
     det = np.where(alarm.any(axis=1), np.argmax(alarm, axis=1), steps)

@@ -88,7 +88,7 @@ class Filtered(NamedTuple):
     current: np.ndarray       # (seeds, methods, steps) the reported fault's index, −1 none
     run: SeverityRun          # the filters of the rows filtered
     rows: np.ndarray          # (seeds·faults,) each row's index in ``run``, −1 not filtered
-    windows: tuple | None = None   # prognosis.from_detection: (window, alarmed, weight) of candidates.windows
+    windows: tuple | None = None   # prognosis.from_detection: (window, alarmed, weight, isolated) of candidates.windows
 
 
 def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None = None,
@@ -113,8 +113,9 @@ def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None
     if config.prognosis.from_detection:   # every fault of a run is a candidate after its first alarm
         wins = windows(config, [p for _, _, p in methods(d)], current)
         if known is not None:   # the oracle row has no window
-            wins = tuple(np.concatenate([a, np.zeros_like(a[:, :1])], axis=1) for a in wins)
-        needed |= wins[0].any(axis=(1, 2))[:, None]
+            wins = tuple(np.concatenate([a, np.full_like(a[:, :1], -1 if a.dtype.kind == "i" else 0)], axis=1)
+                         for a in wins)
+        needed |= (wins[0] | (wins[3] >= 0)).any(axis=(1, 2))[:, None]
     run, rows = single_fault_rows(config, y, faults, needed, estimator(config), dt)
     return Filtered(faults, labels, current, run, rows, wins)
 

@@ -483,6 +483,11 @@ class PrognosisConfig(Strict):
     candidate_weights: Literal["diagnosis", "severity", "both"] = Field(
         "severity", description="The candidates' weights before isolation: severity (each candidate filter's own "
                                 "likelihood, its severity free), diagnosis (the method's probabilities) or both")
+    confirm_weight: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False, strict=True)] = Field(
+        0.1, description="from_detection: an isolated fault whose own severity filter has less than this weight "
+                         "among the candidates (their likelihoods, severity free) is not confirmed, and the "
+                         "candidates' forecast goes on after isolation until it is; 0 = it ends at isolation "
+                         "[probability]")
 
     @field_validator("models")
     @classmethod
