@@ -327,3 +327,17 @@ def test_candidates_go_on_after_an_isolation_their_own_filters_contradict(confir
     run, wins = _two_candidates(0.0)   # fault 1's filter as good as fault 0's: confirmed
     c = candidates(config, run, np.arange(2), 2, limits, *wins)
     assert not c.window[0, 0, 3:].any()
+
+
+def test_the_exponential_model_follows_a_fault_that_starts_after_healthy_noise():
+    """λ ≥ 0 (wear does not heal): without the constraint, noise in the healthy steps drove
+    λ̂ below zero on some seeds, s + c₀ decayed to ~0 and ŝ stayed near −c₀ while the fault
+    grew (S4, exponential ramp: 0.12–0.18 below the truth at half the ramp on two of these
+    seeds); with it ŝ is within 0.1 of the truth on every seed."""
+    config = load_config(None, ["schedule.profile={kind: exponential, rate: 3}"])
+    scenario = single_fault(config, "S4")
+    y, base, delta = rows_for_faults(config, simulate(config, scenario, range(12)), ("S4",))
+    growth, _, _, _ = dg.estimate_exponential(config, y, base, delta)
+    k = config.schedule.normal_steps + config.schedule.ramp_steps // 2 - 1
+    assert np.nanmin(growth[..., 1]) >= 0.0
+    assert np.all(np.abs(growth[:, k, 0] - scenario.ramp[k]) < 0.1)

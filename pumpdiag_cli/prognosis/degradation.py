@@ -7,7 +7,8 @@ Each model is a severity filter on the same measurements (the augmented UKF of
 * ``linear``: s ← s + ṡ, the constant-velocity IMM of :func:`estimate_severity` (today's);
 * ``exponential``: s + c₀ ← (s + c₀) e^λ with a slowly wandering growth rate λ
   (ṡ = λ (s + c₀)), state (N, M, p_i, s, λ); its prediction is linearised (the Jacobian,
-  first order), the update is the same unscented one. ṡ ∝ s itself cannot leave s = 0:
+  first order), the update is the same unscented one, and λ is held ≥ 0 (wear does not heal:
+  the posterior mean is projected onto the constraint). ṡ ∝ s itself cannot leave s = 0:
   the small offset c₀ (``prognosis.growth_offset``, the seed of the growth) lets a fault
   start from nothing, and s diffuses a little (:data:`EXP_SEVERITY_NOISE`);
 * ``random_walk``: the linear IMM with a diffusion of s added, (cv/T)² per step
@@ -55,8 +56,10 @@ from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
 
 #: Prior standard deviation of the exponential model's growth rate λ, in units of 1/T.
 PRIOR_GROWTH_SD = 5.0
-#: How far λ wanders over one ramp (standard deviation, in units of 1/T).
-GROWTH_CHANGE = 3.0
+#: How far λ wanders over one ramp (standard deviation, in units of 1/T). 2 rather than 3:
+#: on the exponential ramp (rate 3, 100 seeds) the weighted models' RUL error at half the
+#: ramp on S3/S4 is 0.137/0.295 with 2 against 0.177/0.339 with 3 (λ̂'s IQR narrower, no lag).
+GROWTH_CHANGE = 2.0
 #: Diffusion of s in the exponential model: its sd per step, in units of 1/T.
 EXP_SEVERITY_NOISE = 0.3
 #: Below this ŝ the exponential model gives no forecast (ln s is not Gaussian there).
@@ -144,6 +147,10 @@ def estimate_exponential(config: Config, y: np.ndarray, base_theta: np.ndarray, 
         x_new, P_new, ll, jit = _step(xp, Pp2, obs[k], present[k], Q, tuning, base, delta, config.pump,
                                       predicted=True)
         jitter += jit
+        # wear does not heal: λ ≥ 0, the posterior mean projected onto the constraint (the
+        # covariance kept). Unconstrained, noise in the healthy steps drives λ < 0, s + c₀
+        # decays to ~0 and ṡ = λ(s + c₀) can then no longer follow a fault that starts.
+        x_new[RATE] = np.maximum(x_new[RATE], 0.0)
         x = np.where(active, x_new, x)
         P = np.where(active, P_new, P)
         est[:, k] = np.where(active[:, None], x[S:].T, np.nan)
