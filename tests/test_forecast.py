@@ -341,3 +341,36 @@ def test_the_exponential_model_follows_a_fault_that_starts_after_healthy_noise()
     k = config.schedule.normal_steps + config.schedule.ramp_steps // 2 - 1
     assert np.nanmin(growth[..., 1]) >= 0.0
     assert np.all(np.abs(growth[:, k, 0] - scenario.ramp[k]) < 0.1)
+
+
+def test_wilson_hilferty_gamma_tail_is_within_its_stated_error_of_the_exact_one():
+    from scipy.special import gammaincc
+
+    k = np.geomspace(1.0, 1e4, 120)[:, None]
+    x = k * np.linspace(0.01, 3.0, 200)[None]
+    err = np.abs(dg.gamma_sf(k, x) - gammaincc(k, x))
+    assert err.max() < 0.013 and err[k[:, 0] >= 3].max() < 0.003
+    assert np.all(dg.gamma_sf(np.full(3, 5.0), np.array([-1.0, 0.0, -0.5])) == 1.0)
+
+
+@pytest.mark.parametrize("cv", [1.0, 2.0])
+def test_the_random_walks_first_passage_is_a_monte_carlo_of_the_same_gamma_process(cv):
+    """The random walk's closed-form first passage (its (s, ṡ) uncertainty folded in)
+    against 4000 simulated paths of the gamma process: (s₀, ṡ) drawn from the posterior,
+    increments Gamma(1/cv², ṡ cv²) per step, the first step at which s reaches the limit."""
+    mean = np.array([0.5, 0.005])
+    sd = np.array([0.02, 0.0008])
+    cov = np.outer(sd, sd) * np.array([[1.0, 0.3], [0.3, 1.0]])
+    rng = np.random.default_rng(np.random.SeedSequence([25, int(cv * 10)]))
+    start = rng.multivariate_normal(mean, cov, size=4000)
+    scale = np.maximum(start[:, 1], 1e-300)[:, None] * cv * cv
+    paths = start[:, :1] + np.cumsum(rng.gamma(1.0 / cv ** 2, scale, size=(4000, 200)), axis=1)
+    hit = np.where((paths >= 1.0).any(axis=1), np.argmax(paths >= 1.0, axis=1) + 1, np.inf)
+    cdf = dg.walk_first_passage(np.float64(mean[0]), np.float64(mean[1]), cov, np.float64(1.0), cv)
+    for t in (60, 80, 100, 120, 140, 180):
+        assert abs(float(cdf(np.float64(t))) - np.mean(hit <= t)) < 0.025, t
+    # a falling or flat rate never reaches the limit; a limit already passed is reached at once
+    never = dg.walk_first_passage(np.float64(0.5), np.float64(-0.01), np.diag([1e-6, 1e-12]), np.float64(1.0), cv)
+    assert float(never(np.float64(1e4))) == 0.0
+    done = dg.walk_first_passage(np.float64(1.2), np.float64(0.005), np.diag([1e-6, 1e-10]), np.float64(1.0), cv)
+    assert float(done(np.float64(0.0))) == pytest.approx(1.0)

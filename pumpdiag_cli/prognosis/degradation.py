@@ -26,9 +26,11 @@ RUL: each model's F_j(t) = P(limit reached within t) in closed form —
 * exponential: the same in (ln(s + c₀), λ): (s + c₀) e^{λt} ≥ L + c₀ ⇔ ln(s + c₀) + λ t ≥
   ln(L + c₀), with the log's moments to first order (its median ln((L + c₀)/(s + c₀))/λ
   is the closed form, ln(L/s)/λ for c₀ = 0);
-* random walk: the linear one with the future diffusion t·(cv/T)² added to the variance
-  (the marginal P(s_t ≥ L); the first passage comes a little earlier when the diffusion
-  dominates) —
+* random walk: the first passage of the gamma process the simulator's ``random_walk``
+  makes (increments of mean ṡ and cv ``walk_cv``): monotone, so P(T ≤ t) = P(S(t) ≥ L) =
+  Q(t/cv², (L − s)/(ṡ cv²)), with the state's uncertainty in (s, ṡ) folded in by
+  Gauss–Hermite quadrature (:func:`walk_first_passage`; a test holds it to a Monte Carlo of
+  the process) —
 
 and the mixture's quantiles F(t) = Σ_j w_j F_j(t) = p by bisection, for every row and
 step at once (no per-sample loop, no sampling).
@@ -66,6 +68,62 @@ EXP_SEVERITY_NOISE = 0.3
 MIN_EXP_SEVERITY = 1e-3
 #: Forecasts beyond this many ramp lengths are "never" (∞).
 HORIZON_RAMPS = 100.0
+#: Gauss–Hermite nodes per dimension over the (s, ṡ) posterior in the random walk's first passage.
+WALK_NODES = 3
+
+
+def gamma_sf(shape: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """P(G ≥ x) for G ~ Gamma(shape, 1), by Wilson and Hilferty's cube-root normal
+    approximation ((G/shape)^⅓ ≈ N(1 − 1/(9 shape), 1/(9 shape))): within 0.013 of the
+    exact :func:`scipy.special.gammaincc` for shape ≥ 1 and 0.003 for shape ≥ 3 (a test
+    holds it), and far cheaper, which the forecast's bisection needs. 1 where x ≤ 0."""
+    return _wh_sf(shape, np.cbrt(np.maximum(x, 0.0)), np.asarray(x) <= 0)
+
+
+def _wh_sf(shape, cbrt_x, reached):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.maximum(shape, 1e-12)
+        v = 1.0 / (9.0 * k)
+        z = (1.0 - v - cbrt_x / np.cbrt(k)) / np.sqrt(v)
+    return np.where(reached, 1.0, ndtr(z))
+
+
+def walk_first_passage(mean_s: np.ndarray, rate: np.ndarray, cov: np.ndarray, limit: np.ndarray, cv: float):
+    """The CDF t ↦ P(the limit is reached within t) of a gamma process — the simulator's
+    random walk: increments of mean ṡ per step and coefficient of variation ``cv`` (gamma
+    shape 1/cv², scale ṡ cv²) — from s, with (s, ṡ) the filter's Gaussian posterior
+    (every row and step at once; the function's t broadcasts against them).
+
+    The process is monotone, so its first passage is T ≤ t ⇔ S(t) ≥ L: given (s, ṡ),
+    P(T ≤ t) = P(Gamma(t/cv², ṡ cv²) ≥ L − s) = Q(t/cv², (L − s)/(ṡ cv²)) (0 for ṡ ≤ 0,
+    1 for s ≥ L; Q by :func:`gamma_sf`); the state's uncertainty is folded in by
+    Gauss–Hermite quadrature over (s, ṡ) (:data:`WALK_NODES`² nodes on the posterior's
+    Cholesky factor). What does not depend on t is computed once, here."""
+    nodes, weights = np.polynomial.hermite_e.hermegauss(WALK_NODES)
+    weights = weights / weights.sum()
+    c00, c01, c11 = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    q = cv * cv
+    parts = []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l00 = np.sqrt(np.maximum(c00, 0.0))
+        l10 = np.where(l00 > 0, c01 / l00, 0.0)
+        l11 = np.sqrt(np.maximum(c11 - l10 * l10, 0.0))
+        for a, wa in zip(nodes, weights):
+            gap = limit - (mean_s + l00 * a)
+            for b, wb in zip(nodes, weights):
+                mu = rate + l10 * a + l11 * b
+                alive = (gap <= 0) | (mu > 0)      # ṡ ≤ 0 short of the limit: never
+                cbrt_x = np.cbrt(np.maximum(gap, 0.0) / (np.maximum(mu, 1e-300) * q))
+                parts.append((wa * wb * alive, np.where(gap <= 0, -np.inf, cbrt_x)))   # reached: z = +∞
+
+    def cdf(t: np.ndarray) -> np.ndarray:   # _wh_sf with what depends on t alone taken out of the nodes
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = np.maximum(np.asarray(t, dtype=float) / q, 1e-12)
+            v = 1.0 / (9.0 * k)
+            a, b, c = 1.0 - v, 1.0 / np.cbrt(k), 1.0 / np.sqrt(v)
+            return sum(w * ndtr((a - cx * b) * c) for w, cx in parts)
+
+    return cdf
 
 
 class DegradationRuns(NamedTuple):
@@ -80,6 +138,7 @@ class DegradationRuns(NamedTuple):
     offset: float          # the exponential model's c₀ (s + c₀ grows as e^{λt})
     weights: np.ndarray    # (rows, steps, models)
     walk_q: float          # the random walk's diffusion per step
+    walk_cv: float = 1.0   # the random walk's cv of a step's increment (its first passage)
 
 
 def uses_models(config: Config) -> bool:
@@ -218,33 +277,44 @@ def estimate_models(config: Config, y: np.ndarray, base_theta: np.ndarray, delta
     x = np.stack([S_, R_])                                               # (2, models, rows, steps)
     Pm = np.moveaxis(C_, (-2, -1), (0, 1))                               # (2, 2, models, rows, steps)
     mean, mix_cov = _moments(x, Pm, w)
-    runs = DegradationRuns(names, S_, R_, C_, growth, growth_cov, c0, weights, walk_q)
+    runs = DegradationRuns(names, S_, R_, C_, growth, growth_cov, c0, weights, walk_q, config.prognosis.walk_cv)
     mix = SeverityRun(mean[0], mean[1], np.moveaxis(mix_cov, (0, 1), (-2, -1)),
                       modes if modes is not None else weights, np.full((rows, N_AUG), np.nan), jitter, None, runs)
     return mix
 
 
+def model_cdfs(runs: DegradationRuns, limit: np.ndarray):
+    """t ↦ each model's P(limit reached within t) (models, rows, steps) (module docstring)."""
+    walks = {j: walk_first_passage(runs.s[j], runs.rate[j], runs.cov[j], limit, runs.walk_cv)
+             for j, name in enumerate(runs.names) if name == "random_walk"}
+
+    def cdf(t: np.ndarray) -> np.ndarray:
+        out = []
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for j, name in enumerate(runs.names):
+                if name == "exponential":
+                    m_s, lam = runs.growth[..., 0] + runs.offset, runs.growth[..., 1]
+                    c = runs.growth_cov
+                    pos = m_s > MIN_EXP_SEVERITY
+                    ms = np.where(pos, m_s, 1.0)
+                    u = np.log(ms) + lam * t - np.log(limit + runs.offset)
+                    var = c[..., 0, 0] / ms ** 2 + 2 * t * c[..., 0, 1] / ms + t * t * c[..., 1, 1]
+                    f = ndtr(u / np.sqrt(np.maximum(var, 1e-300)))
+                    out.append(np.where(pos, f, np.where(m_s >= limit + runs.offset, 1.0, 0.0)))
+                elif name == "random_walk":
+                    out.append(walks[j](t))
+                else:
+                    c = runs.cov[j]
+                    var = c[..., 0, 0] + 2 * t * c[..., 0, 1] + t * t * c[..., 1, 1]
+                    out.append(ndtr((runs.s[j] + runs.rate[j] * t - limit) / np.sqrt(np.maximum(var, 1e-300))))
+        return np.stack(out)
+
+    return cdf
+
+
 def model_cdf(runs: DegradationRuns, t: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """Each model's P(limit reached within t) (models, rows, steps) (module docstring)."""
-    out = []
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for j, name in enumerate(runs.names):
-            if name == "exponential":
-                m_s, lam = runs.growth[..., 0] + runs.offset, runs.growth[..., 1]
-                c = runs.growth_cov
-                pos = m_s > MIN_EXP_SEVERITY
-                ms = np.where(pos, m_s, 1.0)
-                u = np.log(ms) + lam * t - np.log(limit + runs.offset)
-                var = c[..., 0, 0] / ms ** 2 + 2 * t * c[..., 0, 1] / ms + t * t * c[..., 1, 1]
-                f = ndtr(u / np.sqrt(np.maximum(var, 1e-300)))
-                out.append(np.where(pos, f, np.where(m_s >= limit + runs.offset, 1.0, 0.0)))
-                continue
-            c = runs.cov[j]
-            var = c[..., 0, 0] + 2 * t * c[..., 0, 1] + t * t * c[..., 1, 1]
-            if name == "random_walk":
-                var = var + t * runs.walk_q
-            out.append(ndtr((runs.s[j] + runs.rate[j] * t - limit) / np.sqrt(np.maximum(var, 1e-300))))
-    return np.stack(out)
+    return model_cdfs(runs, limit)(t)
 
 
 def mixture_cdf(runs: DegradationRuns, t: np.ndarray, limit: np.ndarray) -> np.ndarray:
@@ -262,7 +332,9 @@ def mixture_forecast(runs: DegradationRuns, limit: float | np.ndarray, level: fl
     limit = np.broadcast_to(np.asarray(limit, dtype=float), shape)
     never = ~np.isfinite(limit)
     lim = np.where(never, 1.0, limit)
-    fc = cdf_quantiles(lambda t: mixture_cdf(runs, t, lim), shape, level, HORIZON_RAMPS * ramp_steps, iterations)
+    w = np.nan_to_num(np.moveaxis(runs.weights, -1, 0))
+    cdfs = model_cdfs(runs, lim)
+    fc = cdf_quantiles(lambda t: (w * cdfs(t)).sum(axis=0), shape, level, HORIZON_RAMPS * ramp_steps, iterations)
     return Forecast(*(np.where(np.isnan(runs.s[0]), np.nan, np.where(never, np.inf, q)) for q in fc))
 
 
