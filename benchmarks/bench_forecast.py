@@ -3,17 +3,22 @@ line, from detection on, on a calibrated plant that differs from the model, and 
 time stamps.
 
 Run ``python benchmarks/bench_forecast.py`` (``--seeds N``, default 100; ``--only
-profiles,detection,plant,jitter`` to run some parts). Prints, per part:
+profiles,detection,detection-plant,plant,jitter`` to run some parts). Prints, per part:
 
 1. **Profiles** (known fault: the severity filter told the true fault at onset): RUL
    relative error at 50 % of the ramp (median over seeds) and the pooled 90 % coverage of
    ŝ, per fault, for linear (the paper), exponential (``rate: 3``) and random-walk wear,
    with today's linear estimator (``prognosis.models: [linear]``) and with the weighted
-   models (``[linear, exponential, random_walk]``), and the weights at 50 %.
+   models (``[linear, exponential, random_walk]``), and the weights at 50 %. The simulator's
+   random walk is one path per scenario, shared by the seeds, so its row measures one path
+   per fault; "random walk, per seed" gives every seed a path of its own, and the shared
+   path's bound says what a forecaster told the true s could reach on it.
 2. **From detection on** (``prognosis.from_detection``), MM and SVM-MM(0.98) on the paper's
    linear ramp: the share of steps between the first alarm after onset and the true end of
    life with a forecast, and the RUL error at 50 % of the ramp of that forecast (the
-   candidates' mixture before isolation).
+   candidates' mixture before isolation, and after an isolation the candidates' own
+   filters do not confirm: ``prognosis.confirm_weight``); 2b the same on part 3's
+   calibrated mismatched plant.
 3. **A calibrated plant that differs from the model** (swash angle 15.2°, 1.5 % noise on
    p_o and q; ``calibrate`` on 600 healthy steps of it): RUL error at 50 % and pooled
    coverage of the known fault with each ``calibration.carry_uncertainty`` (none, gains,
@@ -69,8 +74,61 @@ def known_fault(config: Config, fault: str, seeds: int) -> dict[str, float]:
     return out
 
 
+def path_per_seed(config: Config, fault: str, seeds: int) -> dict[str, float]:
+    """:func:`known_fault` on the random walk with a path of its own for every seed (the
+    simulator draws one path per scenario, shared by its noise seeds; here seed i's path is
+    the scenario's under base seed + i + 1). The bridge reaches 1 at the ramp's last step on
+    every path, so the true RUL is the same; the severity's coverage is scored per path."""
+    mc = config.monte_carlo
+    scenarios = [single_fault(config.model_copy(update={"monte_carlo": mc.model_copy(
+        update={"base_seed": mc.base_seed + i + 1})}), fault) for i in range(seeds)]
+    y = np.concatenate([simulate(config, sc, [i]) for i, sc in enumerate(scenarios)])
+    truth = np.stack([sc.ramp for sc in scenarios])
+    y, base, delta = rows_for_faults(config, y, (fault,))
+    run = dg.estimator(config)(config, y, base, delta)
+    level = config.prognosis.interval
+    fc = (forecast(run.s, run.rate, run.cov, 1.0, level) if run.models is None
+          else dg.mixture_forecast(run.models, 1.0, level, config.schedule.ramp_steps))
+    onset, t = config.schedule.normal_steps, config.schedule.ramp_steps
+    k, eol = onset + t // 2 - 1, onset + t - 1
+    est = severity_interval(run, level)
+    inside = (est["s_lo"][:, onset:] <= truth[:, onset:]) & (truth[:, onset:] <= est["s_hi"][:, onset:])
+    out = {"rul50": float(np.nanmedian(np.abs(fc.median[:, k] - (eol - k)) / (eol - k))),
+           "coverage": float(inside.mean())}
+    if run.models is not None:
+        out["weights"] = np.nanmedian(run.models.weights[:, k], axis=0)
+    return out
+
+
+def shared_path_bound(config: Config) -> str:
+    """What the shared random-walk path allows at half the ramp: the RUL error of a
+    forecast told the true s and either the true mean rate 1/T or the path's own mean
+    slope since onset (the best a forecaster that does not know the bridge can learn)."""
+    onset, t = config.schedule.normal_steps, config.schedule.ramp_steps
+    k, eol = onset + t // 2 - 1, onset + t - 1
+    cells = []
+    for fault in config.faults:
+        r = single_fault(config, fault).ramp
+        told = abs((1 - r[k]) * t / (eol - k) - 1)
+        own = abs((1 - r[k]) / (r[k] / (k - onset + 1)) / (eol - k) - 1)
+        cells.append(f"{fault} s {r[k]:.3f}: {told:.3f} / {own:.3f}")
+    return "shared path's bound (true s with rate 1/T / with its own mean slope): " + " | ".join(cells)
+
+
 def profiles(seeds: int) -> None:
     print(f"\n## 1. Known fault, {seeds} seeds: RUL error at 50 % / pooled 90 % coverage")
+    walk = load_config(None, PROFILES["random walk"])
+    for label, extra in (("today (linear)", []), ("weighted models", [MODELS])):
+        config = load_config(None, [*PROFILES["random walk"], *extra])
+        t = time.perf_counter()
+        rows = {f: path_per_seed(config, f, seeds) for f in config.faults}
+        cells = " | ".join(f"{f} {r['rul50']:.3f} / {r['coverage']:.3f}" for f, r in rows.items())
+        weights = ""
+        if "weights" in next(iter(rows.values())):
+            weights = "; weights at 50 % (lin, exp, rw): " + ", ".join(
+                f"{f} " + "/".join(f"{w:.2f}" for w in r["weights"]) for f, r in rows.items())
+        print(f"{'random walk, per seed':22s} {label:16s} {cells}{weights} ({time.perf_counter() - t:.0f} s)")
+    print(shared_path_bound(walk))
     for name, sets in PROFILES.items():
         for label, extra in (("today (linear)", []), ("weighted models", [MODELS])):
             config = load_config(None, [*sets, *extra])
@@ -84,15 +142,29 @@ def profiles(seeds: int) -> None:
             print(f"{name:22s} {label:16s} {cells}{weights} ({time.perf_counter() - t:.0f} s)")
 
 
-def detection(seeds: int) -> None:
+MISMATCH = ["plant.pump.swash_angle_deg=15.2", "plant.relative_sigma=[0.01,0.01,0.01,0.015,0.015]"]
+
+
+def calibrated(sets: list[str]) -> Config:
+    """The config ``calibrate`` makes on 600 healthy steps of the mismatched plant."""
+    from pumpdiag_cli.experiments.calibration import calibrate
+    from pumpdiag_cli.experiments.simulate import healthy
+
+    base = load_config(None, [*MISMATCH, *sets])
+    return calibrate(base, simulate(base, healthy(600), [0])[0], keep_plant=True).config
+
+
+def detection(seeds: int, plant: bool = False) -> None:
     from pumpdiag_cli.api import train
     from pumpdiag_cli.commands.severity import single_stage, stage_metrics
     from pumpdiag_cli.experiments.pipeline import diagnose, methods, single_model_set
     from pumpdiag_cli.report import tables
 
-    print(f"\n## 2. From detection on, {seeds} seeds, linear ramp: share of steps with a forecast / "
-          "RUL error at 50 % (median over seeds)")
-    base = load_config(None, ["prognosis.from_detection=true"])
+    where = "the calibrated mismatched plant (part 3's)" if plant else "linear ramp"
+    print(f"\n## 2{'b' if plant else ''}. From detection on, {seeds} seeds, {where}: share of steps with a "
+          "forecast / RUL error at 50 % (median over seeds); confirm_weight 0.1 (the default) and 0 (the "
+          "candidates end at isolation)")
+    base = calibrated(["prognosis.from_detection=true"]) if plant else load_config(None, ["prognosis.from_detection=true"])
     models = train(base)
     model_set = single_model_set(base)
     for fault in base.faults:
@@ -100,8 +172,9 @@ def detection(seeds: int) -> None:
         y = simulate(base, scenario, range(seeds))
         d = diagnose(base, y, model_set, models[model_set.key], base.diagnosis.alpha_p)
         probs = {tables.method_label(m, a): p[..., d.states.index(fault)] for m, a, p in methods(d)}
-        for how in ("severity", "diagnosis", "both"):
-            config = load_config(None, ["prognosis.from_detection=true", f"prognosis.candidate_weights={how}"])
+        for how, confirm in (("severity", 0.1), ("severity", 0.0), ("diagnosis", 0.1), ("both", 0.1)):
+            config = base.model_copy(update={"prognosis": base.prognosis.model_copy(
+                update={"candidate_weights": how, "confirm_weight": confirm})})
             stage = single_stage(config, y, d, known=fault)
             m = stage_metrics(config, stage, probs, fault, scenario.ramp, scenario.onsets[0], scenario.name,
                               range(seeds))
@@ -115,22 +188,16 @@ def detection(seeds: int) -> None:
                              f"(n/a {int(np.isnan(err).sum())}; from isolation: "
                              f"{np.nanmedian(iso) if np.isfinite(iso).any() else float('nan'):.3f}, "
                              f"n/a {int(np.isnan(iso).sum())})")
-            print(f"{fault} weights {how:9s}: " + " | ".join(cells))
+            print(f"{fault} weights {how:9s} confirm {confirm:.1f}: " + " | ".join(cells))
 
 
 def plant(seeds: int) -> None:
-    from pumpdiag_cli.experiments.calibration import calibrate
-    from pumpdiag_cli.experiments.simulate import healthy
-
     print(f"\n## 3. Calibrated plant ≠ model (γ 15.2°, 1.5 % noise on p_o, q), {seeds} seeds: "
           "RUL error at 50 % / pooled coverage, known fault")
-    mismatch = ["plant.pump.swash_angle_deg=15.2", "plant.relative_sigma=[0.01,0.01,0.01,0.015,0.015]"]
     for how in ("none", "gains", "noise"):
-        base = load_config(None, [*mismatch, f"calibration.carry_uncertainty={how}"])
-        y = simulate(base, healthy(600), [0])[0]
-        cal = calibrate(base, y, keep_plant=True)
-        rows = {f: known_fault(cal.config, f, seeds) for f in cal.config.faults}
-        u = cal.config.prognosis.model_uncertainty
+        config = calibrated([f"calibration.carry_uncertainty={how}"])
+        rows = {f: known_fault(config, f, seeds) for f in config.faults}
+        u = config.prognosis.model_uncertainty
         print(f"carry {how:6s} (u = {u}): " + " | ".join(f"{f} {r['rul50']:.3f} / {r['coverage']:.3f}"
                                                         for f, r in rows.items()))
 
@@ -170,10 +237,11 @@ def jitter(seeds: int) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=100)
-    parser.add_argument("--only", default="profiles,detection,plant,jitter")
+    parser.add_argument("--only", default="profiles,detection,detection-plant,plant,jitter")
     args = parser.parse_args()
     print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, {args.seeds} seeds")
-    parts = {"profiles": profiles, "detection": detection, "plant": plant, "jitter": jitter}
+    parts = {"profiles": profiles, "detection": detection, "detection-plant": lambda n: detection(n, plant=True),
+             "plant": plant, "jitter": jitter}
     for name in args.only.split(","):
         t = time.perf_counter()
         parts[name](args.seeds)
