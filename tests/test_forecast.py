@@ -280,3 +280,97 @@ def test_calibrate_carries_its_uncertainty_into_the_severity_filters_r(how):
     else:
         assert cal.config.prognosis.model_uncertainty is None
         np.testing.assert_allclose(r_sigma, sigma, rtol=1e-6)
+
+
+def _two_candidates(loglik_isolated: float) -> tuple:
+    """One seed, two faults, one method, 8 steps: alarm from step 1, fault 1 isolated from
+    step 3; fault 0's filter heads for its limit in 40 steps, fault 1's in 4; per step,
+    fault 0's filter has log-likelihood 0 and fault 1's ``loglik_isolated``."""
+    from pumpdiag_cli.commands.candidates import windows
+    from pumpdiag_cli.prognosis.severity_state import SeverityRun
+
+    steps = 8
+    s = np.array([np.full(steps, 0.6), np.full(steps, 0.6)])
+    rate = np.array([np.full(steps, 0.01), np.full(steps, 0.1)])
+    cov = np.broadcast_to(np.diag([1e-4, 1e-8]), (2, steps, 2, 2)).copy()
+    loglik = np.array([np.zeros(steps), np.full(steps, loglik_isolated)])
+    run = SeverityRun(s, rate, cov, np.ones((2, steps, 1)), np.zeros((2, 5)), 0, loglik)
+    p = np.zeros((1, steps, 3))
+    p[:, 0, 0] = 1.0
+    p[:, 1:, 2] = 0.9          # the method's probabilities: fault 1 (state 2) from the first alarm
+    p[:, 1:, 1] = 0.1 - 1e-3
+    p[:, 1:, 0] = 1e-3
+    current = np.where(np.arange(steps) >= 3, 1, -1)[None, None]
+    return run, windows(Config(), [p], current)
+
+
+@pytest.mark.parametrize("confirm", [0.1, 0.0])
+def test_candidates_go_on_after_an_isolation_their_own_filters_contradict(confirm):
+    """prognosis.confirm_weight: when the isolated fault's own severity filter explains the
+    data far worse than another candidate's, the forecast from detection on stays the
+    candidates' mixture after isolation (and is the other candidate's RUL); with 0, or when
+    the isolated fault's filter explains the data as well, it ends at isolation."""
+    from pumpdiag_cli.commands.candidates import candidates
+
+    config = load_config(None, ["prognosis.from_detection=true", f"prognosis.confirm_weight={confirm}"])
+    limits = np.ones(2)
+    run, wins = _two_candidates(-5.0)
+    c = candidates(config, run, np.arange(2), 2, limits, *wins)
+    window = c.window[0, 0]
+    assert window[1:3].all() and not window[0]
+    if confirm:
+        assert window[3:].all()
+        np.testing.assert_allclose(c.mix.median[0, 0, 3:], 40.0, rtol=1e-3)   # fault 0's (0.4 / 0.01)
+        np.testing.assert_allclose(np.nansum(c.weight[0, 0, 3:], axis=-1), 1.0)
+    else:
+        assert not window[3:].any()
+    run, wins = _two_candidates(0.0)   # fault 1's filter as good as fault 0's: confirmed
+    c = candidates(config, run, np.arange(2), 2, limits, *wins)
+    assert not c.window[0, 0, 3:].any()
+
+
+def test_the_exponential_model_follows_a_fault_that_starts_after_healthy_noise():
+    """λ ≥ 0 (wear does not heal): without the constraint, noise in the healthy steps drove
+    λ̂ below zero on some seeds, s + c₀ decayed to ~0 and ŝ stayed near −c₀ while the fault
+    grew (S4, exponential ramp: 0.12–0.18 below the truth at half the ramp on two of these
+    seeds); with it ŝ is within 0.1 of the truth on every seed."""
+    config = load_config(None, ["schedule.profile={kind: exponential, rate: 3}"])
+    scenario = single_fault(config, "S4")
+    y, base, delta = rows_for_faults(config, simulate(config, scenario, range(12)), ("S4",))
+    growth, _, _, _ = dg.estimate_exponential(config, y, base, delta)
+    k = config.schedule.normal_steps + config.schedule.ramp_steps // 2 - 1
+    assert np.nanmin(growth[..., 1]) >= 0.0
+    assert np.all(np.abs(growth[:, k, 0] - scenario.ramp[k]) < 0.1)
+
+
+def test_wilson_hilferty_gamma_tail_is_within_its_stated_error_of_the_exact_one():
+    from scipy.special import gammaincc
+
+    k = np.geomspace(1.0, 1e4, 120)[:, None]
+    x = k * np.linspace(0.01, 3.0, 200)[None]
+    err = np.abs(dg.gamma_sf(k, x) - gammaincc(k, x))
+    assert err.max() < 0.013 and err[k[:, 0] >= 3].max() < 0.003
+    assert np.all(dg.gamma_sf(np.full(3, 5.0), np.array([-1.0, 0.0, -0.5])) == 1.0)
+
+
+@pytest.mark.parametrize("cv", [1.0, 2.0])
+def test_the_random_walks_first_passage_is_a_monte_carlo_of_the_same_gamma_process(cv):
+    """The random walk's closed-form first passage (its (s, ṡ) uncertainty folded in)
+    against 4000 simulated paths of the gamma process: (s₀, ṡ) drawn from the posterior,
+    increments Gamma(1/cv², ṡ cv²) per step, the first step at which s reaches the limit."""
+    mean = np.array([0.5, 0.005])
+    sd = np.array([0.02, 0.0008])
+    cov = np.outer(sd, sd) * np.array([[1.0, 0.3], [0.3, 1.0]])
+    rng = np.random.default_rng(np.random.SeedSequence([25, int(cv * 10)]))
+    start = rng.multivariate_normal(mean, cov, size=4000)
+    scale = np.maximum(start[:, 1], 1e-300)[:, None] * cv * cv
+    paths = start[:, :1] + np.cumsum(rng.gamma(1.0 / cv ** 2, scale, size=(4000, 200)), axis=1)
+    hit = np.where((paths >= 1.0).any(axis=1), np.argmax(paths >= 1.0, axis=1) + 1, np.inf)
+    cdf = dg.walk_first_passage(np.float64(mean[0]), np.float64(mean[1]), cov, np.float64(1.0), cv)
+    for t in (60, 80, 100, 120, 140, 180):
+        assert abs(float(cdf(np.float64(t))) - np.mean(hit <= t)) < 0.025, t
+    # a falling or flat rate never reaches the limit; a limit already passed is reached at once
+    never = dg.walk_first_passage(np.float64(0.5), np.float64(-0.01), np.diag([1e-6, 1e-12]), np.float64(1.0), cv)
+    assert float(never(np.float64(1e4))) == 0.0
+    done = dg.walk_first_passage(np.float64(1.2), np.float64(0.005), np.diag([1e-6, 1e-10]), np.float64(1.0), cv)
+    assert float(done(np.float64(0.0))) == pytest.approx(1.0)
