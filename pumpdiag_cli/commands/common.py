@@ -145,34 +145,57 @@ def remember_models(config: Config, out: Path, models: dict[str, Any], sets: dic
 
 
 
+def _nothing() -> None:
+    pass
+
+
 class SweepSvm(NamedTuple):
     """The SVM of a chunked command (sweep-alpha, compare), as its workers get it."""
 
     posterior: Any                  # svm.PosteriorModel (or a pipeline of another layout)
     save: Callable[[], None]        # writes svm.skops and svm_report.md into the run folder
     source: str                     # "file", "cache" or "trained" (the manifest says which)
+    finish: Callable[[], None] = _nothing   # waits for what ``save`` left writing (a trainer's files)
+
+
+def must_train(config: Config, model_set: ModelSet, out: Path, model: Path | None, resume: bool) -> bool:
+    """Whether :func:`sweep_svm` will train: no model file to use and none in the cache."""
+    from pumpdiag_cli.io import model_cache
+
+    if model is not None or (resume and (out / "svm.skops").exists()):
+        return False
+    return model_cache.find(config, {model_set.key: list(model_set.states)}) is None
 
 
 def sweep_svm(config: Config, model_set: ModelSet, out: Path, model: Path | None, resume: bool,
-              log: Log = quiet) -> SweepSvm:
+              log: Log = quiet, trainer: Any = None) -> SweepSvm:
     """``--model``, the folder's own model file on ``--resume``, the model trained for this
-    config before (:mod:`pumpdiag_cli.io.model_cache`), or one trained now. Nothing is
-    written here: the caller runs ``save`` when the folder may be written (in a thread,
-    while the chunks run, if it likes); a model trained now is then kept in the cache."""
+    config before (:mod:`pumpdiag_cli.io.model_cache`), or one trained now: here, or by
+    ``trainer`` (a :class:`svm_training.ForkedTraining` started for it; cancelled if it is
+    not needed). Nothing is written here: the caller runs ``save`` when the folder may be
+    written (in a thread, while the chunks run, if it likes), and ``finish`` before it
+    ends; a model trained now is then kept in the cache."""
     from pumpdiag_cli.diagnosis import svm
     from pumpdiag_cli.experiments.pipeline import train_svm
     from pumpdiag_cli.io import model_cache
 
     model_path = out / "svm.skops"
     if model is not None or (resume and model_path.exists()):
+        if trainer is not None:
+            trainer.cancel()
         models = load_models(model or model_path, config)
         return SweepSvm(svm.posterior_model(models[model_set.key]), lambda: None, "file")
     states = {model_set.key: list(model_set.states)}
     cached = model_cache.find(config, states)
     if cached is not None:
+        if trainer is not None:
+            trainer.cancel()
         log(f"the SVM trained for this config before, from the cache ({cached.folder})")
         return SweepSvm(cached.models[model_set.key], lambda: cached.copy_into(out), "cache")
     log("training the SVM")
+    if trainer is not None:
+        posterior, _ = trainer.train()
+        return SweepSvm(posterior, trainer.save, "trained", trainer.wait)
     fitted, evaluation = train_svm(config, model_set)
     arrays = {model_set.key: svm.posterior_model(fitted)}
 

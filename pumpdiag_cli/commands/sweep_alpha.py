@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pumpdiag_cli.commands.common import Log, quiet, sweep_svm
+from pumpdiag_cli.commands.common import Log, must_train, quiet, sweep_svm
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io import figurefiles, manifests, runfolder, tablefiles
@@ -166,10 +166,13 @@ class Background:
 
 
 def _import_plots() -> None:
-    """What the figures need, the PNG and PDF writers included (imported once here, not
-    in each process that draws one)."""
-    import matplotlib.backends.backend_agg
-    import matplotlib.backends.backend_pdf  # noqa: F401
+    """What the figures need, the writer of each format they are saved in included
+    (imported once here, not in each process that draws one): the PDF writer only with
+    PDF on (``--figure-format``), as it costs more to import than the PNG figures to draw."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+
+    if "pdf" in figurefiles.current_formats():
+        import matplotlib.backends.backend_pdf  # noqa: F401
 
     from pumpdiag_cli.report import plots  # noqa: F401
 
@@ -235,6 +238,11 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     ms = single_model_set(config)
     from pumpdiag_cli.experiments.pipeline import warm_up
 
+    trainer = None   # forked first of all, when the SVM must be trained: it imports scikit-learn meanwhile
+    if backend == "joblib" and figurefiles.can_fork() and must_train(config, ms, out, model, resume):
+        from pumpdiag_cli.commands.svm_training import ForkedTraining
+
+        trainer = ForkedTraining(config, ms, out)
     outputs = None
     if backends.resolve_jobs(jobs) > 1 and figurefiles.can_fork():
         outputs = figurefiles.ForkedJob(lambda: write_outputs(out, faults, seeds, figures, parallel=True),
@@ -244,7 +252,7 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
         with backends.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
             if resume:
                 chunks.resume_settings(out, {})   # the folder must hold a readable plan
-            svm = sweep_svm(config, ms, out, model, resume, log)   # checked (a --model file) before anything is written
+            svm = sweep_svm(config, ms, out, model, resume, log, trainer)   # checked (a --model file) before anything is written
             tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
             log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
             shared = (config, svm.posterior, tuple(alphas))
@@ -258,6 +266,7 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
                 background.thread.join()   # the run's own error is the one to report
                 raise
             background.wait()
+            svm.finish()
             summary = None
             if outputs is None and seeds * len(alphas) > SUMMARY_IN_WORKER_ROWS:
                 summary = pool.call(summarise_sweep, path, faults)
@@ -269,6 +278,8 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     except BaseException:
         if outputs is not None:
             outputs.cancel()
+        if trainer is not None:
+            trainer.cancel()
         raise
     if manifest:
         manifests.write_manifest(out, config, started, {"seeds": seeds, "alphas": list(alphas), "scenarios": list(faults),

@@ -5,9 +5,9 @@ arrays out.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -104,13 +104,20 @@ def training_set(config: Config, model_set: ModelSet, stream: int) -> TrainingSe
     return TrainingSet(residual.reshape(-1, residual.shape[-1]), labels)
 
 
-def train_svm(config: Config, model_set: ModelSet) -> tuple[Pipeline, Evaluation]:
-    """Fit the SVM posterior of ``model_set`` and evaluate it on a held-out noise stream."""
+def train_svm(config: Config, model_set: ModelSet,
+              fit: Callable[[TrainingSet, int], Any] | None = None) -> tuple[Pipeline, Evaluation]:
+    """Fit the SVM posterior of ``model_set`` and evaluate it on a held-out noise stream.
+
+    ``fit(training, seed)`` fits elsewhere (a sweep's trainer process, which imports
+    scikit-learn): it returns the fitted model or its :class:`svm.PosteriorModel`, which
+    evaluates to the same numbers."""
     from pumpdiag_cli.diagnosis.svm import FIT_STREAM, HOLDOUT_STREAM, evaluate, fit_svm
 
+    training = training_set(config, model_set, FIT_STREAM)
+    holdout = training_set(config, model_set, HOLDOUT_STREAM)
     seed = int(generator(config.monte_carlo.base_seed, f"svm-fit:{model_set.key}", 0).integers(2**31 - 1))
-    model = fit_svm(config, training_set(config, model_set, FIT_STREAM), random_state=seed)
-    return model, evaluate(model, training_set(config, model_set, HOLDOUT_STREAM), model_set.size)
+    model = fit_svm(config, training, random_state=seed) if fit is None else fit(training, seed)
+    return model, evaluate(model, holdout, model_set.size)
 
 
 class Diagnosis(NamedTuple):

@@ -1,0 +1,135 @@
+"""The serial part of a sweep: the SVM trained in a process forked at the start (issue 27
+item 7), skops imported without its estimator scan, numba loaded without scipy.linalg."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from helpers import manifest_paths
+from typer.testing import CliRunner
+
+from pumpdiag_cli.cli.app import app
+
+runner = CliRunner()
+FAST = ["--set", "svm.train_steps_per_state=100", "--set", "sweep.chunk_seeds=3"]
+SWEEP = ["sweep-alpha", *FAST, "--seeds", "6", "--alphas", "0.95,1", "--fault", "S1"]
+LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the trainer is forked on Linux")
+
+
+def fresh_python(script, tmp_path, **env):
+    """``script`` in a fresh interpreter (one thread, so the forked paths run)."""
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=240,
+                          cwd=tmp_path, env={**os.environ, "MPLBACKEND": "Agg", **env})
+
+
+def sweep_script(out, jobs, before=""):
+    """A sweep in a fresh process; prints its exit code and which heavy modules it imported."""
+    args = [*SWEEP, "--jobs", str(jobs), "--out", str(out), "-v"]
+    return (f"import sys\n{before}"
+            "from pumpdiag_cli.cli.app import app\n"
+            f"try:\n    app({args!r})\nexcept SystemExit as exc:\n    code = exc.code\n"
+            "print('exit', code, *sorted(m for m in ('sklearn', 'skops.io', 'scipy.linalg') if m in sys.modules))\n")
+
+
+def posterior_arrays(folder):
+    from pumpdiag_cli.commands.common import load_models
+    from pumpdiag_cli.config import load_config
+    from pumpdiag_cli.diagnosis import svm
+
+    config = load_config(None, ["svm.train_steps_per_state=100", "sweep.chunk_seeds=3"])
+    (model,) = load_models(folder / "svm.skops", config).values()
+    return svm.posterior_model(model)
+
+
+@LINUX
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_sweep_that_trains_leaves_scikit_learn_to_its_trainer_and_writes_what_training_here_writes(
+        tmp_path, monkeypatch, jobs):
+    cache = tmp_path / "cache"
+    done = fresh_python(sweep_script(tmp_path / "forked", jobs), tmp_path, PUMPDIAG_CACHE_DIR=str(cache))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1].split() == ["exit", "0"]   # neither scikit-learn, skops nor scipy.linalg in the run's process
+    assert "training the SVM" in done.stderr
+    forked = tmp_path / "forked"
+    assert {"svm.skops", "svm_report.md"} <= set(manifest_paths(forked))   # the trainer's files are the run's
+
+    from pumpdiag_cli.io import figurefiles  # the reference: trained in this process, nothing forked
+
+    monkeypatch.setattr(figurefiles, "can_fork", lambda: False)
+    monkeypatch.setenv("PUMPDIAG_CACHE", "0")
+    here = tmp_path / "here"
+    result = runner.invoke(app, [*SWEEP, "--jobs", str(jobs), "--out", str(here)])
+    assert result.exit_code == 0, result.output
+    for name in ("sweep.csv", "sweep_summary.csv", "svm_report.md"):
+        assert (forked / name).read_bytes() == (here / name).read_bytes(), name
+    a, b = posterior_arrays(forked), posterior_arrays(here)   # svm.skops names objects by id: compare what it holds
+    for field in a._fields:
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+
+    monkeypatch.undo()   # the trainer kept its model in the cache: the next sweep trains nothing
+    monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(cache))
+    again = runner.invoke(app, [*SWEEP, "--out", str(tmp_path / "again"), "-v"])
+    assert again.exit_code == 0 and "from the cache" in again.output, again.output
+    assert (tmp_path / "again" / "sweep.csv").read_bytes() == (here / "sweep.csv").read_bytes()
+
+
+@LINUX
+def test_a_trainer_that_fails_is_an_error_that_names_the_training_and_leaves_no_process(tmp_path):
+    broken = ("from pumpdiag_cli.diagnosis import svm\n"
+              "def fit_svm(*args, **kwargs):\n"
+              "    raise ValueError('singular training set')\n"
+              "svm.fit_svm = fit_svm   # the forked trainer inherits it\n")
+    done = fresh_python(sweep_script(tmp_path / "run", 2, before=broken)
+                        + "import os\nprint('children', open(f'/proc/{os.getpid()}/task/{os.getpid()}/children').read().split())\n",
+                        tmp_path, PUMPDIAG_CACHE_DIR=str(tmp_path / "cache"))
+    assert "error: training the SVM failed: ValueError: singular training set" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[-2].split()[:2] == ["exit", "1"] and lines[-1] == "children []"
+    run = tmp_path / "run"
+    assert not (run / "manifest.json").exists() and not (run / "svm.skops").exists()
+
+
+def test_skops_imported_to_save_skips_the_estimator_scan_and_writes_a_loadable_model(tmp_path):
+    script = ("import sys\n"
+              "from pumpdiag_cli.io import modelfiles\n"
+              "modelfiles.import_skops_to_save()\n"
+              "print(sorted(m for m in ('sklearn.datasets', 'sklearn.utils._testing', 'pytest') if m in sys.modules))\n"
+              "from pumpdiag_cli.config import load_config\n"
+              "from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm\n"
+              "from pumpdiag_cli.commands.common import write_models\n"
+              "from pathlib import Path\n"
+              "config = load_config(None, ['svm.train_steps_per_state=100'])\n"
+              "ms = single_model_set(config)\n"
+              "model, ev = train_svm(config, ms)\n"
+              "write_models(Path('.'), config, {ms.key: model}, {ms.key: ms}, {ms.key: ev})\n")
+    done = fresh_python(script, tmp_path, PUMPDIAG_CACHE="0")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["[]"]   # without the scan none of them is imported (the scan imports all three)
+    from pumpdiag_cli.config import load_config
+    from pumpdiag_cli.diagnosis import svm
+    from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm
+
+    config = load_config(None, ["svm.train_steps_per_state=100"])
+    expected = svm.posterior_model(train_svm(config, single_model_set(config))[0])
+    loaded = posterior_arrays(tmp_path)
+    for field in expected._fields:
+        np.testing.assert_array_equal(getattr(loaded, field), getattr(expected, field), err_msg=field)
+
+
+def test_compiled_loops_load_without_scipy_linalg_and_numbas_linear_algebra_still_works(tmp_path):
+    pytest.importorskip("numba")
+    script = ("import sys\n"
+              "import numpy as np\n"
+              "from pumpdiag_cli.config import Config\n"
+              "from pumpdiag_cli.experiments.pipeline import warm_up\n"
+              "warm_up(Config())   # every loop a sweep's chunk runs, loaded\n"
+              "print('numba' in sys.modules, 'scipy.linalg' in sys.modules)\n"
+              "import numba\n"
+              "dot = numba.njit(lambda a, b: np.dot(a, b))\n"
+              "print(dot(np.arange(3.0), np.ones(3)))\n")
+    done = fresh_python(script, tmp_path, PUMPDIAG_NUMBA="1")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "False", "3.0"]
