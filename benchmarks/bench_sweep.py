@@ -1,12 +1,18 @@
-"""The general sweep end to end: ``pumpdiag sweep --param`` over 7 values × 4 faults.
+"""The sweeps end to end: ``pumpdiag sweep-alpha`` (trained and cached) and ``pumpdiag sweep --param``.
 
-Runs ``pumpdiag sweep --param plant.pump.swash_angle_deg=14.7:15.3:0.1 --seeds N`` as a
+First ``pumpdiag sweep-alpha --seeds N`` (the default 21 α_p values × 4 faults) at ``--jobs 2``
+and ``--jobs 1``, with the SVM trained in the run (each run gets an empty private cache
+folder, ``PUMPDIAG_CACHE_DIR``) and from a warm cache, 3 rounds alternating the four,
+with the load average before each run (issue 27 item 7: ≤ 3 s trained and ≤ 2 s cached
+at ``--jobs 2``, 1,000 seeds). Then it runs ``pumpdiag sweep --param plant.pump.swash_angle_deg=14.7:15.3:0.1 --seeds N`` as a
 subprocess at ``--jobs 2``, ``--jobs 1`` and on a local Dask cluster (2 workers), prints each
 wall time and whether the three ``sweep.csv`` files are the same bytes (SHA-256), and does
 the same once with ``--calibrate`` at ``--jobs 2``.
 
     python benchmarks/bench_sweep.py                  # 1,000 seeds (the issue's size)
     python benchmarks/bench_sweep.py --seeds 100      # a smoke test
+    python benchmarks/bench_sweep.py --skip-param     # sweep-alpha only
+    python benchmarks/bench_sweep.py --skip-alpha     # the general sweep only
 
 Target (issue 8): 4 faults × 1,000 seeds × 7 values ≤ 60 s with --jobs 2 on a quiet 2-core
 machine, byte-identical at --jobs 1, --jobs 2 and on Dask. The machine is shared: read the
@@ -45,6 +51,51 @@ def run(folder: Path, seeds: int, *extra: str) -> tuple[float, float]:
     return elapsed, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+def run_alpha(folder: Path, seeds: int, cache: Path, jobs: int) -> tuple[float, float]:
+    """``sweep-alpha --seeds N --jobs J`` with the cache in ``cache``: wall and CPU seconds."""
+    import resource
+
+    cmd = [sys.executable, "-m", "pumpdiag_cli.cli.app", "sweep-alpha", "--seeds", str(seeds), "--jobs", str(jobs),
+           "--out", str(folder), "--force"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PUMPDIAG_CACHE_DIR": str(cache)})
+    elapsed = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        sys.exit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr}")
+    return elapsed, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def alpha_sweeps(root: Path, seeds: int, rounds: int = 3) -> bool:
+    """sweep-alpha trained and cached at --jobs 2 and 1, ``rounds`` alternating rounds;
+    whether every run wrote the same sweep.csv."""
+    warm = root / "warm-cache"
+    run_alpha(root / "alpha-warm-up", seeds, warm, 2)   # trains once: the cache the cached runs read
+    print(f"sweep-alpha --seeds {seeds} (21 α_p × 4 faults): wall / CPU (user + sys, every process) seconds")
+    times: dict[str, list[tuple[float, float, float]]] = {}
+    digests = set()
+    for r in range(rounds):
+        for label, jobs, cached in (("--jobs 2 trained", 2, False), ("--jobs 2 cached", 2, True),
+                                    ("--jobs 1 trained", 1, False), ("--jobs 1 cached", 1, True)):
+            load = os.getloadavg()[0]
+            folder = root / f"alpha-{label.replace(' ', '_')}"
+            cache = warm if cached else root / f"empty-cache-{r}-{jobs}"   # empty: the run trains
+            seconds, cpu = run_alpha(folder, seeds, cache, jobs)
+            digests.add(digest(folder))
+            times.setdefault(label, []).append((seconds, cpu, load))
+            print(f"  round {r + 1}  {label:<17} {seconds:6.2f} s wall  {cpu:6.2f} s CPU   (load {load:.1f})")
+    for label, rows in times.items():
+        walls = ", ".join(f"{w:.2f}" for w, _, _ in rows)
+        cpus = ", ".join(f"{c:.2f}" for _, c, _ in rows)
+        print(f"  {label:<17} wall {walls} s; CPU {cpus} s; load {min(x for *_, x in rows):.1f}–{max(x for *_, x in rows):.1f}")
+    for label, target in (("--jobs 2 trained", 3.0), ("--jobs 2 cached", 2.0)):
+        best = min(w for w, _, _ in times[label])
+        print(f"  target ≤ {target:g} s {label}: {'met' if best <= target else 'NOT met'} (best {best:.2f} s)")
+    print(f"  sweep.csv the same bytes in every run: {'yes' if len(digests) == 1 else 'NO'}")
+    return len(digests) == 1
+
+
 def digest(folder: Path) -> str:
     return hashlib.sha256((folder / "sweep.csv").read_bytes()).hexdigest()[:16]
 
@@ -54,12 +105,18 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=1000)
     parser.add_argument("--skip-dask", action="store_true")
     parser.add_argument("--skip-calibrate", action="store_true")
+    parser.add_argument("--skip-alpha", action="store_true", help="skip the sweep-alpha timings")
+    parser.add_argument("--skip-param", action="store_true", help="skip the general sweep (sweep --param)")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
     print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
           f"load average {os.getloadavg()[0]:.1f} (a busy machine stretches the wall times; CPU seconds less so)")
-    print(f"sweep --param {PARAM} (7 values) × 4 faults × {args.seeds} seeds × 4 methods")
     try:
+        if not args.skip_alpha and not alpha_sweeps(root, args.seeds):
+            sys.exit(1)
+        if args.skip_param:
+            return
+        print(f"sweep --param {PARAM} (7 values) × 4 faults × {args.seeds} seeds × 4 methods")
         results = {}
         for label, extra in (("--jobs 2", ("--jobs", "2")), ("--jobs 1", ("--jobs", "1")),
                              *((() if args.skip_dask else (("dask, 2 workers", ("--backend", "dask", "--jobs", "2")),)))):
