@@ -229,7 +229,10 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     process forked first of all: it imports pandas and matplotlib while this one loads
     its compiled loops (a core that would idle), and writes its files once ``sweep.csv``
     is whole, drawing the two figures at once. With one job they are made here (and
-    matplotlib imported in the thread).
+    matplotlib imported in the thread). An SVM that must be trained is trained by a
+    process forked before anything else (:mod:`.svm_training`, where :func:`figurefiles.can_fork`):
+    it imports scikit-learn while this one loads its loops, and writes the model file
+    while the chunks and the outputs run.
     """
     from pumpdiag_cli.experiments.pipeline import single_model_set
 
@@ -266,15 +269,16 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
                 background.thread.join()   # the run's own error is the one to report
                 raise
             background.wait()
-            svm.finish()
             summary = None
             if outputs is None and seeds * len(alphas) > SUMMARY_IN_WORKER_ROWS:
                 summary = pool.call(summarise_sweep, path, faults)
         if outputs is not None:
             outputs.go()
+            svm.finish()   # a trainer's files, written meanwhile
             outputs.wait()
         else:
             summary = write_outputs(out, faults, seeds, figures, summary=summary)
+            svm.finish()
     except BaseException:
         if outputs is not None:
             outputs.cancel()
