@@ -78,36 +78,10 @@ def enabled() -> bool:
     return _HAVE_NUMBA and os.environ.get("PUMPDIAG_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-#: The module whose import probes for a BLAS (``scipy.linalg.cython_blas``), which numba's
-#: array maths uses only in ``np.correlate``/``np.convolve`` of floats; none of our loops calls them.
-_BLAS_PROBE, _BLAS = "numba.np.arraymath", "scipy.linalg.cython_blas"
-
-
-def _import_numba() -> None:
-    """Import numba's array maths without importing scipy.linalg for its BLAS probe.
-
-    The probe's import is ~0.2 s of CPU in every run that loads a compiled loop (about
-    a sixth of a sweep's serial start, which its forked workers wait for); the loops never
-    use it. If scipy.linalg is already there (a run that trained an SVM) nothing changes;
-    else the probe sees no BLAS, and scipy.linalg stays importable as usual afterwards
-    (numba's own linear algebra, unused here, imports it when it compiles)."""
-    import sys
-
-    if _BLAS_PROBE in sys.modules or _BLAS in sys.modules:
-        return
-    sys.modules[_BLAS] = None   # type: ignore[assignment]  # an import of it raises ImportError
-    try:
-        importlib.import_module(_BLAS_PROBE)
-    finally:
-        if sys.modules.get(_BLAS, 0) is None:
-            del sys.modules[_BLAS]
-
-
 def jit(loop: Callable, **options: Any) -> Any:
     """The numba version of the plain-Python ``loop``, compiled (or loaded from the disk cache)
     once per process: ``nopython``, ``nogil`` and numpy's error model, plus ``options``."""
     if loop not in _COMPILED:
-        _import_numba()
         import numba
 
         _register_streaming()

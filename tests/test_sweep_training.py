@@ -1,5 +1,5 @@
 """The serial part of a sweep: the SVM trained in a process forked at the start (issue 27
-item 7), skops imported without its estimator scan, numba loaded without scipy.linalg."""
+item 7)."""
 
 import os
 import subprocess
@@ -30,7 +30,7 @@ def sweep_script(out, jobs, before=""):
     return (f"import sys\n{before}"
             "from pumpdiag_cli.cli.app import app\n"
             f"try:\n    app({args!r})\nexcept SystemExit as exc:\n    code = exc.code\n"
-            "print('exit', code, *sorted(m for m in ('sklearn', 'skops.io', 'scipy.linalg') if m in sys.modules))\n")
+            "print('exit', code, *sorted(m for m in ('sklearn', 'skops.io') if m in sys.modules))\n")
 
 
 def posterior_arrays(folder):
@@ -50,7 +50,7 @@ def test_a_sweep_that_trains_leaves_scikit_learn_to_its_trainer_and_writes_what_
     cache = tmp_path / "cache"
     done = fresh_python(sweep_script(tmp_path / "forked", jobs), tmp_path, PUMPDIAG_CACHE_DIR=str(cache))
     assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines()[-1].split() == ["exit", "0"]   # neither scikit-learn, skops nor scipy.linalg in the run's process
+    assert done.stdout.splitlines()[-1].split() == ["exit", "0"]   # neither scikit-learn nor skops in the run's process
     assert "training the SVM" in done.stderr
     forked = tmp_path / "forked"
     assert {"svm.skops", "svm_report.md"} <= set(manifest_paths(forked))   # the trainer's files are the run's
@@ -90,46 +90,3 @@ def test_a_trainer_that_fails_is_an_error_that_names_the_training_and_leaves_no_
     assert lines[-2].split()[:2] == ["exit", "1"] and lines[-1] == "children []"
     run = tmp_path / "run"
     assert not (run / "manifest.json").exists() and not (run / "svm.skops").exists()
-
-
-def test_skops_imported_to_save_skips_the_estimator_scan_and_writes_a_loadable_model(tmp_path):
-    script = ("import sys\n"
-              "from pumpdiag_cli.io import modelfiles\n"
-              "modelfiles.import_skops_to_save()\n"
-              "print(sorted(m for m in ('sklearn.datasets', 'sklearn.utils._testing', 'pytest') if m in sys.modules))\n"
-              "from pumpdiag_cli.config import load_config\n"
-              "from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm\n"
-              "from pumpdiag_cli.commands.common import write_models\n"
-              "from pathlib import Path\n"
-              "config = load_config(None, ['svm.train_steps_per_state=100'])\n"
-              "ms = single_model_set(config)\n"
-              "model, ev = train_svm(config, ms)\n"
-              "write_models(Path('.'), config, {ms.key: model}, {ms.key: ms}, {ms.key: ev})\n")
-    done = fresh_python(script, tmp_path, PUMPDIAG_CACHE="0")
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == ["[]"]   # without the scan none of them is imported (the scan imports all three)
-    from pumpdiag_cli.config import load_config
-    from pumpdiag_cli.diagnosis import svm
-    from pumpdiag_cli.experiments.pipeline import single_model_set, train_svm
-
-    config = load_config(None, ["svm.train_steps_per_state=100"])
-    expected = svm.posterior_model(train_svm(config, single_model_set(config))[0])
-    loaded = posterior_arrays(tmp_path)
-    for field in expected._fields:
-        np.testing.assert_array_equal(getattr(loaded, field), getattr(expected, field), err_msg=field)
-
-
-def test_compiled_loops_load_without_scipy_linalg_and_numbas_linear_algebra_still_works(tmp_path):
-    pytest.importorskip("numba")
-    script = ("import sys\n"
-              "import numpy as np\n"
-              "from pumpdiag_cli.config import Config\n"
-              "from pumpdiag_cli.experiments.pipeline import warm_up\n"
-              "warm_up(Config())   # every loop a sweep's chunk runs, loaded\n"
-              "print('numba' in sys.modules, 'scipy.linalg' in sys.modules)\n"
-              "import numba\n"
-              "dot = numba.njit(lambda a, b: np.dot(a, b))\n"
-              "print(dot(np.arange(3.0), np.ones(3)))\n")
-    done = fresh_python(script, tmp_path, PUMPDIAG_NUMBA="1")
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == ["True", "False", "3.0"]

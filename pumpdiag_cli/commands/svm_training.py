@@ -10,8 +10,7 @@ and sends back the posterior's arrays; this process evaluates them on the held-o
 (the same numbers :func:`svm.evaluate` gives the fitted pipeline: it evaluates the same
 arrays) and sends the evaluation. While the chunks run the trainer writes svm.skops and
 svm_report.md (claimed and adopted by this process, as a figure's process's files) and
-keeps the models in the cache, with skops imported without its estimator scan
-(:func:`modelfiles.import_skops_to_save`: the trainer never loads a model file).
+keeps the models in the cache.
 
 The fit and the files are those of training here (:func:`pipeline.train_svm` and
 :func:`common.sweep_svm`'s save): the same inputs, functions and seed.
@@ -90,9 +89,7 @@ class ForkedTraining:
             self.arrays = svm.posterior_model(self.fitted)
             _send(from_child, self.arrays)
             os.close(from_child)
-            from pumpdiag_cli.io import modelfiles
-
-            modelfiles.import_skops_to_save()   # while this process evaluates the arrays
+            import skops.io  # noqa: F401  # while this process evaluates the arrays
             self.evaluation = _receive(to_child)
             os.close(to_child)
 

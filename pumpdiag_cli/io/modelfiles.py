@@ -50,30 +50,6 @@ MAX_MODEL_BYTES = 256 << 20
 MAX_MODEL_MEMBERS = 100_000
 
 
-def import_skops_to_save() -> None:
-    """Import skops.io in a process that will only write model files (a sweep's trainer),
-    without the scan of every scikit-learn estimator that its import runs.
-
-    That scan (``sklearn.utils.all_estimators``: it imports all of scikit-learn, its
-    testing helpers and dask where installed; ~0.5 s of CPU) only fills skops' default
-    list of trusted types, which loading reads and saving never does: a model file
-    written after this is the same bytes. Never call it in a process that may load a
-    model file later (it would trust no estimator by default); skops already imported
-    is left as it is."""
-    import sys
-
-    if "skops.io" in sys.modules:
-        return
-    import sklearn.utils
-
-    scan = sklearn.utils.all_estimators
-    sklearn.utils.all_estimators = lambda *args, **kwargs: []
-    try:
-        import skops.io  # noqa: F401
-    finally:
-        sklearn.utils.all_estimators = scan
-
-
 def save_models(path: Path, config: Config, models: dict[str, Any], states: dict[str, list[str]]) -> Path:
     """Write every SVM of a scenario together, with what they were trained for."""
     import skops.io as sio
