@@ -199,3 +199,15 @@ def test_residual_checks_verdict_fails_on_a_trend_and_passes_on_the_model(tmp_pa
     assert ("trend", "q") in [(c, ch) for c, ch, _ in failed_checks(cal.checks)]
     assert check_verdict(cal).startswith("residual checks failed") and "trend q" in check_verdict(cal)
     assert any(line.startswith("the q residual trends") for line in advice(config, cal))
+
+
+def test_a_method_on_a_recording_of_several_runs_gives_each_runs_verdict():
+    """diagnose --method IMM --method MM on two runs of one length (one batch): a verdict per run for
+    each method, the model-fit check judged on each run's own probabilities (it used to
+    stack --method's arrays of every run with the others' of the first run, and fail)."""
+    config = pdg.load_config()
+    model, _ = default_svm()
+    recording = pdg.simulate(config, "S1", seeds=2)
+    result = pdg.diagnose(config, recording, {"S0": model}, methods=["IMM", "MM"], severity=False)
+    assert sorted(result.verdicts["label"]) == ["IMM", "IMM", "MM", "MM"]
+    assert (result.verdicts["final_state"] == "S1").all()

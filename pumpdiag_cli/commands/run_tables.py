@@ -265,12 +265,16 @@ def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | N
     where the verdict method holds no alarm (before a known ``onset``), ``runs`` runs at a time."""
     alarm, threshold = config.diagnosis.alarm, config.diagnosis.threshold
     method, alpha = verdict_method(config)
-    labels, _ = tables.method_axis(d._replace(p_mm=d.p_mm[:1], p_svm=d.p_svm[:1], p_fused=d.p_fused[:1]))
+    def rows(r: slice) -> Diagnosis:   # the runs r of every method (--method's too)
+        return d._replace(p_mm=d.p_mm[r], p_svm=d.p_svm[r], p_fused=d.p_fused[r],
+                          others=tuple((m, a, p[r]) for m, a, p in d.others))
+
+    labels, _ = tables.method_axis(rows(slice(0, 1)))
     j = labels.index((method, alpha))
     parts = []
     for lo in range(0, len(y), runs):
         r = slice(lo, lo + runs)
-        p = tables.method_axis(d._replace(p_mm=d.p_mm[r], p_svm=d.p_svm[r], p_fused=d.p_fused[r]))[1][:, j]
+        p = tables.method_axis(rows(r))[1][:, j]
         held = verdict.held_states(assess(p, threshold), alarm.confirm_steps, alarm.window, alarm.clear_steps)
         parts.append(model_fit.check_runs(config, y[r], held != verdict.NORMAL, None if onset is None else onset[r]))
     if len(parts) == 1:
