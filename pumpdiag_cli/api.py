@@ -246,11 +246,17 @@ class Monitor:
     def __init__(self, config: Config, models: Mapping[str, Any] | None = None, *,
                  units: Mapping[str, str] | None = None, methods: Sequence[str] | None = None):
         from pumpdiag_cli.commands.monitor import event_methods, input_factors
+        from pumpdiag_cli.errors import InputError
+        from pumpdiag_cli.monitor.methods import extra_names
         from pumpdiag_cli.monitor.parse import Parser
         from pumpdiag_cli.monitor.stream import Core, Fleet
 
+        try:
+            extra = extra_names(config, list(methods) if methods else None)
+        except ValueError as exc:
+            raise InputError(f"methods: {exc}") from None
         models = dict(models) if models is not None else train(config)
-        self._core = Core(config, models["S0"], None)
+        self._core = Core(config, models["S0"], None, extra)
         self._core.event_methods = event_methods(self._core.labels, list(methods) if methods else None,
                                                  config.diagnosis.reported())
         self._fleet = Fleet.empty(self._core)

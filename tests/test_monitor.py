@@ -57,13 +57,13 @@ def work(tmp_path_factory):
     return root
 
 
-def _diagnose(work: Path, name: str) -> Path:
+def _diagnose(work: Path, name: str, extra=(), tag: str = "") -> Path:
     """diagnose --measurements on the recording: probabilities.parquet (full precision), alarms.csv."""
     from pumpdiag_cli.commands.diagnose import run_diagnose
 
-    out = work / f"diagnose-{name}"
+    out = work / f"diagnose-{name}{tag}"
     if not out.exists():
-        run_diagnose(config=load_config(None, SETS), out=out, model=work / "svm" / "svm.skops",
+        run_diagnose(config=load_config(None, [*SETS, *extra]), out=out, model=work / "svm" / "svm.skops",
                      measurements=work / f"{name}.csv", fmt="parquet", figures=False)
     return out
 
@@ -96,7 +96,7 @@ def _episodes(events: list[dict], steps: dict[str, int]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=cols).sort_values(cols).reset_index(drop=True)
 
 
-def assert_same_as_diagnose(reference: Path, history: Path, events: list[dict]) -> None:
+def assert_same_as_diagnose(reference: Path, history: Path, events: list[dict], each_method: bool = False) -> None:
     ref = pd.read_parquet(reference / "probabilities.parquet")
     with sqlite3.connect(history) as db:
         got = pd.read_sql("SELECT * FROM probabilities", db).rename(columns={"pump": "run"})
@@ -113,6 +113,8 @@ def assert_same_as_diagnose(reference: Path, history: Path, events: list[dict]) 
     steps = ref.groupby("run")["step"].max().add(1).to_dict()
     pd.testing.assert_frame_equal(_episodes(events, steps), expected, check_dtype=False)
     assert len(expected) > 3   # the recordings do raise alarms
+    if each_method:   # and every method does
+        assert set(expected["method"]) == set(ref["method"]), set(ref["method"]) - set(expected["method"])
 
 
 # ---------------------------------------------------------------- the alarm logic, one step at a time
@@ -192,6 +194,55 @@ def test_stdin_equals_diagnose_with_a_residual_window(work, tmp_path_factory):
                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
     assert run.returncode == 0, run.stderr
     assert_same_as_diagnose(root / "diagnose", history, _events(run.stdout))
+
+
+#: Every method of diagnose --method, streamed.
+ALL_METHODS = ["diagnosis.methods=[MM, SVM, SVM-MM, IMM, log-linear, chi2, CUSUM, GLR-mean, GLR-ramp]",
+               "prognosis.write=false"]
+
+
+@pytest.mark.parametrize("name", ["one", "fleet", "gaps"])
+def test_every_method_equals_diagnose_method(work, name):
+    """IMM, log-linear and the four detectors (diagnose --method's): each method's
+    probabilities equal probabilities.parquet's to 1e-12 and its alarm episodes alarms.csv's,
+    for 1 pump, 5 interleaved and 5 with missing channels (the general path)."""
+    if name == "gaps" and not (work / "gaps.csv").exists():
+        test_stdin_equals_diagnose_with_missing_channels(work)
+    reference = _diagnose(work, name, ALL_METHODS, "-methods")
+    history = work / f"methods-{name}.sqlite"
+    history.unlink(missing_ok=True)
+    run = _monitor(work, "--source", "-", "--history", str(history), stdin=(work / f"{name}.csv").read_text(),
+                   extra=ALL_METHODS)
+    assert run.returncode == 0, run.stderr
+    events = _events(run.stdout)
+    assert_same_as_diagnose(reference, history, events, each_method=name != "one")
+    assert {e["method"] for e in events if e["event"] in ALARMS} >= {"IMM", "chi2", "CUSUM", "GLR-mean", "GLR-ramp"}
+
+
+def test_method_option_streams_a_detector_and_a_restart_under_another_set_is_refused(work):
+    """--method CUSUM alone streams it (diagnosis.methods left as it is): its events are
+    diagnose --method CUSUM's; a checkpoint made with CUSUM is refused without it, naming it."""
+    reference = _diagnose(work, "fleet", ["diagnosis.methods=[CUSUM]"], "-cusum")
+    state = work / "state-cusum"
+    shutil.rmtree(state, ignore_errors=True)
+    text = (work / "fleet.csv").read_text()
+    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
+                          str(work / "svm" / "svm.skops"), "--method", "cusum", "--source", "-", "--state", str(state)],
+                         input=text, capture_output=True, text=True, timeout=120, cwd=work,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert run.returncode == 0, run.stderr
+    events = [e for e in _events(run.stdout) if e["event"] in ALARMS]
+    assert events and {e["method"] for e in events} == {"CUSUM"}
+    alarms = pd.read_csv(reference / "alarms.csv")
+    cols = ["run", "method", "alpha_p", "state", "start_step", "end_step"]
+    steps = pd.read_parquet(reference / "probabilities.parquet").groupby("run")["step"].max().add(1).to_dict()
+    pd.testing.assert_frame_equal(_episodes(events, steps), alarms[cols].sort_values(cols).reset_index(drop=True),
+                                  check_dtype=False)
+    again = _monitor(work, "--source", "-", "--state", str(state), stdin=text)
+    assert again.returncode == 2 and "Traceback" not in again.stderr
+    assert "methods streamed is" in again.stderr and '"CUSUM"' in again.stderr, again.stderr
+    bad = _monitor(work, "--source", "-", "--method", "CUSUMM", stdin=text)
+    assert bad.returncode == 2 and "CUSUMM" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
 
 
 @pytest.mark.parametrize("name", ["one", "gaps"])
@@ -338,17 +389,19 @@ def _table(history: Path, name: str) -> pd.DataFrame:
     return frame.sort_values(list(frame.columns[:2])).reset_index(drop=True)
 
 
-@pytest.mark.parametrize("kill_after", [30, 100, 333, 520])
-def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, kill_after):
+@pytest.mark.parametrize("kill_after, methods", [(30, ()), (100, ()), (333, ()), (520, ()), (333, ALL_METHODS[:1])])
+def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, kill_after, methods):
     """The severity events too (one every 10 steps of a pump holding a fault, and when ŝ
-    reaches the limit): the severity filters are in the checkpoint."""
+    reaches the limit): the severity filters are in the checkpoint; and with every method
+    of diagnose --method (the detectors' carries and the recursions' priors are in it too)."""
     text = (work / "fleet.csv").read_text()
-    every = ["monitor.report_every=10"]
-    whole = work / f"whole-{kill_after}"
+    every = ["monitor.report_every=10", *methods]
+    tag = f"{kill_after}-methods" if methods else str(kill_after)
+    whole = work / f"whole-{tag}"
     shutil.rmtree(whole, ignore_errors=True)
     uninterrupted = _monitor(work, "--source", "-", "--state", str(whole), stdin=text, extra=every)
     assert uninterrupted.returncode == 0, uninterrupted.stderr
-    state = work / f"killed-{kill_after}"
+    state = work / f"killed-{tag}"
     shutil.rmtree(state, ignore_errors=True)
     killed = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=every,
                       env={"PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
@@ -357,6 +410,9 @@ def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, k
     assert resumed.returncode == 0, resumed.stderr
     assert ("resuming from" in resumed.stderr) == (kill_after > 50)   # a checkpoint every 50 records
     assert _events(killed.stdout) + _events(resumed.stdout) == _events(uninterrupted.stdout)
+    if methods:
+        after = {e["method"] for e in _events(resumed.stdout) if e["event"] in ALARMS}
+        assert {"CUSUM", "chi2", "GLR-mean", "IMM"} <= after, after
     severity = [e for e in _events(resumed.stdout) if e["event"] == "severity"]
     assert len(severity) > 20 and {e["reason"] for e in severity} == {"report", "limit_reached"}
     for table in ("events", "probabilities", "pumps"):

@@ -39,11 +39,13 @@ def setup(tmp_path_factory):
     return config, models["S0"], lines
 
 
-def _stream(config, model, lines, fast: bool, cuts, monkeypatch=None):
+def _stream(config, model, lines, fast: bool, cuts, monkeypatch=None, extra=None):
     from pumpdiag_cli.monitor import fastpath
     from pumpdiag_cli.monitor.stream import Core, Fleet, advance
 
-    core = Core(config, model, [0, 1, 2, 3])
+    core = Core(config, model, [0, 1, 2, 3], extra)
+    if extra:
+        core.event_methods = list(range(len(core.labels)))
     core.fast = fastpath.SharedPath(core)
     assert core.fast.usable or not fast
     core.fast.usable = fast
@@ -77,18 +79,31 @@ def _same(a, b, tol: float) -> None:
         assert a == b
 
 
-@pytest.mark.parametrize("reference_loops", ["numba", "numpy"])
-def test_fast_shared_path_equals_the_numpy_path(setup, monkeypatch, reference_loops):
+#: Every method of diagnose --method beside MM, SVM and SVM-MM (:mod:`pumpdiag_cli.monitor.methods`).
+EXTRA = ["IMM", "log-linear", "chi2", "CUSUM", "GLR-mean", "GLR-ramp"]
+
+
+@pytest.mark.parametrize("reference_loops, extra", [("numba", None), ("numpy", None), ("numba", EXTRA),
+                                                    ("numpy", EXTRA)])
+def test_fast_shared_path_equals_the_numpy_path(setup, monkeypatch, reference_loops, extra):
     """Events (alarms, held changes, status, model_misfit / model_fits), every sample's
     probabilities and the fleet's state after the stream: the same, states exactly and
-    probabilities to 1e-12 (to the bit against the same numba loops)."""
+    probabilities to 1e-12 (to the bit against the same numba loops); with IMM,
+    log-linear and the detectors streamed too (each method's events)."""
     config, model, lines = setup
     cuts = _cuts(len(lines), 3)
-    fleet, events, probabilities = _stream(config, model, lines, True, cuts)
+    fleet, events, probabilities = _stream(config, model, lines, True, cuts, extra=extra)
     if reference_loops == "numpy":
         monkeypatch.setenv("PUMPDIAG_NUMBA", "0")
-    ref_fleet, ref_events, ref_probabilities = _stream(config, model, lines, False, cuts)
-    tol = 0.0 if reference_loops == "numba" else 1e-12
+    ref_fleet, ref_events, ref_probabilities = _stream(config, model, lines, False, cuts, extra=extra)
+    if extra:
+        raised = {e["method"] for e in events if e["event"] == "alarm_raised"}
+        assert {"IMM", "log-linear", "CUSUM", "GLR-mean"} <= raised, raised
+        for name in ("ext_prior", "det_chi2", "det_cusum", "det_glr_mean", "det_glr_ramp"):
+            np.testing.assert_allclose(getattr(fleet, name), getattr(ref_fleet, name), rtol=0, atol=tol_of(reference_loops),
+                                       err_msg=name)
+        np.testing.assert_array_equal(fleet.det_gate, ref_fleet.det_gate)
+    tol = tol_of(reference_loops)
     kinds = {e["event"] for e in events}
     assert {"alarm_raised", "status", "model_misfit", "model_fits"} <= kinds, kinds
     # the severity filters' numpy batch and compiled loop agree to ~1e-12 in ŝ, which the RUL's
@@ -103,6 +118,10 @@ def test_fast_shared_path_equals_the_numpy_path(setup, monkeypatch, reference_lo
         np.testing.assert_array_equal(getattr(fleet, name), getattr(ref_fleet, name), err_msg=name)
     for name in ("x", "prior", "held_p", "nis", "tail"):
         np.testing.assert_allclose(getattr(fleet, name), getattr(ref_fleet, name), rtol=0, atol=tol, err_msg=name)
+
+
+def tol_of(reference_loops: str) -> float:
+    return 0.0 if reference_loops == "numba" else 1e-12
 
 
 def test_fast_path_on_some_pumps_of_a_fleet(setup):

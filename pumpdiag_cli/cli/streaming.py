@@ -55,7 +55,7 @@ def monitor(
     state: Annotated[Optional[Path], typer.Option(help="Checkpoint folder: written every monitor.checkpoint_every records and on SIGTERM/SIGINT; a restart continues from it.")] = None,
     history: Annotated[Optional[Path], typer.Option(help="SQLite history of every event (default: <state>/history.sqlite with --state).")] = None,
     report: Annotated[Optional[Path], typer.Option(help="Print each pump's state now from this history, and exit.")] = None,
-    method: Annotated[Optional[list[str]], typer.Option(help="Methods whose alarms are events: SVM-MM (at the first α_p, the default), SVM-MM(0.95), MM, SVM or all (repeatable).")] = None,
+    method: Annotated[Optional[list[str]], typer.Option(help="Methods whose alarms are events (repeatable): SVM-MM (at the first α_p; the default: diagnosis.verdict_method), SVM-MM(0.95), MM, SVM, IMM, log-linear, chi2, CUSUM, GLR-mean, GLR-ramp (GLR: both), or all (every method streamed: these and diagnosis.methods')")] = None,
     units: Annotated[Optional[list[str]], typer.Option(help="Unit of a channel in the stream, CHANNEL=UNIT, e.g. p_o=bar (repeatable).")] = None,
     format_: Annotated[EventFormat, typer.Option("--format", help="json (one JSON object a line) or text.")] = EventFormat.json,
     topic: Annotated[str, typer.Option(help="MQTT topic to subscribe to; a + names the pump.")] = "pumpdiag/+/samples",

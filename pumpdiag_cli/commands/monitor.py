@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from pumpdiag_cli.commands.common import Log, load_or_train, quiet
-from pumpdiag_cli.config import Config
+from pumpdiag_cli.config import ALPHA_METHODS, Config, method_label, method_names
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.monitor import events as ev
+from pumpdiag_cli.monitor import methods as streamed
 from pumpdiag_cli.monitor import severity, sources, state
 from pumpdiag_cli.monitor.history import History, report
 from pumpdiag_cli.monitor.parse import Parser
@@ -27,29 +28,33 @@ from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UnitError, factor
 #: PUMPDIAG_MONITOR_KILL_AFTER=N: SIGKILL this process right after the batch that takes the
 #: N-th record (its events written and printed, no checkpoint after it): the tests' kill points.
 KILL_ENV = "PUMPDIAG_MONITOR_KILL_AFTER"
-#: The methods a stream diagnoses (diagnose's IMM, log-linear and detectors are not streamed yet).
-STREAMED = ("MM", "SVM", "SVM-MM")
-
-
 def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None,
                   reported: tuple[str, float] = ("SVM-MM", float("nan"))) -> list[int]:
-    """Indices of ``--method`` values (MM, SVM, SVM-MM = at the first α_p, SVM-MM(0.95), all);
-    without any, the verdict line's method (``diagnosis.verdict_method``) where the stream
-    has it, else SVM-MM at the first α_p."""
+    """Indices of ``--method`` values (a label as the stream has it: MM, SVM, SVM-MM(0.95),
+    IMM, log-linear(0.95), chi2, CUSUM, GLR-mean, GLR-ramp; a family's name alone, at the
+    first α_p; GLR = both GLRs; any case; all = every method streamed); without any, the
+    verdict line's method (``diagnosis.verdict_method``) where the stream has it, else
+    SVM-MM at the first α_p."""
     if not wanted:
         return [core_labels.index(reported)] if reported in core_labels else [2]
-    labels = [f"SVM-MM({a:g})" if m == "SVM-MM" else m for m, a in core_labels]
+    labels = [method_label(m, a) for m, a in core_labels]
     out: list[int] = []
     for w in wanted:
         w = w.strip()
         if w == "all":
             return list(range(len(labels)))
-        if w == "SVM-MM":
-            out.append(2)
-        elif w in labels:
+        if w in labels:
             out.append(labels.index(w))
-        else:
-            raise InputError(f"--method {w!r}: choose from {', '.join(['all', 'SVM-MM', *labels])}")
+            continue
+        try:
+            names = [] if w.endswith(")") else method_names([w])
+        except ValueError:
+            names = []
+        found = [next((j for j, (m, _) in enumerate(core_labels) if m == name), None) for name in names]
+        if not found or None in found:
+            families = sorted({m for m, _ in core_labels if m in ALPHA_METHODS})
+            raise InputError(f"--method {w!r}: choose from {', '.join(['all', *families, *labels])}")
+        out += found
     return list(dict.fromkeys(out))
 
 
@@ -78,7 +83,7 @@ def text_line(e: dict) -> str:
 
 
 def _label(e: dict) -> str:
-    return f"SVM-MM({e['alpha_p']:g})" if e["method"] == "SVM-MM" else e["method"]
+    return method_label(e["method"], e["alpha_p"])
 
 
 def _pump_rows(core: Core, fleet: Fleet, touched: set[int]) -> list[tuple]:
@@ -138,11 +143,12 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     factors = input_factors(config, units)
     with tempfile.TemporaryDirectory(prefix="pumpdiag-monitor-") as scratch:
         models = load_or_train(config, model, Path(state_dir or scratch), log)
-    core = Core(config, models["S0"], None)
+    try:
+        extra = streamed.extra_names(config, methods)
+    except ValueError as exc:
+        raise InputError(f"--method: {exc}") from None
+    core = Core(config, models["S0"], None, extra)
     core.event_methods = event_methods(core.labels, methods, config.diagnosis.reported())
-    others = [m for m in config.diagnosis.methods if m not in STREAMED]
-    if others:
-        log(f"note: monitor streams {', '.join(STREAMED)}; diagnosis.methods' {', '.join(others)} are not streamed")
     if config.prognosis.write:
         for what in severity.unsupported(config):
             log(f"note: monitor does not stream {what}")

@@ -23,13 +23,15 @@ from pumpdiag_cli.diagnosis import svm as svm_module
 from pumpdiag_cli.errors import NumericalError
 from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.ukf import LOG_2PI
+from pumpdiag_cli.monitor import methods
 
 
-def _post(pf, ps, threshold, recent, normal_run, alarmed, value, confirm, clear, held_last, held_p, methods, alarms,
+def _post(pf, ps, pe, threshold, recent, normal_run, alarmed, value, confirm, clear, held_last, held_p, methods, alarms,
           loglik, y, logdet, k0, window, beta, bound, c5, nis_method, running, flagged,
           p, assessed, held, before, fit_kind, fit_value):
     """After the recursion, for G pumps × n steps, in place: ``p`` (G, J, n, m) the methods'
-    probabilities (MM = ``pf``'s first row, SVM = ``ps``, SVM-MM the others), ``assessed``
+    probabilities (MM = ``pf``'s first row, SVM = ``ps``, SVM-MM the others, then the extra
+    methods' ``pe`` (G, E, n, m) of :mod:`.methods`), ``assessed``
     (Eq. 13), the alarm logic stepped (``recent``, ``normal_run``, ``alarmed``, ``value``)
     with ``held`` of every step, ``before`` the held state before the batch, ``held_last``
     and ``held_p`` after it, ``alarms`` += alarms raised by the event ``methods``; the running
@@ -37,7 +39,7 @@ def _post(pf, ps, threshold, recent, normal_run, alarmed, value, confirm, clear,
     and the running mean there (``fit_value``). Returns (held changes of the event methods,
     model-fit events)."""
     G, A, n, m = pf.shape
-    J = A + 1
+    J = A + 1 + pe.shape[1]
     W = recent.shape[2]
     changes = 0
     fits = 0
@@ -49,8 +51,10 @@ def _post(pf, ps, threshold, recent, normal_run, alarmed, value, confirm, clear,
                         v = pf[g, 0, k, i]
                     elif j == 1:
                         v = ps[g, k, i]
-                    else:
+                    elif j <= A:
                         v = pf[g, j - 1, k, i]
+                    else:
+                        v = pe[g, j - A - 1, k, i]
                     p[g, j, k, i] = v
         for j in range(J):
             before[g, j] = held_last[g, j]
@@ -147,6 +151,7 @@ class SharedPath:
         self.all_classes = bool(np.array_equal(self.classes, np.arange(core.m)))
         self.counts = [np.full((0, 0), -1, dtype=np.int64) for _ in range(5)]
         self.no_white = np.empty((0, 0, 0))
+        self.no_extra = np.empty((0, 0, 0, 0))
         self.methods = np.asarray(core.event_methods, dtype=np.int64)
         self._alphas: dict[int, np.ndarray] = {}
         self.c5 = 5 * LOG_2PI
@@ -188,8 +193,10 @@ def diagnose_shared(path: SharedPath, core, fleet, sel, y: np.ndarray, k0: np.nd
     x = np.ascontiguousarray(fleet.x[sel])
     loglik = np.empty((G, n, core.H.shape[0]))
     residual = np.empty((G, n, 5))
+    innovations = methods.needs_innovations(core)
+    white = np.empty((G, n, 5)) if innovations else path.no_white
     total = path.means(y, core.H, core.b, rec["K"], rec["whiten"], rec["logdet"], row, x, loglik, residual,
-                       path.no_white, False)
+                       white, innovations)
     if not (math.isfinite(total) or bool(np.isfinite(loglik).all())):
         raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
                              "(Q, R, initial covariance) and the measurement scale")
@@ -201,7 +208,13 @@ def diagnose_shared(path: SharedPath, core, fleet, sel, y: np.ndarray, k0: np.nd
     path.recursion(loglik, p_svm, path.alphas(core, G), float(core.floor), bool(core.feedback),
                    np.ascontiguousarray(fleet.prior[sel]), True, p_mm, p_fused, last, False, -1, 0, 0.5, *path.counts)
     fleet.prior[sel] = last
-    J = A + 1
+    if core.extra.size:   # IMM, log-linear, the detectors (:mod:`.methods`)
+        sd = np.broadcast_to(rec["sd"][row, 0][None], y.shape) if innovations else None
+        pe = methods.probabilities(core, fleet, sel, loglik, p_svm, p_fused[:, 0], white if innovations else None,
+                                   sd, residual)
+    else:
+        pe = path.no_extra
+    J = A + 1 + core.extra.size
     p = np.empty((G, J, n, m))
     assessed, held = np.empty((G, J, n), np.int64), np.empty((G, J, n), np.int64)
     before = np.empty((G, J), np.int64)
@@ -210,7 +223,7 @@ def diagnose_shared(path: SharedPath, core, fleet, sel, y: np.ndarray, k0: np.nd
     state = [np.ascontiguousarray(getattr(fleet, name)[sel]) for name in
              ("recent", "normal_run", "alarmed", "value", "held", "held_p", "alarms", "nis", "misfit")]
     beta = 2.0 / (core.monitor.nis_window + 1.0)
-    changes, fits = path.post(p_fused, p_svm, float(core.threshold), *state[:4], int(confirm), int(clear), state[4],
+    changes, fits = path.post(p_fused, p_svm, pe, float(core.threshold), *state[:4], int(confirm), int(clear), state[4],
                               state[5], path.methods, state[6], loglik, y, core.logdet0,
                               np.ascontiguousarray(k0, dtype=np.int64), int(core.monitor.nis_window), beta,
                               float(core.nis_bound), path.c5, int(core.event_methods[0]), state[7], state[8],

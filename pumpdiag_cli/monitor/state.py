@@ -19,21 +19,24 @@ import numpy as np
 
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io.runfolder import atomic_path
+from pumpdiag_cli.monitor.methods import ARRAYS as METHOD_ARRAYS
 from pumpdiag_cli.monitor.severity import ARRAYS as SEVERITY_ARRAYS
 from pumpdiag_cli.monitor.stream import Core, Fleet
 
 FILE = "checkpoint.npz"
-FORMAT = 2          # 2: with the severity filters
+FORMAT = 3          # 2: with the severity filters; 3: with the extra methods' carries
 _ARRAYS = ("status", "steps", "general", "x", "P", "prior", "tail", "recent", "normal_run", "alarmed", "value",
-           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS)
+           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS, *METHOD_ARRAYS)
 
 
 def config_record(core: Core) -> dict:
     """The config a checkpoint's numbers depend on: all of it but the ``monitor`` section
-    (of which only ``severity_from`` changes a number)."""
+    (of which only ``severity_from`` changes a number), and the methods streamed (their
+    state is in the checkpoint: another set is refused)."""
     data = core.config.model_dump(mode="json")
     monitor = data.pop("monitor", {})
     data["monitor.severity_from"] = monitor.get("severity_from", "start")   # it changes the severity filters
+    data["methods streamed"] = [core.label(j) for j in range(len(core.labels))]   # --method and diagnosis.methods
     return data
 
 

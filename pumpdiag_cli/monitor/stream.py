@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from pumpdiag_cli.config import Config
+from pumpdiag_cli.config import Config, method_label
 from pumpdiag_cli.diagnosis.probability import assess, initial_prior, mm_recursion
 from pumpdiag_cli.diagnosis.svm import posterior, posterior_model
 from pumpdiag_cli.errors import NumericalError
@@ -30,6 +30,7 @@ from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
 from pumpdiag_cli.filters.ukf import LOG_2PI
 from pumpdiag_cli.monitor import events as ev
 from pumpdiag_cli.monitor import fastpath
+from pumpdiag_cli.monitor import methods as mth
 from pumpdiag_cli.monitor import severity as sev
 from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
 from pumpdiag_cli.monitor.parse import Record
@@ -44,7 +45,8 @@ class Core:
     """What the config and the SVM fix for every pump: models, tuning, covariance rows,
     methods. Holds no pump's state."""
 
-    def __init__(self, config: Config, svm_model: Any, methods: list[int] | None = None):
+    def __init__(self, config: Config, svm_model: Any, methods: list[int] | None = None,
+                 extra: list[str] | None = None):
         self.config = config
         model_set = single_model_set(config)
         self.states = model_set.states
@@ -57,7 +59,9 @@ class Core:
         d = config.diagnosis
         self.floor, self.feedback, self.threshold = d.floor, d.feedback, d.threshold
         self.rec_alphas = np.array([1.0, *d.alpha_p])
-        self.labels = [("MM", 1.0), ("SVM", 0.0), *(("SVM-MM", float(a)) for a in d.alpha_p)]
+        #: IMM, log-linear and the detectors (:mod:`.methods`): ``extra``, default diagnosis.methods'
+        self.extra = mth.methods_core(config, mth.extra_names(config) if extra is None else list(extra))
+        self.labels = [("MM", 1.0), ("SVM", 0.0), *(("SVM-MM", float(a)) for a in d.alpha_p), *self.extra.labels]
         #: the methods whose alarms are events (indices into ``labels``): SVM-MM at the first α_p
         self.event_methods = list(methods) if methods is not None else [2]
         self.alarm = (d.alarm.confirm_steps, d.alarm.window, d.alarm.clear_steps)
@@ -75,8 +79,7 @@ class Core:
         self.severity = sev.severity_core(config, self.states)
 
     def label(self, j: int) -> str:
-        method, alpha = self.labels[j]
-        return f"SVM-MM({alpha:g})" if method == "SVM-MM" else method
+        return method_label(*self.labels[j])
 
 
 def _expected_nis(core: Core) -> float:
@@ -138,7 +141,7 @@ class Fleet:
         f.held, f.held_p, f.alarms = np.zeros((0, n_methods), np.int64), np.zeros((0, n_methods)), np.zeros(0, np.int64)
         f.last_time, f.dropped = np.zeros(0), np.zeros(0, np.int64)
         f.nis, f.misfit = np.zeros(0), np.zeros(0, bool)
-        for name, rows in sev.initial(core, 0).items():
+        for name, rows in {**sev.initial(core, 0), **mth.initial(core, 0)}.items():
             setattr(f, name, rows)
         return f
 
@@ -164,6 +167,7 @@ class Fleet:
         }
         grow.update(initial_alarm((k, n_methods), core.alarm[1])._asdict())
         grow.update(sev.initial(core, k))
+        grow.update(mth.initial(core, k))
         for name, rows in grow.items():
             setattr(self, name, np.concatenate([getattr(self, name), rows]))
 
@@ -293,20 +297,22 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
             if core.severity is not None:
                 sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
             return
+    innovations = mth.needs_innovations(core)
     if general:
         P = np.where(fleet.general[sel, None, None, None], fleet.P[sel],
                      np.stack([_shared_P(core, int(k)) for k in k0]))
         state = BankState(fleet.x[sel], P, int(k0[0]))
-        bank = run_fast_bank(y, core.models, core.tuning, shared=False, state=state)
+        bank = run_fast_bank(y, core.models, core.tuning, shared=False, state=state, innovations=innovations)
         fleet.general[sel] = True
         fleet.P[sel] = bank.state.P
         fleet.x[sel] = bank.state.x
-        loglik, residual = bank.loglik, bank.residual_normal
+        loglik, residual, white, sd = bank.loglik, bank.residual_normal, bank.white_normal, bank.sd_normal
     else:   # the shared path's own kernel (run_fast_bank's), on the pump's rows of the recursion
         row, rec = core.cov.rows(int(k0[0]), n)
         x = np.ascontiguousarray(fleet.x[sel])
-        loglik, residual, _, finite = bank_kernels.shared_means(y, core.H, core.b, rec["K"], rec["whiten"],
-                                                                rec["logdet"], row, x, False)
+        loglik, residual, white, finite = bank_kernels.shared_means(y, core.H, core.b, rec["K"], rec["whiten"],
+                                                                    rec["logdet"], row, x, innovations)
+        sd = np.broadcast_to(rec["sd"][row, 0][None], y.shape) if innovations else None
         if not finite:
             raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
                                  "(Q, R, initial covariance) and the measurement scale")
@@ -317,6 +323,9 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
                        prior=fleet.prior[sel])   # a sample missing a channel: no SVM evidence, as in diagnose
     fleet.prior[sel] = rec.prior
     p = np.concatenate([rec.p_fused[:, :1], p_svm[:, None], rec.p_fused[:, 1:]], axis=1)   # (G, methods, n, m)
+    if core.extra.size:   # IMM, log-linear, the detectors (:mod:`.methods`)
+        extra = mth.probabilities(core, fleet, sel, loglik, p_svm, rec.p_fused[:, 0], white, sd, residual)
+        p = np.concatenate([p, extra], axis=1)
     assessed = assess(p, core.threshold)
     alarm = AlarmState(fleet.recent[sel], fleet.normal_run[sel], fleet.alarmed[sel], fleet.value[sel])
     alarm, held = run_held(alarm, assessed, *core.alarm)
