@@ -245,6 +245,50 @@ def test_method_option_streams_a_detector_and_a_restart_under_another_set_is_ref
     assert bad.returncode == 2 and "CUSUMM" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
 
 
+@pytest.mark.parametrize("name, extra", [("fleet", ()), ("gaps", ()),
+                                         ("twin", ("plant.relative_sigma=0.01", "plant.bias_relative=[0, 0, 0, 0, 0]",
+                                                   "schedule.normal_steps=130"))])
+def test_model_fit_event_per_pump_equals_summary_json(work, name, extra):
+    """One model_fit event per pump at its step 119 (the end of the check's window), with
+    summary.json's model_fit numbers for that file: the test plant's noise (1.3 %, with a
+    bias on M) fails it, with calibrate's advice in --format text; the model's twin, healthy
+    through the window, passes."""
+    if name == "gaps" and not (work / "gaps.csv").exists():
+        test_stdin_equals_diagnose_with_missing_channels(work)
+    if name == "twin" and not (work / "twin.csv").exists():   # a recording of the model's twin
+        from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+
+        config = load_config(None, [*SETS, *extra])
+        y = simulate(config, scenario_by_name(config, "S2"), [0])[0]
+        frame = pd.DataFrame({"run": "p0", "time": np.round(np.arange(len(y)) * 0.1, 1),
+                              **{c: y[:, j] for j, c in enumerate(("N", "M", "p_i", "p_o", "q"))}})
+        frame.to_csv(work / "twin.csv", index=False, float_format="%.17g")
+    reference = _diagnose(work, name, extra)
+    summary = {r["run"]: r["model_fit"] for r in json.loads((reference / "summary.json").read_text())["runs"]}
+    text = (work / f"{name}.csv").read_text()
+    run = _monitor(work, "--source", "-", stdin=text, extra=extra)
+    assert run.returncode == 0, run.stderr
+    fits = [e for e in _events(run.stdout) if e["event"] == "model_fit"]
+    assert sorted(e["pump"] for e in fits) == sorted(summary)
+    for e in fits:
+        expected = summary[e["pump"]]
+        assert e["step"] == 119 and (e["method"], e["alpha_p"]) == ("SVM-MM", 0.98)
+        for key, value in expected.items():
+            if isinstance(value, float):
+                assert e[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+            else:
+                assert e[key] == value, key
+    assert {e["ok"] for e in fits} == ({True} if extra else {False})
+    shown = _monitor(work, "--source", "-", "--format", "text", stdin=text, extra=extra)
+    lines = [line for line in shown.stdout.splitlines() if " model_fit " in line]
+    assert len(lines) == len(fits)
+    if extra:
+        assert all(line.endswith("model fit: ok") for line in lines), lines
+    else:
+        assert all("model fit: poor (NIS" in line and "run `pumpdiag calibrate --measurements" in line
+                   for line in lines), lines
+
+
 @pytest.mark.parametrize("name", ["one", "gaps"])
 def test_severity_events_equal_diagnoses_severity_rows(work, name):
     """With a severity event at every step (monitor.report_every=1), the events are
@@ -413,6 +457,8 @@ def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, k
     if methods:
         after = {e["method"] for e in _events(resumed.stdout) if e["event"] in ALARMS}
         assert {"CUSUM", "chi2", "GLR-mean", "IMM"} <= after, after
+    fits = [e for e in _events(uninterrupted.stdout) if e["event"] == "model_fit"]
+    assert len(fits) == 5   # at step 119 of each pump: after the kill at 30–520, from the checkpoint's window
     severity = [e for e in _events(resumed.stdout) if e["event"] == "severity"]
     assert len(severity) > 20 and {e["reason"] for e in severity} == {"report", "limit_reached"}
     for table in ("events", "probabilities", "pumps"):

@@ -105,7 +105,7 @@ def test_fast_shared_path_equals_the_numpy_path(setup, monkeypatch, reference_lo
         np.testing.assert_array_equal(fleet.det_gate, ref_fleet.det_gate)
     tol = tol_of(reference_loops)
     kinds = {e["event"] for e in events}
-    assert {"alarm_raised", "status", "model_misfit", "model_fits"} <= kinds, kinds
+    assert {"alarm_raised", "status", "model_misfit", "model_fits", "model_fit"} <= kinds, kinds
     # the severity filters' numpy batch and compiled loop agree to ~1e-12 in ŝ, which the RUL's
     # quadratic can amplify ×100: their events to 1e-9 against numpy's loops
     severity = [e for e in events if e["event"] == "severity"]

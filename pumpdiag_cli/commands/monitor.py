@@ -11,6 +11,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from pumpdiag_cli.monitor import severity, sources, state
 from pumpdiag_cli.monitor.history import History, report
 from pumpdiag_cli.monitor.parse import Parser
 from pumpdiag_cli.monitor.stream import ACTIVE, PENDING, Core, Fleet, advance
+from pumpdiag_cli.report.verdict_text import fit_text
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UnitError, factor
 
 #: PUMPDIAG_MONITOR_KILL_AFTER=N: SIGKILL this process right after the batch that takes the
@@ -78,6 +80,11 @@ def text_line(e: dict) -> str:
         return f"{head} step {e['step']}: {held}; {e['samples_dropped']} dropped"
     if e["event"] == "severity":
         return f"{head} [{_label(e)}] " + severity.text(e)
+    if e["event"] == "model_fit":   # as diagnose's verdict line says it
+        row = SimpleNamespace(**{f"model_fit_{k}": v for k, v in e.items()})
+        row.model_fit_statistic = float("nan") if e["statistic"] is None else e["statistic"]
+        row.model_fit_offset = float("nan") if e["offset"] is None else e["offset"]
+        return f"{head} [{_label(e)}] step {e['step']}: " + fit_text(row).removeprefix("; ")
     rest = {k: v for k, v in e.items() if k not in ("event", "pump", "seq", "step", "time")}
     return f"{head} " + "; ".join(f"{k} {v}" for k, v in rest.items())
 

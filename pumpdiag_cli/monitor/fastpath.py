@@ -241,6 +241,7 @@ def run(path: SharedPath, core, fleet, slots, sel, y, seqs, labels, k0, n: int, 
     with ``keep``, the probability rows) appended to ``out``; returns the Eq. 13 states
     (G, methods, n), for the severity filters."""
     from pumpdiag_cli.monitor import events as ev
+    from pumpdiag_cli.monitor import fit
 
     path.methods = np.asarray(core.event_methods, dtype=np.int64)
     loglik, p, assessed, held, before, changes, fit_kind, fit_value, fits = diagnose_shared(
@@ -257,6 +258,7 @@ def run(path: SharedPath, core, fleet, slots, sel, y, seqs, labels, k0, n: int, 
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
+    fit.advance(core, fleet, slots, sel, y, held, k0, seqs, labels, out.events)   # diagnose's model-fit check
     if keep:
         ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
     fleet.steps[sel] = k0 + n

@@ -19,14 +19,16 @@ import numpy as np
 
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io.runfolder import atomic_path
+from pumpdiag_cli.monitor.fit import ARRAYS as FIT_ARRAYS
 from pumpdiag_cli.monitor.methods import ARRAYS as METHOD_ARRAYS
 from pumpdiag_cli.monitor.severity import ARRAYS as SEVERITY_ARRAYS
 from pumpdiag_cli.monitor.stream import Core, Fleet
 
 FILE = "checkpoint.npz"
-FORMAT = 3          # 2: with the severity filters; 3: with the extra methods' carries
+FORMAT = 3          # 2: with the severity filters; 3: with the extra methods' carries and the model-fit window
 _ARRAYS = ("status", "steps", "general", "x", "P", "prior", "tail", "recent", "normal_run", "alarmed", "value",
-           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS, *METHOD_ARRAYS)
+           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS, *METHOD_ARRAYS,
+           *FIT_ARRAYS)
 
 
 def config_record(core: Core) -> dict:

@@ -29,7 +29,7 @@ from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import BankState, covariances, run_fast_bank
 from pumpdiag_cli.filters.ukf import LOG_2PI
 from pumpdiag_cli.monitor import events as ev
-from pumpdiag_cli.monitor import fastpath
+from pumpdiag_cli.monitor import fastpath, fit
 from pumpdiag_cli.monitor import methods as mth
 from pumpdiag_cli.monitor import severity as sev
 from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
@@ -77,6 +77,8 @@ class Core:
         self.fast: fastpath.SharedPath | None = None
         #: the severity filters' constants (None: prognosis.write off), :mod:`.severity`
         self.severity = sev.severity_core(config, self.states)
+        #: the verdict method's index, whose alarms the model-fit check leaves out (:mod:`.fit`)
+        self.fit_method = fit.verdict_index(self)
 
     def label(self, j: int) -> str:
         return method_label(*self.labels[j])
@@ -141,7 +143,7 @@ class Fleet:
         f.held, f.held_p, f.alarms = np.zeros((0, n_methods), np.int64), np.zeros((0, n_methods)), np.zeros(0, np.int64)
         f.last_time, f.dropped = np.zeros(0), np.zeros(0, np.int64)
         f.nis, f.misfit = np.zeros(0), np.zeros(0, bool)
-        for name, rows in {**sev.initial(core, 0), **mth.initial(core, 0)}.items():
+        for name, rows in {**sev.initial(core, 0), **mth.initial(core, 0), **fit.initial(core, 0)}.items():
             setattr(f, name, rows)
         return f
 
@@ -168,6 +170,7 @@ class Fleet:
         grow.update(initial_alarm((k, n_methods), core.alarm[1])._asdict())
         grow.update(sev.initial(core, k))
         grow.update(mth.initial(core, k))
+        grow.update(fit.initial(core, k))
         for name, rows in grow.items():
             setattr(self, name, np.concatenate([getattr(self, name), rows]))
 
@@ -343,6 +346,7 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
     every = core.monitor.report_every
     if every:
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
+    fit.advance(core, fleet, slots, sel, y, held, k0, seqs, labels, out.events)   # diagnose's model-fit check
     if core.severity is not None:   # after the status events, as on the fast path
         sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
     if keep:
