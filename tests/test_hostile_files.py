@@ -219,19 +219,42 @@ SLOW_FIGURES = textwrap.dedent("""
 """)
 
 
+def _wait_until_the_group_is_gone(group: int, seconds: float = 60) -> None:
+    """Until no live process is left in the run's process group (its forked figure children
+    included, orphaned or not): polled in /proc, or without /proc a wait longer than a figure
+    child takes."""
+    if not Path("/proc/self/stat").exists():
+        time.sleep(4)
+        return
+    deadline = time.monotonic() + seconds
+    while True:
+        alive = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                state, _, pgrp = stat.read_text().rsplit(")", 1)[1].split()[:3]
+            except (OSError, ValueError):
+                continue                  # gone while we looked
+            if int(pgrp) == group and state != "Z":
+                alive.append(stat.parent.name)
+        if not alive:
+            return
+        assert time.monotonic() < deadline, f"processes {alive} of the run are still running"
+        time.sleep(0.05)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
 def test_M8_an_interrupted_runs_figures_never_appear_unlisted(tmp_path, sig):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-c", SLOW_FIGURES, *map(str, SIM), "--fault", "all", "--out", str(out)],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.monotonic() + 60
     while not (out / "measurements.csv").exists() and time.monotonic() < deadline:   # figures are drawing
         time.sleep(0.05)
     time.sleep(1.0)
     proc.send_signal(sig)
     proc.communicate(timeout=60)
-    time.sleep(4)                  # longer than a figure child takes: anything left running would have written
+    _wait_until_the_group_is_gone(proc.pid)   # every figure child ended: nothing left can write
     listed = {}
     for line in (out / runfolder.INCOMPLETE_FILE).read_text().splitlines()[1:]:
         digest, size, path = line.split(" ", 2)
