@@ -294,14 +294,31 @@ def test_follow_equals_diagnose_through_rotation(work, name):
 
 # ---------------------------------------------------------------- restarts
 
-def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work):
+@pytest.fixture(scope="module")
+def uninterrupted(work):
+    """An uninterrupted run of the 5-pump recording on stdin with --state and the ``--set``
+    values ``extra`` (its folder and the finished process): run once per ``extra`` and shared by
+    the restart tests below, which only read it."""
+    runs = {}
+
+    def run(extra=()):
+        if extra not in runs:
+            whole = work / f"whole-{len(runs)}"
+            shutil.rmtree(whole, ignore_errors=True)
+            done = _monitor(work, "--source", "-", "--state", str(whole), stdin=(work / "fleet.csv").read_text(),
+                            extra=extra)
+            assert done.returncode == 0, done.stderr
+            runs[extra] = whole, done
+        return runs[extra]
+    return run
+
+
+def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work, uninterrupted):
     """--follow with --state: SIGTERM stops it between batches with a checkpoint (exit 0); the
     restart reads on from the file offset, and the history equals an uninterrupted run's. A
     pump that sends nothing for monitor.stale_after seconds is reported stale."""
-    whole = work / "term-whole"
-    shutil.rmtree(whole, ignore_errors=True)
+    whole, _ = uninterrupted()
     text = (work / "fleet.csv").read_text()
-    assert _monitor(work, "--source", "-", "--state", str(whole), stdin=text).returncode == 0
     lines = text.splitlines(keepends=True)
     live = work / "term.csv"
     live.write_text("".join(lines[:400]))
@@ -339,15 +356,12 @@ def _table(history: Path, name: str) -> pd.DataFrame:
 
 
 @pytest.mark.parametrize("kill_after", [30, 100, 333, 520])
-def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, kill_after):
+def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, uninterrupted, kill_after):
     """The severity events too (one every 10 steps of a pump holding a fault, and when ŝ
     reaches the limit): the severity filters are in the checkpoint."""
     text = (work / "fleet.csv").read_text()
     every = ["monitor.report_every=10"]
-    whole = work / f"whole-{kill_after}"
-    shutil.rmtree(whole, ignore_errors=True)
-    uninterrupted = _monitor(work, "--source", "-", "--state", str(whole), stdin=text, extra=every)
-    assert uninterrupted.returncode == 0, uninterrupted.stderr
+    whole, uninterrupted = uninterrupted(tuple(every))
     state = work / f"killed-{kill_after}"
     shutil.rmtree(state, ignore_errors=True)
     killed = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=every,
