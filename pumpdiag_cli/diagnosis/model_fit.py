@@ -22,7 +22,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
+from scipy.special import ndtri
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.units import CHANNELS
@@ -64,7 +64,7 @@ class ModelFit(NamedTuple):
 def nis_band(steps: np.ndarray | int, n_y: int = 5, level: float = LEVEL) -> tuple[np.ndarray, np.ndarray]:
     """The central ``level`` band of the mean of ``steps`` independent χ²(n_y) values
     (the normal approximation n_y ± z·√(2 n_y / steps))."""
-    z = float(stats.norm.ppf(0.5 + level / 2))
+    z = float(ndtri(0.5 + level / 2))   # the normal quantile (scipy.stats' own, without importing it)
     half = z * np.sqrt(2.0 * n_y / np.maximum(np.asarray(steps, dtype=float), 1.0))
     return n_y - half, n_y + half
 

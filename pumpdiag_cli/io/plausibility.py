@@ -16,7 +16,6 @@ import math
 from collections.abc import Callable, Mapping
 
 import numpy as np
-import pandas as pd
 
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.experiments.sensors import sensor_masks, steps_text
@@ -83,6 +82,8 @@ def check_plausible(y: np.ndarray, healthy: np.ndarray, codes: np.ndarray, order
     """Each run's channel medians (over ``healthy`` rows) and every window's against y₀:
     a channel that changes within a run is named at the step it changes."""
     rows = healthy
+    import pandas as pd  # here: a stream's unit check (monitor) needs none of it
+
     medians = pd.DataFrame(y[rows]).groupby(codes[rows], sort=True).median().to_numpy()
     run_of = np.unique(codes[rows])
     nominal = np.asarray(nominal, dtype=float)
@@ -151,6 +152,8 @@ def _check_windows(y: np.ndarray, codes: np.ndarray, order: np.ndarray, bounds: 
     counts = np.diff(bounds)
     step[order] = np.arange(len(y)) - np.repeat(bounds[:-1], counts)
     key = codes.astype(np.int64) * (int(counts.max()) // WINDOW + 1) + step // WINDOW
+    import pandas as pd
+
     med = pd.DataFrame(y).groupby(key).transform("median").to_numpy(dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = med / nominal
