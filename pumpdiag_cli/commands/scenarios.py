@@ -70,12 +70,13 @@ def figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int,
     each method's detection and isolation marked and the seed's place among the seeds."""
     place, marks = _seed_place(config, scenario, diagnosis, index)
     spans = ramp_spans(scenario) if scenario.faults != ("S0",) else []
-    fig = plots.probability_figure(panels(diagnosis, index), diagnosis.states, config.diagnosis.threshold,
-                                   f"{FIGURE_TITLES[kind]} ({scenario.name}), seed {seed} of {len(diagnosis.p_mm)}: "
-                                   f"{place}", spans,
-                                   names=fault_names(config), marks=marks)
-    figurefiles.save_figure(fig, out, runfolder.safe_child(out, f"{kind}_{scenario.name}").name)
-    plots.close(fig)
+    title = f"{FIGURE_TITLES[kind]} ({scenario.name}), seed {seed} of {len(diagnosis.p_mm)}: {place}"
+    shown = panels(diagnosis, index)
+    # built and drawn in a forked process where it can (figurefiles.draw_figures), not here
+    figurefiles.draw_figures(out, [(lambda: plots.probability_figure(shown, diagnosis.states, config.diagnosis.threshold,
+                                                                     title, spans, names=fault_names(config),
+                                                                     marks=marks),
+                                    runfolder.safe_child(out, f"{kind}_{scenario.name}").name)], children=1)
 
 
 def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,

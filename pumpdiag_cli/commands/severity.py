@@ -41,7 +41,7 @@ from pumpdiag_cli.prognosis.severity import (
     single_fault_rows,
 )
 from pumpdiag_cli.pump.faults import combined_theta, two_fault_ramps
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 from pumpdiag_cli.report.held_severity import held_estimates
 from pumpdiag_cli.report.prognosis_table import KNOWN, METRICS, estimator_text, prognosis_markdown, summarise
 
@@ -295,10 +295,9 @@ def scenario_outputs(config: Config, scenario: Scenario, y: np.ndarray, d: Diagn
                         onset=onset)
     metrics = stage_metrics(config, stage, probs, fault, scenario.ramp, onset, scenario.name, seeds)
     if figure and out is not None:
-        fig = severity_figure(config, stage, 0, scenario.ramp, fault,
-                              f"Severity and RUL ({scenario.name}), seed {seeds[0]}", onset)
-        figurefiles.save_figure(fig, out, f"severity_{scenario.name}")
-        plots.close(fig)
+        title = f"Severity and RUL ({scenario.name}), seed {seeds[0]}"
+        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage, 0, scenario.ramp, fault, title, onset),
+                                        f"severity_{scenario.name}")], children=1)
     return SeverityOutputs([frame], [metrics])
 
 
@@ -348,10 +347,10 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     iso2 = isolation_step(p_fg, scenario.onsets[1], threshold)
     mets = [stage_metrics(config, stage2, {}, second, r2, scenario.onsets[1], scenario.name, range(seeds), 2, iso2)]
     if out is not None:
-        fig = severity_figure(config, stage2, 0, r2, second,
-                              f"Severity and RUL of the second fault ({scenario.name}), seed 0", scenario.onsets[1])
-        figurefiles.save_figure(fig, out, f"severity_{scenario.name}")
-        plots.close(fig)
+        title = f"Severity and RUL of the second fault ({scenario.name}), seed 0"
+        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage2, 0, r2, second, title,
+                                                                scenario.onsets[1]), f"severity_{scenario.name}")],
+                                 children=1)
     return SeverityOutputs(frames, mets)
 
 

@@ -41,7 +41,9 @@ def severity_figure(config: Config, stage, index: int, true_severity: np.ndarray
     main = next((i for i, (m, _) in enumerate(labels) if m == "SVM-MM"), 0)
     rep, fc = stage.rep, stage.fc
     k = np.arange(rep.fault.shape[-1])
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True, layout="constrained")
+    from pumpdiag_cli.report.layout import column_layout
+
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True)
     ax = axes[0]
     for mi, (m, a) in enumerate(labels):
         if mi == main or m == KNOWN:
@@ -79,4 +81,5 @@ def severity_figure(config: Config, stage, index: int, true_severity: np.ndarray
     ax.set_ylabel("RUL [steps]")
     ax.set_xlabel("step")
     ax.legend(fontsize=7, ncol=3, loc="upper right")
+    column_layout(fig, axes)
     return fig

@@ -92,8 +92,10 @@ class RunFilters:
             for i, (b, lo, hi) in enumerate(self.plan):
                 if i + self.ahead < len(self.plan):
                     self._futures[i + self.ahead] = self._submit(i + self.ahead)
-                yield b, np.arange(lo, hi), filtered_stage(self.config, self._futures.pop(i).result())
-            self.close(wait=True)   # every block used: the idle thread ends now (a figure may fork after)
+                filtered = self._futures.pop(i).result()
+                if i == len(self.plan) - 1:   # the last block filtered: the idle thread ends now, so that
+                    self.close(wait=True)     # this block's figures may fork while its rows are written
+                yield b, np.arange(lo, hi), filtered_stage(self.config, filtered)
         finally:
             self.close()
 
@@ -108,8 +110,9 @@ class SeverityBlocks:
     of one fault; each block contributes its rows to its groups) and each run's final
     estimates. With ``out``, the severity figures of the runs ``figure_runs`` names (by
     ``Run.run``; None: the first :data:`MAX_RUN_FIGURES`) are made ready as their blocks
-    pass, in :attr:`figures` as (builder, stem) pairs, for :func:`figurefiles.draw_figures`
-    once the filters' thread is done."""
+    pass, in :attr:`figures` as (builder, stem) pairs, and started (:meth:`draw`, forked by
+    :func:`figurefiles.draw_figures`) as soon as the filters' thread is done: with the last
+    block, before its rows are written."""
 
     def __init__(self, config: Config, runs: Sequence, filters: RunFilters, out: Path | None = None,
                  figure_runs: Collection[str] | None = None):
@@ -175,6 +178,13 @@ class SeverityBlocks:
                                  severity_figure(self.config, one, 0, s, fault, f"Severity and RUL, run {run}", onset),
                                  runfolder.safe_child(self.out, f"severity_run_{run}").name))
             self.drawn += 1
+        if figurefiles.can_fork():   # the filters' thread has ended (the last block): drawn beside the writing
+            self.draw()
+
+    def draw(self) -> None:
+        """Start drawing the severity figures made ready so far (:func:`figurefiles.draw_figures`)."""
+        figurefiles.draw_figures(self.out, self.figures)
+        self.figures = []
 
     def metrics(self) -> list[pd.DataFrame]:
         """The per-run prognostic metrics of each group (once every block has passed)."""
@@ -193,7 +203,8 @@ def run_outputs(config: Config, models: dict[str, Any], runs: Sequence, out: Pat
     blocks = SeverityBlocks(config, runs, filters, out if figures else None, figure_runs)
     # severity.csv is method-major, as one stage_frame of a batch's runs gives it
     tablefiles.write_table_blocks(out, "severity", _method_major_rows(iter(blocks), len(filters.plan), out), fmt)
-    figurefiles.draw_figures(out, blocks.figures)   # the filters' thread has ended: in forked processes
+    if blocks.figures:   # those not started with their block (the filters' thread has ended by now)
+        blocks.draw()
     return write_prognosis(config, out, blocks.metrics(), blocks.per_run, blocks.held, unit="runs")
 
 

@@ -44,13 +44,13 @@ def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path
         panels = [(tables.method_label(meth, a) + f", switch after step {d.switch[0, mi]}", d.p[0, mi])
                   for mi, (meth, a) in enumerate(d.labels)]
         marks, place = _marks_and_place(m, scenario, 0)
-        fig = plots.probability_figure(panels, d.states, config.diagnosis.threshold,
-                                       f"Figure {7 + i} ({scenario.name}): two faults in sequence, "
-                                       f"seed 0 of {seeds}: {place}",
-                                       ramp_spans(scenario), switches=[int(s) if s >= 0 else None for s in d.switch[0]],
-                                       names=fault_names(config), marks=marks)
-        figurefiles.save_figure(fig, out, f"figure{7 + i}_{scenario.name}")
-        plots.close(fig)
+        title = f"Figure {7 + i} ({scenario.name}): two faults in sequence, seed 0 of {seeds}: {place}"
+        switches = [int(s) if s >= 0 else None for s in d.switch[0]]
+        figurefiles.draw_figures(out, [(lambda panels=panels, title=title, spans=ramp_spans(scenario), switches=switches,
+                                        states=d.states, marks=marks: plots.probability_figure(
+                                            panels, states, config.diagnosis.threshold, title, spans,
+                                            switches=switches, names=fault_names(config), marks=marks),
+                                        f"figure{7 + i}_{scenario.name}")], children=1)
     tablefiles.write_csv(out / "probabilities_two_fault.csv", pd.concat(probs, ignore_index=True))
     metrics = pd.concat(mets, ignore_index=True)
     tablefiles.write_csv(out / "metrics_two_fault.csv", metrics)

@@ -83,7 +83,7 @@ def _save_figure_now(fig: Any, folder: Path, stem: str) -> list[Path]:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None)
         if k == 0 and len(out) > 1 and fig.get_layout_engine() is not None:
-            fig.set_layout_engine("none")
+            fig.set_layout_engine(None)   # not "none": its placeholder would still cost a layout draw
     return out
 
 
@@ -201,7 +201,7 @@ class FigureWriters:
 
 
 @contextlib.contextmanager
-def figures_in_background(limit: int = 2) -> Iterator[None]:
+def figures_in_background(limit: int = 4) -> Iterator[None]:
     """Inside the block, :func:`save_figure` draws in forked processes (where
     :func:`can_fork`; else here, as without the block). The block ends once every figure
     is saved; a figure that failed is an error naming it. A block left by an error lets

@@ -1,6 +1,8 @@
 """Figures from results; each function returns a matplotlib Figure and saves nothing. Each is
-laid out by matplotlib's constrained layout, set when it is made (no ``tight_layout`` pass;
-:mod:`pumpdiag_cli.io.figurefiles` lays it out once for all its formats)."""
+laid out when it is made: a column of panels with fixed margins worked out from its texts
+(:func:`pumpdiag_cli.report.layout.column_layout`), the sweep's two panels by constrained
+layout (no ``tight_layout`` pass; :mod:`pumpdiag_cli.io.figurefiles` lays it out once for all
+its formats)."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from pumpdiag_cli.report.layout import column_layout  # noqa: E402
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS  # noqa: E402
 
 #: Okabe & Ito's colour-blind-safe palette (no red–green pair): blue, orange, sky blue,
@@ -41,13 +44,14 @@ def _shade_ramps(ax, ramp_spans: Sequence[tuple[int, int]], x: np.ndarray | None
 
 def measurement_figure(steps: np.ndarray, y: np.ndarray, title: str, ramp_spans: Sequence[tuple[int, int]]):
     """The five measured channels of one run over steps."""
-    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(7.5, 8), sharex=True, layout="constrained")
+    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(7.5, 8), sharex=True)
     for c, (ax, name) in enumerate(zip(axes, CHANNELS)):
         _shade_ramps(ax, ramp_spans)
         ax.plot(steps, y[:, c], lw=0.7, color=PALETTE[0])
         ax.set_ylabel(f"{name}\n[{INTERNAL_UNITS[name]}]")
     axes[-1].set_xlabel("step")
     fig.suptitle(title)
+    column_layout(fig, axes)
     return fig
 
 
@@ -78,14 +82,13 @@ def probability_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequenc
     ``switches`` (each panel's model-set update step), ``missing`` (steps with missing
     channels, ticked under each panel).
     """
-    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, sharey=True,
-                             layout="constrained")
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, sharey=True)
     axes = np.atleast_1d(axes)
     draw_probabilities(axes, panels, states, threshold, ramp_spans, switches, names=names, x=x, marks=marks,
                        missing=missing)
     axes[-1].set_xlabel(xlabel)
     fig.suptitle(title, fontsize=10)
-    figure_legend(fig, axes)
+    column_layout(fig, axes, legend=figure_legend(fig, axes))
     return fig
 
 
@@ -121,17 +124,18 @@ def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: S
         ax.set_title(label, fontsize=9, loc="left")
 
 
-def figure_legend(fig, axes) -> None:
+def figure_legend(fig, axes):
     """One legend entry per label across ``axes`` (a mark may be in any), in one column to
-    the right of the panels (constrained layout makes room: entries never wrap, whatever
-    the fault names)."""
+    the right of the panels (the layout makes room: entries never wrap, whatever the fault
+    names); the Legend."""
     handles, labels = {}, []
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             if lab not in handles:
                 handles[lab] = h
                 labels.append(lab)
-    fig.legend([handles[lab] for lab in labels], labels, loc="outside right center", fontsize=7, frameon=False)
+    return fig.legend([handles[lab] for lab in labels], labels, loc="outside right center", fontsize=7,
+                      frameon=False)
 
 
 def _fault_colour(i: int) -> str:
@@ -158,7 +162,7 @@ def sweep_figure(summary: pd.DataFrame):
 
 def tradeoff_figure(summary: pd.DataFrame):
     """Detection speed against false alarms over α_p, one line per fault."""
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for i, (scenario, part) in enumerate(summary.groupby("scenario", sort=False)):
         part = part.sort_values("alpha_p")
         ax.plot(part["false_alarm_steps_mean"], part["eps_d_median"], marker="o", ms=3, color=_fault_colour(i), label=scenario)
@@ -169,6 +173,7 @@ def tradeoff_figure(summary: pd.DataFrame):
     ax.set_title("Detection speed against false alarms over α_p", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    column_layout(fig, [ax])
     return fig
 
 

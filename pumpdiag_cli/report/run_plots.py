@@ -11,6 +11,7 @@ import matplotlib.patches
 import matplotlib.pyplot as plt
 import numpy as np
 
+from pumpdiag_cli.report.layout import column_layout
 from pumpdiag_cli.report.plots import PALETTE, draw_probabilities, figure_legend, state_style
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS
 
@@ -21,6 +22,8 @@ OVERVIEW_ROWS = 300
 LABELLED_ROWS = 40
 #: The colour of "unknown" (held −1) and of steps past a shorter run's end.
 UNKNOWN_COLOUR, PAST_END = "0.35", "white"
+#: Room above the top channel panel for the fault keys written over its spans [in].
+KEY_ROOM = 0.14
 
 
 def _state_label(state: str, names: dict[str, str]) -> str:
@@ -61,7 +64,7 @@ def overview_figure(held: np.ndarray, states: Sequence[str], run_ids: Sequence[s
     cmap = matplotlib.colors.ListedColormap(colours)
     norm = matplotlib.colors.BoundaryNorm(np.arange(-2.5, len(states) - 0.5 + 1e-9), cmap.N)
     height = float(np.clip(1.6 + 0.16 * rows, 3.0, 9.0))
-    fig, ax = plt.subplots(figsize=(9, height), layout="constrained")
+    fig, ax = plt.subplots(figsize=(9, height))
     ax.imshow(shown, aspect="auto", interpolation="nearest", cmap=cmap, norm=norm,
               extent=(-0.5, steps - 0.5, rows - 0.5, -0.5))
     group = np.searchsorted(starts, np.arange(len(held)), side="right") - 1   # the row of each run
@@ -84,7 +87,8 @@ def overview_figure(held: np.ndarray, states: Sequence[str], run_ids: Sequence[s
     ax.set_ylabel("run" if rows == len(held) else f"run (each row {len(held) / rows:.1f} runs on average)")
     ax.set_xlabel(xlabel)
     ax.set_title(title, fontsize=10, loc="left")
-    fig.legend(handles=handles, loc="outside right center", fontsize=7, frameon=False)
+    column_layout(fig, [ax], legend=fig.legend(handles=handles, loc="outside right center", fontsize=7,
+                                               frameon=False))
     return fig
 
 
@@ -100,8 +104,7 @@ def run_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequence[str], 
     names = names or {}
     units = units or INTERNAL_UNITS
     n = len(panels)
-    fig, axes = plt.subplots(n + len(CHANNELS), 1, figsize=(8, 1.6 * n + 0.75 * len(CHANNELS) + 0.8), sharex=True,
-                             layout="constrained", gridspec_kw={"height_ratios": [2.0] * n + [1.0] * len(CHANNELS)})
+    fig, axes = plt.subplots(n + len(CHANNELS), 1, figsize=(8, 1.6 * n + 0.75 * len(CHANNELS) + 0.8), sharex=True)
     draw_probabilities(axes[:n], panels, states, threshold, ramp_spans, names=names, x=x, marks=marks,
                        missing=missing)
     steps = len(y)
@@ -117,12 +120,15 @@ def run_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequence[str], 
             ax.axvspan(edge[start], edge[min(stop + 1, steps)], color=colour, alpha=0.25, lw=0, zorder=0,
                        label=f"alarm: {_state_label(key, names)}")
     top = axes[n]
-    if len(episodes) <= 30:   # the fault's key on each span (beyond, the legend only)
+    keyed = len(episodes) <= 30
+    if keyed:   # the fault's key on each span (beyond, the legend only)
         for start, stop, state in episodes:
             top.text((edge[start] + edge[min(stop + 1, steps)]) / 2, 1.02, states[state] if state >= 0 else "?",
                      transform=top.get_xaxis_transform(), ha="center", va="bottom", fontsize=6,
                      color=PALETTE[state % len(PALETTE)] if state >= 0 else UNKNOWN_COLOUR)
     axes[-1].set_xlabel(xlabel)
     fig.suptitle(title, fontsize=10)
-    figure_legend(fig, axes)
+    legend = figure_legend(fig, axes)
+    column_layout(fig, axes, heights=[2.0] * n + [1.0] * len(CHANNELS), legend=legend,
+                  above=[0.0] * n + [KEY_ROOM if keyed and episodes else 0.0] + [0.0] * (len(CHANNELS) - 1))
     return fig
