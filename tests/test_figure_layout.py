@@ -9,10 +9,13 @@ matplotlib.use("Agg")
 import matplotlib.figure  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
 import pytest  # noqa: E402
 
+from pumpdiag_cli.commands import sweep  # noqa: E402
+from pumpdiag_cli.commands.compare import oc_figure  # noqa: E402
 from pumpdiag_cli.io import figurefiles  # noqa: E402
-from pumpdiag_cli.report.plots import measurement_figure, probability_figure, tradeoff_figure  # noqa: E402
+from pumpdiag_cli.report.plots import measurement_figure, probability_figure, sweep_figure, tradeoff_figure  # noqa: E402
 from pumpdiag_cli.report.run_plots import overview_figure, run_figure  # noqa: E402
 
 STATES = ["S0", "S1", "S2", "S3", "S4"]
@@ -51,9 +54,21 @@ FIGURES = {
                                                 0.95, "figure 5", [(10, 30)], names=NAMES),
     "measurements": lambda: measurement_figure(np.arange(50), np.random.default_rng(0).normal(size=(50, 5)) * 1e4,
                                                "measured", [(10, 30)]),
-    "tradeoff": lambda: tradeoff_figure(__import__("pandas").DataFrame(
+    "tradeoff": lambda: tradeoff_figure(pd.DataFrame(
         {"scenario": ["S1"] * 3, "alpha_p": [0.9, 0.95, 1.0], "false_alarm_steps_mean": [0.0, 1.5, 30.0],
          "eps_d_median": [0.4, 0.3, 0.2]})),
+    "sweep-alpha": lambda: sweep_figure(pd.DataFrame(
+        {"scenario": ["S1"] * 3 + ["S2"] * 3, "alpha_p": [0.9, 0.95, 1.0] * 2,
+         **{f"eps_{m}_{q}": np.linspace(0.1, 0.9, 6) + k for k, q in enumerate(("lo", "median", "hi"))
+            for m in "di"}})),
+    "compare": lambda: oc_figure(pd.DataFrame(
+        {"scenario": ["S1"] * 4 + ["S2"] * 4 + ["S3"] * 4, "method": ["CUSUM", "CUSUM", "a long method name", "a long method name"] * 3,
+         "arl0": [100.0, 1000.0, 100.0, 5000.0] * 3, "delay_mean": [12.0, 30.0, 8.0, 44.0] * 3}), [200.0, 1000.0]),
+    "sweep": lambda: sweep.sweep_figure(pd.DataFrame(
+        {"method": ["MM"] * 4 + ["SVM-MM(0.98)"] * 4, "scenario": ["S1", "S1", "S2", "S2"] * 2,
+         "variant": ["uncalibrated", "calibrated"] * 4, "plant.noise": [0.01, 0.01, 0.02, 0.02] * 2,
+         "value": ["a", "a", "b", "b"] * 2, "false_alarm_steps_mean": np.arange(8.0),
+         "eps_d_median": np.linspace(0.1, 0.8, 8), "eps_i_median": np.linspace(0.5, 1.2, 8)}), "plant.noise"),
 }
 
 
@@ -83,15 +98,16 @@ def test_a_figure_is_laid_out_when_made_with_every_text_inside_it_and_no_panel_o
             assert extent.y1 <= box.y1 + 1
         assert (extent.x0 >= box.x0 - 1 and extent.x1 <= box.x1 + 1 and extent.y0 >= box.y0 - 1
                 and extent.y1 <= box.y1 + 1), (name, text.get_text())
-    panels = [ax.get_tightbbox(renderer) for ax in fig.axes]
+    panels = [ax.get_tightbbox(renderer) for ax in fig.axes if ax.get_visible()]
     for i, a in enumerate(panels):   # a panel's labels, title and texts never reach into another's
         for b in panels[i + 1:]:
             overlap = min(a.x1, b.x1) - max(a.x0, b.x0), min(a.y1, b.y1) - max(a.y0, b.y0)
             assert min(overlap) <= 1, (name, a, b)
-    for legend in fig.legends:       # a figure legend sits beside the panels
+    for legend in fig.legends:       # a figure legend sits beside or under the panels, inside the figure
         extent = legend.get_window_extent(renderer)
-        assert all(extent.x0 >= ax.get_window_extent(renderer).x1 for ax in fig.axes), name
-        assert extent.x1 <= box.x1 + 1
+        assert all(extent.x0 >= ax.get_tightbbox(renderer).x1 - 1 or extent.y1 <= ax.get_tightbbox(renderer).y0 + 1
+                   for ax in fig.axes if ax.get_visible()), name
+        assert extent.x0 >= box.x0 - 1 and extent.x1 <= box.x1 + 1 and extent.y0 >= box.y0 - 1
     plt.close(fig)
 
 

@@ -118,8 +118,9 @@ def oc_figure(summary: pd.DataFrame, targets: Sequence[float]):
     faults = list(dict.fromkeys(summary["scenario"]))
     cols = min(2, len(faults))
     rows = -(-len(faults) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4 * rows), squeeze=False, sharex=True,
-                             layout="constrained")
+    from pumpdiag_cli.report.layout import grid_layout
+
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4 * rows), squeeze=False, sharex=True)
     methods = list(dict.fromkeys(summary["method"]))
     styles = {m: (f"C{i % 10}", "-" if i < 10 else "--") for i, m in enumerate(methods)}
     for ax, scenario in zip(axes.flat, faults):
@@ -138,8 +139,10 @@ def oc_figure(summary: pd.DataFrame, targets: Sequence[float]):
     for ax in list(axes.flat)[len(faults):]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), fontsize=7, frameon=False)
+    legend = fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), fontsize=7,
+                        frameon=False)
     fig.suptitle("Operating characteristic: detection delay against false alarms", fontsize=11)
+    grid_layout(fig, axes, legend=legend, legend_side="bottom")
     return fig
 
 

@@ -157,8 +157,9 @@ def sweep_figure(summary: pd.DataFrame, key: str, methods: Sequence[str] = ("MM"
     import matplotlib.pyplot as plt
 
     methods = [m for m in methods if m in set(summary["method"])] or [summary["method"].iloc[0]]
-    fig, axes = plt.subplots(len(methods), 3, figsize=(13, 3.4 * len(methods)), squeeze=False,
-                             layout="constrained")
+    from pumpdiag_cli.report.layout import grid_layout
+
+    fig, axes = plt.subplots(len(methods), 3, figsize=(13, 3.4 * len(methods)), squeeze=False)
     faults = list(dict.fromkeys(summary["scenario"]))
     styles = {"uncalibrated": "-", "calibrated": "--", "matched": ":"}
     numeric = pd.api.types.is_numeric_dtype(summary[key])
@@ -176,7 +177,8 @@ def sweep_figure(summary: pd.DataFrame, key: str, methods: Sequence[str] = ("MM"
                                 label=f"{fault} {variant}" if (i, j) == (0, 0) else None)
             ax.set_title(f"{method}: {label}", fontsize=9)
             ax.set_xlabel(key if numeric else f"point (the value column of sweep_summary.csv; {key})", fontsize=8)
-    fig.legend(loc="outside lower center", ncol=min(6, 3 * len(faults)), fontsize=7, frameon=False)
+    grid_layout(fig, axes, legend=fig.legend(loc="outside lower center", ncol=min(6, 3 * len(faults)), fontsize=7,
+                                             frameon=False), legend_side="bottom")
     return fig
 
 

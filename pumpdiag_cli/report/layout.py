@@ -72,12 +72,22 @@ def column_layout(fig, axes: Sequence, heights: Sequence[float] | None = None,
     ``above`` extra inches over some panels (texts drawn above their frame), the figure's
     suptitle on top and ``legend`` (a figure legend; it is placed here) on the right. Call
     once every artist is made; the figure must have no layout engine."""
+    grid_layout(fig, [[ax] for ax in axes], heights, above, legend)
+
+
+def grid_layout(fig, rows: Sequence[Sequence], heights: Sequence[float] | None = None,
+                above: Sequence[float] | None = None, legend=None, legend_side: str = "right") -> None:
+    """:func:`column_layout` for a grid of panels: ``rows`` of axes (equal widths; an
+    invisible axes takes its place but no room), ``heights`` and ``above`` per row, a figure
+    ``legend`` on the right or (``legend_side`` "bottom") under the panels."""
     renderer = fig.canvas.get_renderer()
     width, height = fig.get_size_inches()
-    axes = list(axes)
-    heights = list(heights) if heights is not None else [1.0] * len(axes)
-    above = list(above) if above is not None else [0.0] * len(axes)
-    margins = [_panel_margins(fig, renderer, ax) for ax in axes]
+    rows = [list(row) for row in rows]
+    n_cols = max(len(row) for row in rows)
+    heights = list(heights) if heights is not None else [1.0] * len(rows)
+    above = list(above) if above is not None else [0.0] * len(rows)
+    none = {"left": 0.0, "bottom": 0.0, "top": 0.0}
+    margins = [[_panel_margins(fig, renderer, ax) if ax.get_visible() else none for ax in row] for row in rows]
     top = PAD
     suptitle = getattr(fig, "_suptitle", None)
     title_h = _text_size(fig, renderer, suptitle)[1]
@@ -85,21 +95,32 @@ def column_layout(fig, axes: Sequence, heights: Sequence[float] | None = None,
         suptitle.set_y(1 - PAD / height)
         suptitle.set_verticalalignment("top")
         top += title_h + PAD
-    right = width - PAD
+    right, bottom = width - PAD, PAD
     if legend is not None:
-        legend_w, _ = _inches(fig, legend.get_window_extent(renderer))
-        right -= legend_w
-        legend.set_loc("center right")   # its right edge at the anchor
-        legend.set_bbox_to_anchor((1 - PAD / width, 0.5), transform=fig.transFigure)
-        right -= LEGEND_GAP
-    left = PAD + max(m["left"] for m in margins)
-    gaps = [margins[0]["top"] + above[0]]   # above each panel
-    for prev, m, extra in zip(margins, margins[1:], above[1:]):
-        gaps.append(prev["bottom"] + PAD + m["top"] + extra)
-    bottom = margins[-1]["bottom"] + PAD
+        legend_w, legend_h = _inches(fig, legend.get_window_extent(renderer))
+        if legend_side == "bottom":
+            legend.set_loc("lower center")
+            legend.set_bbox_to_anchor((0.5, PAD / height), transform=fig.transFigure)
+            bottom += legend_h + PAD
+        else:
+            legend.set_loc("center right")   # its right edge at the anchor
+            legend.set_bbox_to_anchor((1 - PAD / width, 0.5), transform=fig.transFigure)
+            right -= legend_w + LEGEND_GAP
+    lefts = [max((m[j]["left"] for m in margins if j < len(m)), default=0.0) for j in range(n_cols)]
+    left = PAD + lefts[0]
+    col_gaps = [0.0] + [PAD + w for w in lefts[1:]]
+    col_w = (right - left - sum(col_gaps)) / n_cols
+    tops = [max(m["top"] for m in row) for row in margins]
+    bottoms = [max(m["bottom"] for m in row) for row in margins]
+    gaps = [tops[0] + above[0]] + [b + PAD + t + extra for b, t, extra in zip(bottoms, tops[1:], above[1:])]
+    bottom += bottoms[-1] + PAD
     free = height - top - bottom - sum(gaps)
     unit = max(free, 0.1 * height) / sum(heights)
     y = height - top
-    for ax, gap, h in zip(axes, gaps, heights):
+    for row, gap, h in zip(rows, gaps, heights):
         y -= gap + h * unit
-        ax.set_position([left / width, y / height, (right - left) / width, h * unit / height])
+        x = left
+        for j, ax in enumerate(row):
+            x += col_gaps[j]
+            ax.set_position([x / width, y / height, col_w / width, h * unit / height])
+            x += col_w

@@ -1,8 +1,7 @@
 """Figures from results; each function returns a matplotlib Figure and saves nothing. Each is
-laid out when it is made: a column of panels with fixed margins worked out from its texts
-(:func:`pumpdiag_cli.report.layout.column_layout`), the sweep's two panels by constrained
-layout (no ``tight_layout`` pass; :mod:`pumpdiag_cli.io.figurefiles` lays it out once for all
-its formats)."""
+laid out when it is made, with fixed margins worked out from its texts
+(:mod:`pumpdiag_cli.report.layout`): no layout engine runs when it is saved, no
+``tight_layout`` pass."""
 
 from __future__ import annotations
 
@@ -16,7 +15,7 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from pumpdiag_cli.report.layout import column_layout  # noqa: E402
+from pumpdiag_cli.report.layout import column_layout, grid_layout  # noqa: E402
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS  # noqa: E402
 
 #: Okabe & Ito's colour-blind-safe palette (no red–green pair): blue, orange, sky blue,
@@ -119,7 +118,8 @@ def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: S
         ax.set_ylim(P_EDGE, 1 - P_EDGE)
         ax.set_yticks([0.01, 0.1, 0.5, threshold, 0.99])
         ax.set_yticklabels(["0.01", "0.1", "0.5", f"{threshold:g}", "0.99"], fontsize=7)
-        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        # no minor ticks: unlabelled on a logit axis they crowd its ends, and were a third of a figure's drawing
+        ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_ylabel("p (log-odds)", fontsize=8)
         ax.set_title(label, fontsize=9, loc="left")
 
@@ -145,7 +145,7 @@ def _fault_colour(i: int) -> str:
 
 def sweep_figure(summary: pd.DataFrame):
     """ε_d and ε_i against α_p, median with the 90 % band, one line per fault."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True, layout="constrained")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, metric, name in zip(axes, ("eps_d", "eps_i"), ("detection ε_d", "isolation ε_i")):
         for i, (scenario, part) in enumerate(summary.groupby("scenario", sort=False)):
             part = part.sort_values("alpha_p")
@@ -157,6 +157,7 @@ def sweep_figure(summary: pd.DataFrame):
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("ε")
     axes[0].legend(fontsize=8)
+    grid_layout(fig, [axes])
     return fig
 
 
