@@ -157,7 +157,6 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     """Every method over ``seeds`` seeds of each fault and of the healthy runs; writes
     compare_runs.csv (per method × threshold × seed), compare.csv (the summary),
     compare.md (with "Which method wins") and compare_oc.{png,pdf}. Returns the summary."""
-    from pumpdiag_cli.report.plots import close
 
     started = manifests.now()
     if comparison.HEALTHY in faults:
@@ -183,9 +182,8 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     tablefiles.write_csv(out / "compare.csv", summary)
     verdict = comparison_table.which_method_wins(summary, config)
     runfolder.write_text(out / "compare.md", compare_md(summary, config, verdict))
-    fig = oc_figure(summary, config.compare.arl0_targets)
-    figurefiles.save_figure(fig, out, "compare_oc")
-    close(fig)
+    figurefiles.draw_figures(out, [(lambda: oc_figure(summary, config.compare.arl0_targets), "compare_oc")],
+                             children=1)
     if manifest:
         manifests.write_manifest(out, config, started, {"seeds": seeds, "scenarios": list(faults), "jobs": pool.jobs,
                                                  "backend": backend, "resumed": resume, "chunks": len(tasks),

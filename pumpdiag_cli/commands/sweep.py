@@ -209,7 +209,6 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
     """ε_d, ε_i, false alarms and wrong isolations for every point × variant × fault × method
     × seed, through the sweep engine (same chunks, --jobs, Dask, --resume, bytes)."""
     from pumpdiag_cli.experiments import limits
-    from pumpdiag_cli.report import plots
 
     started = manifests.now()
     variants = ["uncalibrated"] + (["calibrated"] if calibrate else []) + (["matched"] if matched else [])
@@ -257,9 +256,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
                   "with the central 90 % interval over seeds. \"calibrated\": the filters and the SVM calibrated on "
                   f"{config.calibration.healthy_steps} healthy steps of the point's own plant; \"matched\": told the "
                   "plant's true pump and noise.\n\n" + summary_md(summary, keys))
-    fig = sweep_figure(summary, keys[0])
-    figurefiles.save_figure(fig, out, "sweep_points")
-    plots.close(fig)
+    figurefiles.draw_figures(out, [(lambda: sweep_figure(summary, keys[0]), "sweep_points")], children=1)
     for vi, variant, use, values in configs:
         if variant != "uncalibrated":
             runfolder.write_text(runfolder.safe_child(out, f"config_v{vi:03d}_{variant}.yaml"), dump_config(use))

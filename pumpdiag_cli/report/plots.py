@@ -99,6 +99,8 @@ def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: S
     names = names or {}
     steps = len(panels[0][1])
     xs = np.arange(steps) if x is None else np.asarray(x, dtype=float)
+    # about 6 steps on the (shared) x axis: each tick is made once per panel, the drawing's largest part
+    axes[0].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=6))
     for i, (ax, (label, p)) in enumerate(zip(axes, panels)):
         _shade_ramps(ax, ramp_spans, None if x is None else xs)
         for j, state in enumerate(states):
