@@ -83,6 +83,37 @@ def test_default_figures_are_the_overview_and_the_first_and_worst_runs_drawn_in_
     assert all(int(p.read_text()) != os.getpid() for p in pids.iterdir())
 
 
+def test_severity_figures_start_before_severity_csv_is_written_without_waiting_for_the_run_figures(
+        files, tmp_path, monkeypatch):
+    from pumpdiag_cli.io import tablefiles
+
+    events = []   # in the order this process did them
+    fork, finish, blocks = figurefiles.ForkedJob.__init__, figurefiles.FigureWriters._finish, tablefiles.write_table_blocks
+
+    def forked(self, job, paths, what, *args, **kwargs):
+        events.append(("fork", what))
+        fork(self, job, paths, what, *args, **kwargs)
+
+    def waited(self, job):
+        events.append(("wait", job.what))
+        return finish(self, job)
+
+    def written(folder, name, *args, **kwargs):
+        result = blocks(folder, name, *args, **kwargs)
+        events.append(("written", name))
+        return result
+
+    monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
+    monkeypatch.setattr(figurefiles.FigureWriters, "_finish", waited)
+    monkeypatch.setattr(tablefiles, "write_table_blocks", written)
+    diagnose_file(files, tmp_path / "d")
+    severity = [k for k, (kind, what) in enumerate(events) if kind == "fork" and "severity_run" in what]
+    assert len(severity) == 2, events
+    # forked beside the severity rows' writing, and before any figure was waited for
+    assert max(severity) < events.index(("written", "severity")), events
+    assert max(severity) < min(k for k, (kind, _) in enumerate(events) if kind == "wait"), events
+
+
 def test_figure_format_pdf_gives_pdfs_only_and_both_formats_on_request(files, tmp_path):
     pdf = diagnose_file(files, tmp_path / "pdf", "--figures", "overview", "--figure-format", "pdf")
     assert pdf == {"figure_overview.pdf"}

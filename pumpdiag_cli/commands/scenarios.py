@@ -87,19 +87,20 @@ def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[s
     if given, collects (scenario, Diagnosis) pairs for further use."""
     model_set = single_model_set(config)
     probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
-    for name in names:
-        scenario = scenario_by_name(config, name)
-        y = simulate(config, scenario, range(seeds))
-        log(f"diagnosing {name}: {seeds} seeds × {scenario.steps} steps")
-        d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
-        if probabilities:
-            probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
-        mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
-        counts["jitter"] += d.jitter
-        if figures:
-            figure5(config, scenario, d, 0, 0, out, kind)
-        if diagnoses is not None:
-            diagnoses.append((scenario, d))
+    with figurefiles.batched():   # the scenarios' figures drawn by one process, started after the last
+        for name in names:
+            scenario = scenario_by_name(config, name)
+            y = simulate(config, scenario, range(seeds))
+            log(f"diagnosing {name}: {seeds} seeds × {scenario.steps} steps")
+            d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+            if probabilities:
+                probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
+            mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
+            counts["jitter"] += d.jitter
+            if figures:
+                figure5(config, scenario, d, 0, 0, out, kind)
+            if diagnoses is not None:
+                diagnoses.append((scenario, d))
     return probs, mets, counts
 
 

@@ -418,23 +418,24 @@ def run_severity(config: Config, models: dict[str, Any], out: Path, log: Log = q
         return None
     result = SeverityOutputs([], [])
     seeds = config.monte_carlo.seeds
-    if scenario in ("single", "all"):
-        for sc, d in diagnoses or []:
-            if sc.faults[0] not in config.faults:
-                continue
-            log(f"estimating severity and RUL of {sc.name}")
-            y = simulate(config, sc, range(seeds))
-            part = scenario_outputs(config, sc, y, d, out, range(seeds), figure=figures)
-            result.frames.extend(part.frames)
-            result.metrics.extend(part.metrics)
-    if scenario in ("two-fault", "all"):
-        for first, second in config.scenarios.pairs:
-            if first not in models:
-                continue
-            log(f"estimating severity and RUL of {first}+{second}")
-            part = pair_outputs(config, first, second, models, seeds, out if figures else None)
-            result.frames.extend(part.frames)
-            result.metrics.extend(part.metrics)
+    with figurefiles.batched(children=2):   # every scenario's severity figure, in two processes
+        if scenario in ("single", "all"):
+            for sc, d in diagnoses or []:
+                if sc.faults[0] not in config.faults:
+                    continue
+                log(f"estimating severity and RUL of {sc.name}")
+                y = simulate(config, sc, range(seeds))
+                part = scenario_outputs(config, sc, y, d, out, range(seeds), figure=figures)
+                result.frames.extend(part.frames)
+                result.metrics.extend(part.metrics)
+        if scenario in ("two-fault", "all"):
+            for first, second in config.scenarios.pairs:
+                if first not in models:
+                    continue
+                log(f"estimating severity and RUL of {first}+{second}")
+                part = pair_outputs(config, first, second, models, seeds, out if figures else None)
+                result.frames.extend(part.frames)
+                result.metrics.extend(part.metrics)
     return write_outputs(config, out, result, fmt)
 
 
@@ -465,12 +466,13 @@ def report_section(config: Config, models: dict[str, Any], out: Path, log: Log =
     model_set = single_model_set(config)
     result = SeverityOutputs([], [])
     done = {sc.name: d for sc, d in diagnoses or []}
-    for name in config.scenarios.single:
-        scenario = scenario_by_name(config, name)
-        y = simulate(config, scenario, range(seeds))
-        d = done.get(name) or diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
-        part = scenario_outputs(config, scenario, y, d, out, range(seeds))
-        result.metrics.extend(part.metrics)
+    with figurefiles.batched(children=2):   # the scenarios' severity figures, in two processes
+        for name in config.scenarios.single:
+            scenario = scenario_by_name(config, name)
+            y = simulate(config, scenario, range(seeds))
+            d = done.get(name) or diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+            part = scenario_outputs(config, scenario, y, d, out, range(seeds))
+            result.metrics.extend(part.metrics)
     log("estimated severity and RUL of the single faults")
     summary = write_outputs(config, out, SeverityOutputs([], result.metrics)).prognosis
     known = summary[summary["method"] == KNOWN].set_index("fault")

@@ -26,31 +26,32 @@ def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path
     from pumpdiag_cli.report.paper import TABLE4
 
     probs, mets = [], []
-    for i, (first, second) in enumerate(config.scenarios.pairs):
-        scenario = two_faults(config, first, second)
-        missing = [key for key in ("S0", first) if key not in models]
-        if missing:
-            raise InputError(f"the model file has no SVM for model set(s) {', '.join(missing)}; "
-                             "run train-svm with this config (it trains one per first fault)")
-        log(f"diagnosing {scenario.name}: {seeds} seeds × {scenario.steps} steps, model set switched at isolation")
-        y = simulate(config, scenario, range(seeds))
-        d = diagnose_two_faults(config, y, first, models, config.diagnosis.alpha_p)
-        m = two_fault_metrics(d.p, d.states, first, second, d.switch, scenario.onsets, scenario.ramp_steps,
-                              config.diagnosis.threshold)
-        probs.append(tables.two_fault_probabilities_frame(scenario.name, range(seeds), d, config.diagnosis.threshold))
-        mets.append(tables.two_fault_metrics_frame(scenario.name, range(seeds), d, m))
-        if not figures:
-            continue
-        panels = [(tables.method_label(meth, a) + f", switch after step {d.switch[0, mi]}", d.p[0, mi])
-                  for mi, (meth, a) in enumerate(d.labels)]
-        marks, place = _marks_and_place(m, scenario, 0)
-        title = f"Figure {7 + i} ({scenario.name}): two faults in sequence, seed 0 of {seeds}: {place}"
-        switches = [int(s) if s >= 0 else None for s in d.switch[0]]
-        figurefiles.draw_figures(out, [(lambda panels=panels, title=title, spans=ramp_spans(scenario), switches=switches,
-                                        states=d.states, marks=marks: plots.probability_figure(
-                                            panels, states, config.diagnosis.threshold, title, spans,
-                                            switches=switches, names=fault_names(config), marks=marks),
-                                        f"figure{7 + i}_{scenario.name}")], children=1)
+    with figurefiles.batched():   # the pairs' figures drawn by one process, started after the last
+        for i, (first, second) in enumerate(config.scenarios.pairs):
+            scenario = two_faults(config, first, second)
+            missing = [key for key in ("S0", first) if key not in models]
+            if missing:
+                raise InputError(f"the model file has no SVM for model set(s) {', '.join(missing)}; "
+                                 "run train-svm with this config (it trains one per first fault)")
+            log(f"diagnosing {scenario.name}: {seeds} seeds × {scenario.steps} steps, model set switched at isolation")
+            y = simulate(config, scenario, range(seeds))
+            d = diagnose_two_faults(config, y, first, models, config.diagnosis.alpha_p)
+            m = two_fault_metrics(d.p, d.states, first, second, d.switch, scenario.onsets, scenario.ramp_steps,
+                                  config.diagnosis.threshold)
+            probs.append(tables.two_fault_probabilities_frame(scenario.name, range(seeds), d, config.diagnosis.threshold))
+            mets.append(tables.two_fault_metrics_frame(scenario.name, range(seeds), d, m))
+            if not figures:
+                continue
+            panels = [(tables.method_label(meth, a) + f", switch after step {d.switch[0, mi]}", d.p[0, mi])
+                      for mi, (meth, a) in enumerate(d.labels)]
+            marks, place = _marks_and_place(m, scenario, 0)
+            title = f"Figure {7 + i} ({scenario.name}): two faults in sequence, seed 0 of {seeds}: {place}"
+            switches = [int(s) if s >= 0 else None for s in d.switch[0]]
+            figurefiles.draw_figures(out, [(lambda panels=panels, title=title, spans=ramp_spans(scenario), switches=switches,
+                                            states=d.states, marks=marks: plots.probability_figure(
+                                                panels, states, config.diagnosis.threshold, title, spans,
+                                                switches=switches, names=fault_names(config), marks=marks),
+                                            f"figure{7 + i}_{scenario.name}")], children=1)
     tablefiles.write_csv(out / "probabilities_two_fault.csv", pd.concat(probs, ignore_index=True))
     metrics = pd.concat(mets, ignore_index=True)
     tablefiles.write_csv(out / "metrics_two_fault.csv", metrics)

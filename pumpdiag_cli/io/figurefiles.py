@@ -24,6 +24,8 @@ if TYPE_CHECKING:   # pandas is imported where a table is read (a sweep's worker
 
 #: The formats a figure can be saved in (``--figure-format``), in the order they are written.
 FORMATS = ("png", "pdf")
+#: How a PNG is saved: 130 dpi, zlib level 3 (half level 6's time, a file ~10 % larger).
+PNG = {"dpi": 130, "pil_kwargs": {"compress_level": 3}}
 #: The formats of the innermost :func:`figure_formats` block (PNG outside any).
 _FORMATS: list[tuple[str, ...]] = [("png",)]
 
@@ -81,7 +83,7 @@ def _save_figure_now(fig: Any, folder: Path, stem: str) -> list[Path]:
     for k, path in enumerate(out):
         ext = path.suffix[1:]
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None)
+            fig.savefig(tmp, format=ext, **PNG if ext == "png" else {})
         if k == 0 and len(out) > 1 and fig.get_layout_engine() is not None:
             fig.set_layout_engine(None)   # not "none": its placeholder would still cost a layout draw
     return out
@@ -101,21 +103,51 @@ def draw_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
     """Build and save figures given as (builder, stem) pairs, a builder returning a
     matplotlib figure: inside :func:`figures_in_background` (where :func:`can_fork`) in up to
     ``children`` forked processes (the figures dealt out in turn) that build them from this
-    process's data while it goes on; else here, one after another. The files they will write."""
-    figures = list(figures) if current_formats() else []
+    process's data while it goes on; else here, one after another. Inside a
+    :func:`batched` block they are only collected, and started with the block's others at
+    its end. The files they will write."""
+    figures = [(builder, Path(folder), stem) for builder, stem in figures] if current_formats() else []
     if not figures:
         return []
+    if _BATCHES:
+        _BATCHES[-1].extend(figures)
+        return [path for _, where, stem in figures for path in figure_paths(where, stem)]
+    return _start(figures, children)
+
+
+def _start(figures: list[tuple[Callable[[], Any], Path, str]], children: int) -> list[Path]:
     if not (_FIGURE_WRITERS and can_fork()):
-        return [path for builder, stem in figures for path in _build_and_save(builder, folder, stem)]
+        return [path for builder, where, stem in figures for path in _build_and_save(builder, where, stem)]
     n = min(max(1, children), len(figures))
     paths: list[Path] = []
     for k in range(n):
         group = figures[k::n]
-        files = [path for _, stem in group for path in figure_paths(folder, stem)]
-        _FIGURE_WRITERS[-1].start_job(lambda group=group: [_build_and_save(b, folder, s) for b, s in group], files,
-                                      f"drawing the figure(s) {', '.join(stem for _, stem in group)}")
+        files = [path for _, where, stem in group for path in figure_paths(where, stem)]
+        _FIGURE_WRITERS[-1].start_job(lambda group=group: [_build_and_save(*item) for item in group], files,
+                                      f"drawing the figure(s) {', '.join(stem for *_, stem in group)}")
         paths += files
     return paths
+
+
+#: The figures collected by the innermost :func:`batched` block.
+_BATCHES: list[list[tuple[Callable[[], Any], Path, str]]] = []
+
+
+@contextlib.contextmanager
+def batched(children: int = 1) -> Iterator[None]:
+    """Inside the block, :func:`draw_figures` collects its figures; when the block ends they
+    are started together, in up to ``children`` forked processes (a run's figures made one
+    by one, a scenario at a time, drawn by one process instead of a process each: every
+    fork of a large process costs ~0.1 s of CPU in copied pages). A block left by an error
+    draws nothing."""
+    batch: list[tuple[Callable[[], Any], Path, str]] = []
+    _BATCHES.append(batch)
+    try:
+        yield
+    finally:
+        _BATCHES.remove(batch)
+    if batch:
+        _start(batch, children)
 
 
 def save_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]], parallel: bool = False) -> list[Path]:

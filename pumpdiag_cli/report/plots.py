@@ -100,7 +100,7 @@ def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: S
     steps = len(panels[0][1])
     xs = np.arange(steps) if x is None else np.asarray(x, dtype=float)
     # about 6 steps on the (shared) x axis: each tick is made once per panel, the drawing's largest part
-    axes[0].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=6))
+    axes[0].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10]))
     for i, (ax, (label, p)) in enumerate(zip(axes, panels)):
         _shade_ramps(ax, ramp_spans, None if x is None else xs)
         for j, state in enumerate(states):
