@@ -51,7 +51,8 @@ FIGURES = {
     "run": _run_figure,
     "overview": _overview,
     "probabilities": lambda: probability_figure([("MM", _probabilities(50)), ("SVM", _probabilities(50))], STATES,
-                                                0.95, "figure 5", [(10, 30)], names=NAMES),
+                                                0.95, "figure 7: a title far wider than the figure, " * 4, [(10, 30)],
+                                                names=NAMES),
     "measurements": lambda: measurement_figure(np.arange(50), np.random.default_rng(0).normal(size=(50, 5)) * 1e4,
                                                "measured", [(10, 30)]),
     "tradeoff": lambda: tradeoff_figure(pd.DataFrame(

@@ -10,6 +10,7 @@ panels' edges are measured (their layouts are cached for the draw that follows).
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 
 import matplotlib
@@ -90,7 +91,12 @@ def grid_layout(fig, rows: Sequence[Sequence], heights: Sequence[float] | None =
     margins = [[_panel_margins(fig, renderer, ax) if ax.get_visible() else none for ax in row] for row in rows]
     top = PAD
     suptitle = getattr(fig, "_suptitle", None)
-    title_h = _text_size(fig, renderer, suptitle)[1]
+    title_w, title_h = _text_size(fig, renderer, suptitle)
+    if title_w > width - 2 * PAD:   # wider than the figure: wrapped, not cut at both edges
+        text = suptitle.get_text()
+        chars = max(20, int(max(map(len, text.split("\n"))) * (width - 2 * PAD) / title_w))
+        suptitle.set_text("\n".join(textwrap.fill(line, chars) for line in text.split("\n")))
+        title_h = _text_size(fig, renderer, suptitle)[1]
     if title_h:
         suptitle.set_y(1 - PAD / height)
         suptitle.set_verticalalignment("top")
