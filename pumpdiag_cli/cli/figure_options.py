@@ -20,7 +20,8 @@ class FiguresChoice(str, enum.Enum):
 
 #: --figures on a command without runs of a file: anything but none draws its figures.
 _FIGURES_HELP = ("none, or the command's figures (overview, runs and all draw the same ones here; each figure costs "
-                 "about 0.5-1 s of CPU, drawn in a forked process beside the numbers).")
+                 "about 0.15-1 s of CPU, drawn in a forked process beside the numbers; reproduce's add ~5.5 s to "
+                 "~12.5 s).")
 FiguresOpt = Annotated[FiguresChoice, typer.Option("--figures", help=_FIGURES_HELP)]
 NoFiguresOpt = Annotated[bool, typer.Option("--no-figures", help="No figures: the same as --figures none.")]
 
@@ -48,6 +49,7 @@ DiagnoseFiguresOpt = Annotated[FiguresChoice, typer.Option("--figures", help=(
         "none; overview (a file: one timeline of every run's held state and alarms); runs (the default: the "
         "overview, and the own figures of the first run and of the worst one: the most false-alarm steps if any "
         "run has some, else the latest isolation of its true fault, never isolated counting as latest, else "
-        "without truth the most alarm episodes; by the verdict line's method); all (every run's figures, about "
-        "1 s of CPU each). Without --measurements anything but none draws the scenarios' figures. Figures are "
-        "drawn in forked processes beside the numbers."))]
+        "without truth the most alarm episodes; by the verdict line's method); all (every run's figures, "
+        "0.5-1 s of CPU each). Without --measurements anything but none draws the scenarios' figures. Figures are "
+        "drawn in forked processes beside the numbers: the default ones of a 20-run file add ~3 s of CPU to "
+        "~4 s, which two free cores overlap (a loaded machine: up to ~1.8x the time of --no-figures)."))]
