@@ -118,8 +118,9 @@ def oc_figure(summary: pd.DataFrame, targets: Sequence[float]):
     faults = list(dict.fromkeys(summary["scenario"]))
     cols = min(2, len(faults))
     rows = -(-len(faults) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4 * rows), squeeze=False, sharex=True,
-                             layout="constrained")
+    from pumpdiag_cli.report.layout import grid_layout
+
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4 * rows), squeeze=False, sharex=True)
     methods = list(dict.fromkeys(summary["method"]))
     styles = {m: (f"C{i % 10}", "-" if i < 10 else "--") for i, m in enumerate(methods)}
     for ax, scenario in zip(axes.flat, faults):
@@ -138,8 +139,10 @@ def oc_figure(summary: pd.DataFrame, targets: Sequence[float]):
     for ax in list(axes.flat)[len(faults):]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), fontsize=7, frameon=False)
+    legend = fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), fontsize=7,
+                        frameon=False)
     fig.suptitle("Operating characteristic: detection delay against false alarms", fontsize=11)
+    grid_layout(fig, axes, legend=legend, legend_side="bottom")
     return fig
 
 
@@ -154,7 +157,6 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     """Every method over ``seeds`` seeds of each fault and of the healthy runs; writes
     compare_runs.csv (per method × threshold × seed), compare.csv (the summary),
     compare.md (with "Which method wins") and compare_oc.{png,pdf}. Returns the summary."""
-    from pumpdiag_cli.report.plots import close
 
     started = manifests.now()
     if comparison.HEALTHY in faults:
@@ -180,9 +182,8 @@ def run_compare(*, config: Config, out: Path, seeds: int, faults: Sequence[str],
     tablefiles.write_csv(out / "compare.csv", summary)
     verdict = comparison_table.which_method_wins(summary, config)
     runfolder.write_text(out / "compare.md", compare_md(summary, config, verdict))
-    fig = oc_figure(summary, config.compare.arl0_targets)
-    figurefiles.save_figure(fig, out, "compare_oc")
-    close(fig)
+    figurefiles.draw_figures(out, [(lambda: oc_figure(summary, config.compare.arl0_targets), "compare_oc")],
+                             children=1)
     if manifest:
         manifests.write_manifest(out, config, started, {"seeds": seeds, "scenarios": list(faults), "jobs": pool.jobs,
                                                  "backend": backend, "resumed": resume, "chunks": len(tasks),

@@ -70,12 +70,13 @@ def figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int,
     each method's detection and isolation marked and the seed's place among the seeds."""
     place, marks = _seed_place(config, scenario, diagnosis, index)
     spans = ramp_spans(scenario) if scenario.faults != ("S0",) else []
-    fig = plots.probability_figure(panels(diagnosis, index), diagnosis.states, config.diagnosis.threshold,
-                                   f"{FIGURE_TITLES[kind]} ({scenario.name}), seed {seed} of {len(diagnosis.p_mm)}: "
-                                   f"{place}", spans,
-                                   names=fault_names(config), marks=marks)
-    figurefiles.save_figure(fig, out, runfolder.safe_child(out, f"{kind}_{scenario.name}").name)
-    plots.close(fig)
+    title = f"{FIGURE_TITLES[kind]} ({scenario.name}), seed {seed} of {len(diagnosis.p_mm)}: {place}"
+    shown = panels(diagnosis, index)
+    # built and drawn in a forked process where it can (figurefiles.draw_figures), not here
+    figurefiles.draw_figures(out, [(lambda: plots.probability_figure(shown, diagnosis.states, config.diagnosis.threshold,
+                                                                     title, spans, names=fault_names(config),
+                                                                     marks=marks),
+                                    runfolder.safe_child(out, f"{kind}_{scenario.name}").name)], children=1)
 
 
 def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[str], seeds: int,
@@ -86,19 +87,20 @@ def diagnose_scenarios(config: Config, models: dict[str, Any], names: Sequence[s
     if given, collects (scenario, Diagnosis) pairs for further use."""
     model_set = single_model_set(config)
     probs, mets, counts = [], [], {"jitter": 0, "missing_steps": 0}
-    for name in names:
-        scenario = scenario_by_name(config, name)
-        y = simulate(config, scenario, range(seeds))
-        log(f"diagnosing {name}: {seeds} seeds × {scenario.steps} steps")
-        d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
-        if probabilities:
-            probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
-        mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
-        counts["jitter"] += d.jitter
-        if figures:
-            figure5(config, scenario, d, 0, 0, out, kind)
-        if diagnoses is not None:
-            diagnoses.append((scenario, d))
+    with figurefiles.batched():   # the scenarios' figures drawn by one process, started after the last
+        for name in names:
+            scenario = scenario_by_name(config, name)
+            y = simulate(config, scenario, range(seeds))
+            log(f"diagnosing {name}: {seeds} seeds × {scenario.steps} steps")
+            d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+            if probabilities:
+                probs.append(tables.probabilities_frame(name, range(seeds), d, config.diagnosis.threshold))
+            mets.append(tables.metrics_frame(scenario, range(seeds), d, config.diagnosis.threshold))
+            counts["jitter"] += d.jitter
+            if figures:
+                figure5(config, scenario, d, 0, 0, out, kind)
+            if diagnoses is not None:
+                diagnoses.append((scenario, d))
     return probs, mets, counts
 
 

@@ -41,7 +41,7 @@ from pumpdiag_cli.prognosis.severity import (
     single_fault_rows,
 )
 from pumpdiag_cli.pump.faults import combined_theta, two_fault_ramps
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 from pumpdiag_cli.report.held_severity import held_estimates
 from pumpdiag_cli.report.prognosis_table import KNOWN, METRICS, estimator_text, prognosis_markdown, summarise
 
@@ -295,10 +295,9 @@ def scenario_outputs(config: Config, scenario: Scenario, y: np.ndarray, d: Diagn
                         onset=onset)
     metrics = stage_metrics(config, stage, probs, fault, scenario.ramp, onset, scenario.name, seeds)
     if figure and out is not None:
-        fig = severity_figure(config, stage, 0, scenario.ramp, fault,
-                              f"Severity and RUL ({scenario.name}), seed {seeds[0]}", onset)
-        figurefiles.save_figure(fig, out, f"severity_{scenario.name}")
-        plots.close(fig)
+        title = f"Severity and RUL ({scenario.name}), seed {seeds[0]}"
+        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage, 0, scenario.ramp, fault, title, onset),
+                                        f"severity_{scenario.name}")], children=1)
     return SeverityOutputs([frame], [metrics])
 
 
@@ -348,10 +347,10 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     iso2 = isolation_step(p_fg, scenario.onsets[1], threshold)
     mets = [stage_metrics(config, stage2, {}, second, r2, scenario.onsets[1], scenario.name, range(seeds), 2, iso2)]
     if out is not None:
-        fig = severity_figure(config, stage2, 0, r2, second,
-                              f"Severity and RUL of the second fault ({scenario.name}), seed 0", scenario.onsets[1])
-        figurefiles.save_figure(fig, out, f"severity_{scenario.name}")
-        plots.close(fig)
+        title = f"Severity and RUL of the second fault ({scenario.name}), seed 0"
+        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage2, 0, r2, second, title,
+                                                                scenario.onsets[1]), f"severity_{scenario.name}")],
+                                 children=1)
     return SeverityOutputs(frames, mets)
 
 
@@ -419,23 +418,24 @@ def run_severity(config: Config, models: dict[str, Any], out: Path, log: Log = q
         return None
     result = SeverityOutputs([], [])
     seeds = config.monte_carlo.seeds
-    if scenario in ("single", "all"):
-        for sc, d in diagnoses or []:
-            if sc.faults[0] not in config.faults:
-                continue
-            log(f"estimating severity and RUL of {sc.name}")
-            y = simulate(config, sc, range(seeds))
-            part = scenario_outputs(config, sc, y, d, out, range(seeds), figure=figures)
-            result.frames.extend(part.frames)
-            result.metrics.extend(part.metrics)
-    if scenario in ("two-fault", "all"):
-        for first, second in config.scenarios.pairs:
-            if first not in models:
-                continue
-            log(f"estimating severity and RUL of {first}+{second}")
-            part = pair_outputs(config, first, second, models, seeds, out if figures else None)
-            result.frames.extend(part.frames)
-            result.metrics.extend(part.metrics)
+    with figurefiles.batched(children=2):   # every scenario's severity figure, in two processes
+        if scenario in ("single", "all"):
+            for sc, d in diagnoses or []:
+                if sc.faults[0] not in config.faults:
+                    continue
+                log(f"estimating severity and RUL of {sc.name}")
+                y = simulate(config, sc, range(seeds))
+                part = scenario_outputs(config, sc, y, d, out, range(seeds), figure=figures)
+                result.frames.extend(part.frames)
+                result.metrics.extend(part.metrics)
+        if scenario in ("two-fault", "all"):
+            for first, second in config.scenarios.pairs:
+                if first not in models:
+                    continue
+                log(f"estimating severity and RUL of {first}+{second}")
+                part = pair_outputs(config, first, second, models, seeds, out if figures else None)
+                result.frames.extend(part.frames)
+                result.metrics.extend(part.metrics)
     return write_outputs(config, out, result, fmt)
 
 
@@ -466,12 +466,13 @@ def report_section(config: Config, models: dict[str, Any], out: Path, log: Log =
     model_set = single_model_set(config)
     result = SeverityOutputs([], [])
     done = {sc.name: d for sc, d in diagnoses or []}
-    for name in config.scenarios.single:
-        scenario = scenario_by_name(config, name)
-        y = simulate(config, scenario, range(seeds))
-        d = done.get(name) or diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
-        part = scenario_outputs(config, scenario, y, d, out, range(seeds))
-        result.metrics.extend(part.metrics)
+    with figurefiles.batched(children=2):   # the scenarios' severity figures, in two processes
+        for name in config.scenarios.single:
+            scenario = scenario_by_name(config, name)
+            y = simulate(config, scenario, range(seeds))
+            d = done.get(name) or diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
+            part = scenario_outputs(config, scenario, y, d, out, range(seeds))
+            result.metrics.extend(part.metrics)
     log("estimated severity and RUL of the single faults")
     summary = write_outputs(config, out, SeverityOutputs([], result.metrics)).prognosis
     known = summary[summary["method"] == KNOWN].set_index("fault")

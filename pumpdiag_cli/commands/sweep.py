@@ -157,8 +157,9 @@ def sweep_figure(summary: pd.DataFrame, key: str, methods: Sequence[str] = ("MM"
     import matplotlib.pyplot as plt
 
     methods = [m for m in methods if m in set(summary["method"])] or [summary["method"].iloc[0]]
-    fig, axes = plt.subplots(len(methods), 3, figsize=(13, 3.4 * len(methods)), squeeze=False,
-                             layout="constrained")
+    from pumpdiag_cli.report.layout import grid_layout
+
+    fig, axes = plt.subplots(len(methods), 3, figsize=(13, 3.4 * len(methods)), squeeze=False)
     faults = list(dict.fromkeys(summary["scenario"]))
     styles = {"uncalibrated": "-", "calibrated": "--", "matched": ":"}
     numeric = pd.api.types.is_numeric_dtype(summary[key])
@@ -176,7 +177,8 @@ def sweep_figure(summary: pd.DataFrame, key: str, methods: Sequence[str] = ("MM"
                                 label=f"{fault} {variant}" if (i, j) == (0, 0) else None)
             ax.set_title(f"{method}: {label}", fontsize=9)
             ax.set_xlabel(key if numeric else f"point (the value column of sweep_summary.csv; {key})", fontsize=8)
-    fig.legend(loc="outside lower center", ncol=min(6, 3 * len(faults)), fontsize=7, frameon=False)
+    grid_layout(fig, axes, legend=fig.legend(loc="outside lower center", ncol=min(6, 3 * len(faults)), fontsize=7,
+                                             frameon=False), legend_side="bottom")
     return fig
 
 
@@ -207,7 +209,6 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
     """ε_d, ε_i, false alarms and wrong isolations for every point × variant × fault × method
     × seed, through the sweep engine (same chunks, --jobs, Dask, --resume, bytes)."""
     from pumpdiag_cli.experiments import limits
-    from pumpdiag_cli.report import plots
 
     started = manifests.now()
     variants = ["uncalibrated"] + (["calibrated"] if calibrate else []) + (["matched"] if matched else [])
@@ -255,9 +256,7 @@ def run_general_sweep(*, config: Config, out: Path, params: Sequence[Param], see
                   "with the central 90 % interval over seeds. \"calibrated\": the filters and the SVM calibrated on "
                   f"{config.calibration.healthy_steps} healthy steps of the point's own plant; \"matched\": told the "
                   "plant's true pump and noise.\n\n" + summary_md(summary, keys))
-    fig = sweep_figure(summary, keys[0])
-    figurefiles.save_figure(fig, out, "sweep_points")
-    plots.close(fig)
+    figurefiles.draw_figures(out, [(lambda: sweep_figure(summary, keys[0]), "sweep_points")], children=1)
     for vi, variant, use, values in configs:
         if variant != "uncalibrated":
             runfolder.write_text(runfolder.safe_child(out, f"config_v{vi:03d}_{variant}.yaml"), dump_config(use))

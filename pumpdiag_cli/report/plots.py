@@ -1,6 +1,7 @@
 """Figures from results; each function returns a matplotlib Figure and saves nothing. Each is
-laid out by matplotlib's constrained layout, set when it is made (no ``tight_layout`` pass;
-:mod:`pumpdiag_cli.io.figurefiles` lays it out once for all its formats)."""
+laid out when it is made, with fixed margins worked out from its texts
+(:mod:`pumpdiag_cli.report.layout`): no layout engine runs when it is saved, no
+``tight_layout`` pass."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from pumpdiag_cli.report.layout import column_layout, grid_layout  # noqa: E402
 from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS  # noqa: E402
 
 #: Okabe & Ito's colour-blind-safe palette (no red–green pair): blue, orange, sky blue,
@@ -41,13 +43,14 @@ def _shade_ramps(ax, ramp_spans: Sequence[tuple[int, int]], x: np.ndarray | None
 
 def measurement_figure(steps: np.ndarray, y: np.ndarray, title: str, ramp_spans: Sequence[tuple[int, int]]):
     """The five measured channels of one run over steps."""
-    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(7.5, 8), sharex=True, layout="constrained")
+    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(7.5, 8), sharex=True)
     for c, (ax, name) in enumerate(zip(axes, CHANNELS)):
         _shade_ramps(ax, ramp_spans)
         ax.plot(steps, y[:, c], lw=0.7, color=PALETTE[0])
         ax.set_ylabel(f"{name}\n[{INTERNAL_UNITS[name]}]")
     axes[-1].set_xlabel("step")
     fig.suptitle(title)
+    column_layout(fig, axes)
     return fig
 
 
@@ -78,14 +81,13 @@ def probability_figure(panels: Sequence[tuple[str, np.ndarray]], states: Sequenc
     ``switches`` (each panel's model-set update step), ``missing`` (steps with missing
     channels, ticked under each panel).
     """
-    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, sharey=True,
-                             layout="constrained")
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, sharey=True)
     axes = np.atleast_1d(axes)
     draw_probabilities(axes, panels, states, threshold, ramp_spans, switches, names=names, x=x, marks=marks,
                        missing=missing)
     axes[-1].set_xlabel(xlabel)
     fig.suptitle(title, fontsize=10)
-    figure_legend(fig, axes)
+    column_layout(fig, axes, legend=figure_legend(fig, axes))
     return fig
 
 
@@ -97,6 +99,8 @@ def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: S
     names = names or {}
     steps = len(panels[0][1])
     xs = np.arange(steps) if x is None else np.asarray(x, dtype=float)
+    # about 6 steps on the (shared) x axis: each tick is made once per panel, the drawing's largest part
+    axes[0].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10]))
     for i, (ax, (label, p)) in enumerate(zip(axes, panels)):
         _shade_ramps(ax, ramp_spans, None if x is None else xs)
         for j, state in enumerate(states):
@@ -116,22 +120,24 @@ def draw_probabilities(axes, panels: Sequence[tuple[str, np.ndarray]], states: S
         ax.set_ylim(P_EDGE, 1 - P_EDGE)
         ax.set_yticks([0.01, 0.1, 0.5, threshold, 0.99])
         ax.set_yticklabels(["0.01", "0.1", "0.5", f"{threshold:g}", "0.99"], fontsize=7)
-        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        # no minor ticks: unlabelled on a logit axis they crowd its ends, and were a third of a figure's drawing
+        ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_ylabel("p (log-odds)", fontsize=8)
         ax.set_title(label, fontsize=9, loc="left")
 
 
-def figure_legend(fig, axes) -> None:
+def figure_legend(fig, axes):
     """One legend entry per label across ``axes`` (a mark may be in any), in one column to
-    the right of the panels (constrained layout makes room: entries never wrap, whatever
-    the fault names)."""
+    the right of the panels (the layout makes room: entries never wrap, whatever the fault
+    names); the Legend."""
     handles, labels = {}, []
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             if lab not in handles:
                 handles[lab] = h
                 labels.append(lab)
-    fig.legend([handles[lab] for lab in labels], labels, loc="outside right center", fontsize=7, frameon=False)
+    return fig.legend([handles[lab] for lab in labels], labels, loc="outside right center", fontsize=7,
+                      frameon=False)
 
 
 def _fault_colour(i: int) -> str:
@@ -141,7 +147,7 @@ def _fault_colour(i: int) -> str:
 
 def sweep_figure(summary: pd.DataFrame):
     """ε_d and ε_i against α_p, median with the 90 % band, one line per fault."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True, layout="constrained")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, metric, name in zip(axes, ("eps_d", "eps_i"), ("detection ε_d", "isolation ε_i")):
         for i, (scenario, part) in enumerate(summary.groupby("scenario", sort=False)):
             part = part.sort_values("alpha_p")
@@ -153,12 +159,13 @@ def sweep_figure(summary: pd.DataFrame):
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("ε")
     axes[0].legend(fontsize=8)
+    grid_layout(fig, [axes])
     return fig
 
 
 def tradeoff_figure(summary: pd.DataFrame):
     """Detection speed against false alarms over α_p, one line per fault."""
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for i, (scenario, part) in enumerate(summary.groupby("scenario", sort=False)):
         part = part.sort_values("alpha_p")
         ax.plot(part["false_alarm_steps_mean"], part["eps_d_median"], marker="o", ms=3, color=_fault_colour(i), label=scenario)
@@ -169,6 +176,7 @@ def tradeoff_figure(summary: pd.DataFrame):
     ax.set_title("Detection speed against false alarms over α_p", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    column_layout(fig, [ax])
     return fig
 
 
