@@ -163,3 +163,59 @@ def test_bulk_parse_gives_each_lines_record():
             assert (g.y is None) == (e.y is None)
             if g.y is not None:
                 np.testing.assert_array_equal(g.y, e.y)
+
+
+@pytest.mark.parametrize("severity_from", ["start", "reported"])
+def test_compiled_severity_step_equals_its_numpy_reference(setup, monkeypatch, severity_from):
+    """The stream's severity step as one compiled call for all pumps × faults
+    (:func:`severity_kernel._stream_rows`) against :func:`monitor.severity.advance_numpy` (the
+    filters in numpy's batch, the reported fault, the limit and the RUL in numpy): the same
+    severity events (reports and limit_reached, 1e-9: the RUL's quadratic amplifies the
+    filters' rounding) and the same severity state after random batches, with a pump behind."""
+    from pumpdiag_cli.monitor import severity as sev
+
+    config, model, lines = setup
+    config = load_config(None, [*SETS, "monitor.report_every=3", f"monitor.severity_from={severity_from}"])
+    header, rows = lines[0], lines[1:]
+    late = [r for r in rows if r.startswith("p1,")]
+    early = [r for r in rows if not r.startswith("p1,")]
+    shuffled = [header, *early[:60], *late[:15], *early[60:], *late[15:]]
+    cuts = _cuts(len(shuffled), 11)
+    fleet, events, _ = _stream(config, model, shuffled, True, cuts)
+    monkeypatch.setattr(sev, "advance", sev.advance_numpy)
+    ref_fleet, ref_events, _ = _stream(config, model, shuffled, True, cuts)
+    severity = [e for e in events if e["event"] == "severity"]
+    assert {e["reason"] for e in severity} == {"report", "limit_reached"}
+    assert {e["state"] for e in severity} >= {"S1", "S2"}
+    _same(severity, [e for e in ref_events if e["event"] == "severity"], 1e-9)
+    for name in ("sev_on", "sev_last", "sev_reached"):
+        np.testing.assert_array_equal(getattr(fleet, name), getattr(ref_fleet, name), err_msg=name)
+    for name in ("sev_x", "sev_P", "sev_mu", "sev_t0"):
+        np.testing.assert_allclose(getattr(fleet, name), getattr(ref_fleet, name), rtol=0, atol=1e-9, err_msg=name)
+
+
+def test_compiled_rul_quantile_equals_numpys():
+    """:func:`severity_kernel._rul_quantile` (one number, compiled) against
+    :func:`rul._quantile` (numpy) on growing, shrinking, still, already-past, unknown and
+    degenerate (zero-variance) severities, at the median and both interval ends."""
+    from pumpdiag_cli.prognosis.rul import _quantile
+    from pumpdiag_cli.prognosis.severity_kernel import kernel
+
+    kernel("stream")
+    from pumpdiag_cli.prognosis.severity_kernel import _rul_quantile   # compiled by kernel()
+
+    rng = np.random.default_rng(4)
+    n = 400
+    s = rng.uniform(-0.5, 1.5, n)
+    rate = rng.normal(0.0, 0.02, n)
+    C = rng.uniform(0.0, 0.05, n) ** 2
+    A = rng.uniform(0.0, 0.01, n) ** 2
+    B = rng.uniform(-0.9, 0.9, n) * np.sqrt(C * A)
+    rate[:20], A[20:40], C[40:60], B[40:60], s[60:65] = 0.0, 0.0, 0.0, 0.0, np.nan
+    s[65:80] = 1.2           # past the limit
+    cov = np.stack([np.stack([C, B], -1), np.stack([B, A], -1)], -2)
+    for z in (0.0, -1.6448536269514722, 1.6448536269514722):
+        expected = _quantile(s, rate, cov, np.ones(n), z)
+        got = np.array([_rul_quantile(*v, 1.0, z) for v in zip(s, rate, C, B, A)])
+        assert np.isfinite(expected).any() and np.isinf(expected).any() and (expected == 0).any()
+        np.testing.assert_array_equal(got, expected)

@@ -17,8 +17,12 @@ the limit (``sev_reached``), as summary.json has it.
 With ``monitor.severity_from: reported`` a fault's filter starts only at the step an event
 method first reports it (``sev_on``): less work per sample, and other numbers than the file's.
 
-All pumps of a batch and all their faults are one call of the filter (rows = pumps ×
-faults); only the events are built per event.
+All pumps of a batch and all their faults are one compiled call
+(:func:`pumpdiag_cli.prognosis.severity_kernel._stream_rows`: the filters stepped in place in
+the fleet's arrays, the reported faults, the limit and the events due, their interval and
+RUL, into buffers made once per batch shape); a Python dict is built only for an event that
+is due. Without numba, :func:`advance_numpy` (the reference: numpy's batch of the filter, one
+call for rows = pumps × faults) runs, with the same numbers (a test holds them equal).
 
 Not streamed: ``prognosis.models`` other than ``[linear]`` and ``prognosis.from_detection``'s
 candidates (see :func:`unsupported`); the Δt-aware filter of an irregular time column
@@ -32,11 +36,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pumpdiag_cli import compiled
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.monitor.events import event, method_fields
 from pumpdiag_cli.prognosis.rul import current_fault, forecast, limit_severity
-from pumpdiag_cli.prognosis.severity import estimate_severity, severity_interval, severity_tuning
-from pumpdiag_cli.prognosis.severity_kernel import prior_state
+from pumpdiag_cli.prognosis.severity import estimate_severity, severity_interval, severity_tuning, z_of
+from pumpdiag_cli.prognosis.severity_kernel import kernel, prior_state, pump_constants
 from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
 from pumpdiag_cli.pump.faults import combined_theta
 
@@ -54,6 +59,8 @@ class SeverityCore(NamedTuple):
     level: float            # prognosis.interval
     every: int              # monitor.report_every
     from_reported: bool     # monitor.severity_from: reported (else start)
+    #: the compiled call's constants and buffers, made on first use (:func:`_buffers`)
+    cache: dict
 
 
 def unsupported(config: Config) -> list[str]:
@@ -75,7 +82,7 @@ def severity_core(config: Config, states: tuple[str, ...]) -> SeverityCore | Non
     delta = np.stack([combined_theta(config, (f,)) for f in faults])
     limits = np.array([limit_severity(config, np.zeros(4), d) for d in delta])
     return SeverityCore(faults, severity_tuning(config), delta, limits, config.prognosis.interval,
-                        config.monitor.report_every, config.monitor.severity_from == "reported")
+                        config.monitor.report_every, config.monitor.severity_from == "reported", {})
 
 
 def initial(core, k: int) -> dict[str, np.ndarray]:
@@ -96,7 +103,64 @@ def initial(core, k: int) -> dict[str, np.ndarray]:
 def advance(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assessed: np.ndarray, seqs: np.ndarray,
             labels: list[list], k0: np.ndarray, events: list) -> None:
     """The batch's samples ``y`` (G, n, 5) of the pumps ``slots`` through their severity
-    filters; ``assessed`` (G, methods, n) the Eq. 13 states. Appends the severity events."""
+    filters; ``assessed`` (G, methods, n) the Eq. 13 states. Appends the severity events.
+    One compiled call (numba), or :func:`advance_numpy`."""
+    if not compiled.enabled():
+        advance_numpy(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, events)
+        return
+    sc = core.severity
+    G, n, _ = y.shape
+    c, methods = _buffers(core, G, n)
+    times = np.array([[np.nan if s[1] is None else s[1] for s in pump] for pump in samples], dtype=float)
+    count, _ = kernel("stream")(
+        y, np.ascontiguousarray(assessed, dtype=np.int64), slots, k0, times, methods, sc.from_reported, sc.every,
+        fleet.sev_x, fleet.sev_P, fleet.sev_mu, fleet.sev_on, fleet.sev_last, fleet.sev_reached, fleet.sev_t0,
+        *c["constants"], c["s", n], c["cov", n], c["reported", n], c["index"], c["value"])
+    if not count:
+        return
+    ids, names = fleet.ids, core.names
+    for (g, jm, i, f, first, reached), (s, lo, hi, rate, median, r_lo, r_hi, r_time) in zip(
+            c["index"][:count].tolist(), c["value"][:count].tolist()):
+        step = int(k0[g]) + i
+        key = sc.faults[f]
+        events.append(event("severity", ids[slots[g]], int(seqs[g, i]), step, labels[g][i],
+                            **method_fields(core, int(methods[jm])), reason="limit_reached" if first else "report",
+                            state=key, state_name=names.get(key, key), estimate=s, lo=lo, hi=hi, rate=rate,
+                            rul={"steps": _finite(median), "lo": _finite(r_lo), "hi": _finite(r_hi),
+                                 "time": _finite(r_time) if step else None, "limit": _finite(sc.limits[f]),
+                                 "limit_reached_step": _reached(reached, step)}))
+
+
+def _buffers(core, G: int, n: int) -> tuple[dict, np.ndarray]:
+    """The compiled call's constants and its buffers for a batch of ``G`` pumps × ``n``
+    steps, made once per shape (and the event methods as an array)."""
+    sc = core.severity
+    c = sc.cache
+    if "constants" not in c:
+        t = sc.tuning
+        c["constants"] = (np.zeros(4), np.ascontiguousarray(sc.delta, dtype=float), np.asarray(sc.limits, dtype=float),
+                          np.ascontiguousarray(t.Q), np.ascontiguousarray(t.log_switch), np.ascontiguousarray(t.sigma),
+                          np.asarray(t.weights.wm, dtype=float), np.asarray(t.weights.wc, dtype=float),
+                          float(t.weights.scale), pump_constants(core.config.pump), z_of(0.5 + sc.level / 2.0))
+    key = tuple(core.event_methods)
+    if c.get("methods_key") != key:
+        c["methods_key"], c["methods"] = key, np.asarray(key, dtype=np.int64)
+    methods = c["methods"]
+    F = len(sc.faults)
+    if ("s", n) not in c:
+        c["s", n], c["cov", n] = np.empty((F, n, 2)), np.empty((F, n, 3))     # (ŝ, ṡ), the covariance's (0,0), (0,1), (1,1)
+    if ("reported", n) not in c or len(c["reported", n]) != len(methods):
+        c["reported", n] = np.empty((len(methods), n), np.int64)
+    events = G * len(methods) * n
+    if len(c.get("index", ())) < events:
+        c["index"], c["value"] = np.empty((events, 6), np.int64), np.empty((events, 8))
+    return c, methods
+
+
+def advance_numpy(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assessed: np.ndarray,
+                  seqs: np.ndarray, labels: list[list], k0: np.ndarray, events: list) -> None:
+    """:func:`advance` with numpy: the filters as one batch of rows = pumps × faults
+    (:func:`estimate_severity`), the rest in numpy's array operations (the reference)."""
     sc = core.severity
     G, n, _ = y.shape
     F = len(sc.faults)
