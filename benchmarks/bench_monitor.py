@@ -5,6 +5,13 @@ loopback, and peak memory against the stream's length and the number of pumps.
     python benchmarks/bench_monitor.py                 # 1,000 pumps × 200 steps, 2,000 paced samples
     python benchmarks/bench_monitor.py --quick         # 100 pumps, 300 paced samples
     python benchmarks/bench_monitor.py --skip-mqtt     # without the broker (needs mosquitto and paho-mqtt)
+    python benchmarks/bench_monitor.py --fleet-severity both   # the fleet with and without severity/RUL
+
+Severity and RUL are on (``prognosis.write``, the default) in every figure unless it says
+otherwise: the monitor streams them and ``diagnose`` writes severity.csv, so the fleet's ratio
+is like for like. The floor of the end-to-end figure is measured too: a Python echo (a line
+read from the pipe, a line written and flushed) paced the same way, and the in-process time
+of one sample through ``monitor.stream.advance`` with severity on and off, alternating.
 
 Targets (2-core machine): ≤ 200 µs per sample for one pump, ≤ 3 × diagnose's time per
 pump-sample for the fleet, ≤ 50 ms publish-to-event, memory flat in the length and linear in
@@ -77,12 +84,20 @@ def timed(cmd: list[str], stdin: Path | None = None) -> tuple[float, int]:
     return time.perf_counter() - t, peak
 
 
-def paced_latency(model: Path, sets: list[str], one: Path, samples: int) -> np.ndarray:
+#: The floor of the paced figure: a sample line read from the pipe and an event line written
+#: and flushed, nothing else (the same pipes, the same Python).
+ECHO = ("import sys\nsys.stdin.readline()\nfor line in sys.stdin:\n    sys.stdout.write('{\"event\": \"status\", \"step\": ' + "
+        "line.split(',', 2)[1] + '}\\n')\n    sys.stdout.flush()\n")
+
+
+def paced_latency(model: Path, sets: list[str], one: Path, samples: int, echo: bool = False) -> np.ndarray:
     """One pump through stdin, one sample at a time: write a line, read its event
-    (monitor.report_every = 1 gives one status event per sample); seconds per sample."""
+    (monitor.report_every = 1 gives one status event per sample, and a severity event while a
+    fault is reported); seconds per sample. ``echo``: the floor, :data:`ECHO` instead."""
     lines = one.read_text().splitlines()
-    proc = subprocess.Popen([*CLI, "monitor", *sets, "--set", "monitor.report_every=1", "--model", str(model),
-                             "--source", "-"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+    cmd = [sys.executable, "-c", ECHO] if echo else [*CLI, "monitor", *sets, "--set", "monitor.report_every=1",
+                                                       "--model", str(model), "--source", "-"]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, bufsize=1, env=ENV)
     # the unit check holds a pump's first 30 samples back: send 40, take their events
     proc.stdin.write("\n".join(lines[:41]) + "\n")
@@ -100,6 +115,40 @@ def paced_latency(model: Path, sets: list[str], one: Path, samples: int) -> np.n
     proc.stdin.close()
     proc.wait(timeout=60)
     return np.array(out)
+
+
+def in_process(model: Path, sets: list[str], pumps: int, steps: int) -> dict[str, np.ndarray]:
+    """``monitor.stream.advance`` of one sample per pump at a time, severity on and off
+    alternating sample by sample (the same records): seconds per pump-sample, from step 40."""
+    from pumpdiag_cli.commands.common import load_or_train, quiet
+    from pumpdiag_cli.commands.monitor import _warm_up
+    from pumpdiag_cli.config import load_config
+    from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
+    from pumpdiag_cli.monitor.parse import Record
+    from pumpdiag_cli.monitor.stream import Core, Fleet, advance
+
+    plain = [s for s in sets if s != "--set"]
+    runs = {}
+    for write in ("true", "false"):
+        config = load_config(None, [*plain, f"prognosis.write={write}", "monitor.report_every=1"])
+        with tempfile.TemporaryDirectory() as tmp:
+            svm = load_or_train(config, model, Path(tmp), quiet)["S0"]
+        core = Core(config, svm)
+        _warm_up(core)
+        runs[write] = (core, Fleet.empty(core))
+    quarter = steps // 4
+    sim = load_config(None, [f"schedule.normal_steps={quarter}", f"schedule.ramp_steps={2 * quarter}",
+                             f"schedule.fault_steps={steps - 3 * quarter}"])
+    y = simulate(sim, scenario_by_name(sim, "S2"), range(pumps))[:, :steps]
+    times: dict[str, list[float]] = {w: [] for w in runs}
+    for k in range(steps):
+        records = [Record(f"p{g}", float(k), k, y[g, k].copy()) for g in range(pumps)]
+        for write, (core, fleet) in runs.items():
+            t = time.perf_counter()
+            advance(core, fleet, records)
+            if k >= 40:
+                times[write].append((time.perf_counter() - t) / pumps)
+    return {w: np.array(v) for w, v in times.items()}
 
 
 def free_port() -> int:
@@ -166,6 +215,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-mqtt", action="store_true")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each fleet command (the fastest counts)")
+    ap.add_argument("--fleet-severity", choices=("on", "off", "both"), default="on",
+                    help="the fleet with severity/RUL on (the default: monitor streams them, diagnose writes "
+                         "severity.csv), off (prognosis.write=false on both), or both")
     args = ap.parse_args()
     if args.quick:
         args.pumps, args.paced = 100, 300
@@ -179,12 +231,22 @@ def main() -> None:
         subprocess.run([*CLI, "train-svm", *sets, "-o", str(tmp / "svm"), "-q"], check=True, env=ENV,
                        stdout=subprocess.DEVNULL)
         model = tmp / "svm" / "svm.skops"
-        print(f"# pumpdiag monitor benchmark ({os.cpu_count()} cores)")
+        print(f"# pumpdiag monitor benchmark ({os.cpu_count()} cores); severity/RUL on (prognosis.write, the "
+              "default) unless a line says otherwise")
 
         one = recording(config, 1, 4000, tmp / "one.csv")
         lat = paced_latency(model, sets, one, args.paced)
-        print(f"one pump, paced through stdin ({len(lat)} samples, {load()}): sample → event median "
-              f"{np.median(lat) * 1e6:.0f} µs, p95 {np.percentile(lat, 95) * 1e6:.0f} µs (target ≤ 200 µs)")
+        floor = paced_latency(model, sets, one, args.paced, echo=True)
+        print(f"one pump, paced through stdin, severity on ({len(lat)} samples, half with a fault reported, "
+              f"{load()}): sample → event median {np.median(lat) * 1e6:.0f} µs, p95 "
+              f"{np.percentile(lat, 95) * 1e6:.0f} µs (target ≤ 200 µs)")
+        print(f"  floor: a Python echo over the same pipes, paced the same way ({load()}): median "
+              f"{np.median(floor) * 1e6:.0f} µs, p95 {np.percentile(floor, 95) * 1e6:.0f} µs")
+        for pumps in (1, 200):
+            inp = in_process(model, sets, pumps, 400 if pumps == 1 else 140)
+            print(f"  in process, monitor.stream.advance, {pumps} pump(s), one sample each at a time "
+                  f"({load()}): severity on median {np.median(inp['true']) * 1e6:.1f} µs, off "
+                  f"{np.median(inp['false']) * 1e6:.1f} µs per pump-sample (alternating)")
 
         base = [*CLI, "monitor", *sets, "--model", str(model), "--source"]
         runs = {}
@@ -199,25 +261,30 @@ def main() -> None:
         n_small = max(args.pumps // 10, 1)
         fleet = recording(config, args.pumps, args.steps, tmp / "fleet.csv")
         small = recording(config, n_small, args.steps, tmp / "fleet_small.csv")
-        diag = [*CLI, "diagnose", *sets, "--set", "prognosis.write=false", "--model", str(model), "--no-figures",
-                "--probabilities", "none", "-q", "--force", "--measurements"]
-        # the fastest of --repeat runs of each, alternating: the machine is shared
-        d_small, d, m_small, m = ((1e9, 0),) * 4
-        for _ in range(args.repeat):
-            d_small = min(d_small, timed([*diag, str(small), "-o", str(tmp / "d0")]))
-            d = min(d, timed([*diag, str(fleet), "-o", str(tmp / "d1")]))
-            m_small = min(m_small, timed([*base, str(small)]))
-            m = min(m, timed([*base, str(fleet)]))
-        (d_small, _), (d, d_rss), (m_small, m_rss_small), (m, m_rss) = d_small, d, m_small, m
-        samples = (args.pumps - n_small) * args.steps
-        per_m, per_d = (m - m_small) / samples, (d - d_small) / samples
-        print(f"fleet of {args.pumps} pumps × {args.steps} steps interleaved ({load()}): monitor "
-              f"{per_m * 1e6:.2f} µs per pump-sample (wall {m:.2f} s), diagnose on the same file {per_d * 1e6:.2f} µs "
-              f"(wall {d:.2f} s); ratio {per_m / per_d:.2f} (target ≤ 3; the {n_small}-pump runs' times taken off; the fastest "
-              f"of {args.repeat} runs each); "
-              f"wall ratio {m / d:.2f}")
-        print(f"peak RSS: monitor {m_rss / 2**20:.0f} MiB at {args.pumps} pumps, {m_rss_small / 2**20:.0f} MiB at "
-              f"{n_small}; diagnose {d_rss / 2**20:.0f} MiB at {args.pumps}")
+        for severity in (("on", "off") if args.fleet_severity == "both" else (args.fleet_severity,)):
+            write = ["--set", f"prognosis.write={'true' if severity == 'on' else 'false'}"]
+            diag = [*CLI, "diagnose", *sets, *write, "--model", str(model), "--no-figures",
+                    "--probabilities", "none", "-q", "--force", "--measurements"]
+            mon = [*CLI, "monitor", *sets, *write, "--model", str(model), "--source"]
+            # the fastest of --repeat runs of each, alternating: the machine is shared
+            d_small, d, m_small, m = ((1e9, 0),) * 4
+            for _ in range(args.repeat):
+                d_small = min(d_small, timed([*diag, str(small), "-o", str(tmp / "d0")]))
+                d = min(d, timed([*diag, str(fleet), "-o", str(tmp / "d1")]))
+                m_small = min(m_small, timed([*mon, str(small)]))
+                m = min(m, timed([*mon, str(fleet)]))
+            (d_small, _), (d, d_rss), (m_small, m_rss_small), (m, m_rss) = d_small, d, m_small, m
+            samples = (args.pumps - n_small) * args.steps
+            per_m, per_d = (m - m_small) / samples, (d - d_small) / samples
+            what = ("severity on: monitor streams severity/RUL events, diagnose writes severity.csv"
+                    if severity == "on" else "severity off: prognosis.write=false on both")
+            print(f"fleet of {args.pumps} pumps × {args.steps} steps interleaved, {what} ({load()}): monitor "
+                  f"{per_m * 1e6:.2f} µs per pump-sample (wall {m:.2f} s), diagnose on the same file "
+                  f"{per_d * 1e6:.2f} µs (wall {d:.2f} s); ratio {per_m / per_d:.2f} (target ≤ 3; the "
+                  f"{n_small}-pump runs' times taken off; the fastest of {args.repeat} runs each); "
+                  f"wall ratio {m / d:.2f}")
+            print(f"peak RSS ({severity}): monitor {m_rss / 2**20:.0f} MiB at {args.pumps} pumps, "
+                  f"{m_rss_small / 2**20:.0f} MiB at {n_small}; diagnose {d_rss / 2**20:.0f} MiB at {args.pumps}")
         if not args.skip_mqtt:
             lat = mqtt_latency(model, sets, one, args.paced, rate=100.0)
             if lat is not None and len(lat):
