@@ -781,3 +781,29 @@ def _read_available(proc) -> str:
         fcntl.fcntl(fd, fcntl.F_SETFL, flags)
     _seen_stderr[proc.pid] = _seen_stderr.get(proc.pid, "") + chunk
     return _seen_stderr[proc.pid]
+
+
+def test_a_batchs_events_are_one_write_even_with_pythonunbuffered(monkeypatch):
+    """The monitor writes a batch's event lines to stdout in one write at its flush, so the
+    reader is woken once per batch, also where stdout writes every call through
+    (PYTHONUNBUFFERED=1: a write per line cost a pipe wake-up per event)."""
+    import io
+
+    from pumpdiag_cli.cli import streaming
+
+    class Recorder(io.StringIO):
+        writes: list[str] = []
+
+        def write(self, text):
+            self.writes.append(text)
+            return len(text)
+
+    out = Recorder()
+    monkeypatch.setattr("sys.stdout", out)
+    streaming._write('{"event": "status"}')
+    streaming._write('{"event": "severity"}')
+    assert out.writes == []
+    streaming._flush()
+    assert out.writes == ['{"event": "status"}\n{"event": "severity"}\n']
+    streaming._flush()
+    assert out.writes == ['{"event": "status"}\n{"event": "severity"}\n']

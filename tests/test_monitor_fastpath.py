@@ -202,7 +202,7 @@ def test_compiled_rul_quantile_equals_numpys():
     from pumpdiag_cli.prognosis.severity_kernel import kernel
 
     kernel("stream")
-    from pumpdiag_cli.prognosis.severity_kernel import _rul_quantile   # compiled by kernel()
+    from pumpdiag_cli.prognosis.severity_kernel import _rul_quantile  # compiled by kernel()
 
     rng = np.random.default_rng(4)
     n = 400

@@ -31,16 +31,23 @@ def _emit(line: str) -> None:
         raise KeyboardInterrupt from None
 
 
+#: The batch's event lines not yet written (:func:`_write`, :func:`_flush`).
+_PENDING: list[str] = []
+
+
 def _write(line: str) -> None:
-    """An event line, flushed with its batch (:func:`_flush`)."""
-    try:
-        sys.stdout.write(line + "\n")
-    except BrokenPipeError:
-        raise KeyboardInterrupt from None
+    """An event line, written with its batch by :func:`_flush`: one write for the batch,
+    also where Python's stdout writes every line through (``PYTHONUNBUFFERED``), so that the
+    reader is woken once per batch, not once per event."""
+    _PENDING.append(line + "\n")
 
 
 def _flush() -> None:
+    lines = "".join(_PENDING)
+    _PENDING.clear()
     try:
+        if lines:
+            sys.stdout.write(lines)
         sys.stdout.flush()
     except BrokenPipeError:
         raise KeyboardInterrupt from None
@@ -82,9 +89,12 @@ def monitor(
             raise InputError(f"model file not found: {model}")
         from pumpdiag_cli.commands.monitor import run_monitor
 
-        call_command(run_monitor, s, config=cfg, source=source, model=model, follow=follow, state_dir=state,
-                     history=history, methods=method, units=parsed, fmt=format_.value, alarms_only=quiet,
-                     idle_exit=idle_exit, topic=topic, client_id=client_id, emit=_write, flush=_flush)
+        try:
+            call_command(run_monitor, s, config=cfg, source=source, model=model, follow=follow, state_dir=state,
+                         history=history, methods=method, units=parsed, fmt=format_.value, alarms_only=quiet,
+                         idle_exit=idle_exit, topic=topic, client_id=client_id, emit=_write, flush=_flush)
+        finally:
+            _flush()
 
     execute(open_session("monitor", quiet, verbose, False), body)
 
