@@ -117,9 +117,10 @@ def paced_latency(model: Path, sets: list[str], one: Path, samples: int, echo: b
     return np.array(out)
 
 
-def in_process(model: Path, sets: list[str], pumps: int, steps: int) -> dict[str, np.ndarray]:
+def in_process(model: Path, sets: list[str], pumps: int, steps: int, every: int) -> dict[str, np.ndarray]:
     """``monitor.stream.advance`` of one sample per pump at a time, severity on and off
-    alternating sample by sample (the same records): seconds per pump-sample, from step 40."""
+    alternating sample by sample (the same records, ``monitor.report_every`` = ``every``):
+    seconds per pump-sample, from step 40."""
     from pumpdiag_cli.commands.common import load_or_train, quiet
     from pumpdiag_cli.commands.monitor import _warm_up
     from pumpdiag_cli.config import load_config
@@ -130,7 +131,7 @@ def in_process(model: Path, sets: list[str], pumps: int, steps: int) -> dict[str
     plain = [s for s in sets if s != "--set"]
     runs = {}
     for write in ("true", "false"):
-        config = load_config(None, [*plain, f"prognosis.write={write}", "monitor.report_every=1"])
+        config = load_config(None, [*plain, f"prognosis.write={write}", f"monitor.report_every={every}"])
         with tempfile.TemporaryDirectory() as tmp:
             svm = load_or_train(config, model, Path(tmp), quiet)["S0"]
         core = Core(config, svm)
@@ -242,9 +243,10 @@ def main() -> None:
               f"{np.percentile(lat, 95) * 1e6:.0f} µs (target ≤ 200 µs)")
         print(f"  floor: a Python echo over the same pipes, paced the same way ({load()}): median "
               f"{np.median(floor) * 1e6:.0f} µs, p95 {np.percentile(floor, 95) * 1e6:.0f} µs")
-        for pumps in (1, 200):
-            inp = in_process(model, sets, pumps, 400 if pumps == 1 else 140)
-            print(f"  in process, monitor.stream.advance, {pumps} pump(s), one sample each at a time "
+        for pumps, every in ((1, 1), (200, 10)):
+            inp = in_process(model, sets, pumps, 400 if pumps == 1 else 140, every)
+            print(f"  in process, monitor.stream.advance, {pumps} pump(s), one sample each at a time, "
+                  f"report_every {every} "
                   f"({load()}): severity on median {np.median(inp['true']) * 1e6:.1f} µs, off "
                   f"{np.median(inp['false']) * 1e6:.1f} µs per pump-sample (alternating)")
 
