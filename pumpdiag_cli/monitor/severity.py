@@ -112,6 +112,8 @@ def advance(core, fleet, slots, sel, y: np.ndarray, samples: list[list], assesse
     G, n, _ = y.shape
     c, methods = _buffers(core, G, n)
     times = np.array([[np.nan if s[1] is None else s[1] for s in pump] for pump in samples], dtype=float)
+    if assessed.shape[1] != fleet.sev_last.shape[1] or (len(methods) and methods.max() >= assessed.shape[1]):
+        raise ValueError("severity: the Eq. 13 states' methods do not match the fleet's")   # the loop indexes unchecked
     count, _ = kernel("stream")(
         y, np.ascontiguousarray(assessed, dtype=np.int64), slots, k0, times, methods, sc.from_reported, sc.every,
         fleet.sev_x, fleet.sev_P, fleet.sev_mu, fleet.sev_on, fleet.sev_last, fleet.sev_reached, fleet.sev_t0,
