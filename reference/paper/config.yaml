@@ -273,6 +273,7 @@ prognosis:
   model_uncertainty: null
   from_detection: false
   candidate_weights: severity
+  confirm_weight: 0.1
 plant:
   pump:
     speed_rpm: null
