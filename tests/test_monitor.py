@@ -701,59 +701,116 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
     assert_same_as_diagnose(reference, state / "history.sqlite", _events(out_a) + _events(second.stdout))
 
 
+def _saved_twice(db: Path, seconds: float = 30) -> None:
+    """Wait until Mosquitto has saved its in-memory state twice from now (it writes
+    ``mosquitto.db.new`` and renames it: a new inode). The second save began after the first
+    ended, so after now: whatever the broker had acknowledged before this call is on disk."""
+    def inode():
+        try:
+            return db.stat().st_ino
+        except FileNotFoundError:
+            return None
+
+    deadline = time.monotonic() + seconds
+    seen = [inode()]
+    while len(seen) < 3:
+        assert time.monotonic() < deadline, f"the broker saved no state in {db} (persistence not writable?)"
+        time.sleep(0.05)
+        now = inode()
+        if now is not None and now != seen[-1]:
+            seen.append(now)
+
+
+def _records_in(history: Path) -> int:
+    """How many records the monitor has taken in (the history holds every sample's probabilities)."""
+    try:
+        with sqlite3.connect(f"file:{history}?mode=ro", uri=True, timeout=5) as db:
+            return db.execute("SELECT COUNT(*) FROM (SELECT DISTINCT pump, step FROM probabilities)").fetchone()[0]
+    except sqlite3.OperationalError:   # not made yet
+        return 0
+
+
 def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(work, tmp_path):
-    """The broker (persistent, saved every second) is SIGKILLed half-way and restarted on the
-    same port; the rest is published at once, before the monitor is back (its QoS 1 session
-    holds them). The monitor reconnects by itself: its events and history equal an
-    uninterrupted run's, and diagnose's numbers."""
+    """QoS 1, a persistent session, and a broker (persistence on, saved every second) SIGKILLed
+    mid-stream and restarted on the same port. What the protocol guarantees: a message the
+    broker acknowledged to the publisher and saved before it died is delivered at least once,
+    and a message it had sent but not seen acknowledged is sent again (DUP) — the monitor takes
+    each in exactly once. So: part A is taken in and acknowledged; the monitor is then paused
+    (SIGSTOP) and part B published, so that the broker holds B's first messages in flight
+    (sent, unacknowledged) and the rest queued; once the broker has saved that, it is
+    SIGKILLed and the monitor resumed (it takes in what reached its socket, and is told again
+    after the restart); part C is published into the restarted broker. The monitor reconnects
+    by itself, resumes its session, and its events and history equal an uninterrupted run's
+    and diagnose's numbers: nothing lost, nothing doubled, no dropped-sample events."""
+    import getpass
+
     exe = _mosquitto()
     reference = _diagnose(work, "fleet")
     lines = (work / "fleet.csv").read_text().splitlines(keepends=True)
-    half = len(lines) // 2
-    (work / "fleet_a.csv").write_text("".join(lines[:half]))
-    (work / "fleet_b.csv").write_text(lines[0] + "".join(lines[half:]))
+    cut_b, cut_c = len(lines) // 3, 2 * len(lines) // 3
+    for name, part in (("part_a", lines[1:cut_b]), ("part_b", lines[cut_b:cut_c]), ("part_c", lines[cut_c:])):
+        (tmp_path / f"{name}.csv").write_text(lines[0] + "".join(part))
     port = _free_port()
     url = f"mqtt://127.0.0.1:{port}"
     conf = tmp_path / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\n"
-                    f"persistence_location {tmp_path}/\nautosave_interval 1\nmax_queued_messages 0\n")
+    # `user`: Mosquitto started as root would switch to the user mosquitto, which cannot write
+    # its state into this test's private folder (and would silently save nothing)
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\nuser {getpass.getuser()}\n"
+                    f"persistence true\npersistence_location {tmp_path}/\nautosave_interval 1\n"
+                    "max_inflight_messages 20\nmax_queued_messages 0\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     history = tmp_path / "history.sqlite"
     uninterrupted = _monitor(work, "--source", "-", stdin=(work / "fleet.csv").read_text())
     assert uninterrupted.returncode == 0, uninterrupted.stderr
 
     def publish(name):
-        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / name), "--rate", "0",
-                              "--to", url], capture_output=True, text=True, env=env, timeout=120)
+        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(tmp_path / f"{name}.csv"),
+                              "--rate", "0", "--to", url], capture_output=True, text=True, env=env, timeout=120)
         assert pub.returncode == 0, pub.stderr
 
+    def wait_until(condition, what, seconds=60):
+        deadline = time.monotonic() + seconds
+        while not condition():
+            assert time.monotonic() < deadline and proc.poll() is None, f"{what}: {_seen_stderr.get(proc.pid)}"
+            time.sleep(0.05)
+
     broker = _start_broker(exe, conf, port)
+    stdout = (tmp_path / "events.jsonl").open("w")     # a file: a full pipe would hold the monitor up
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", url, "--idle-exit", "8",
                              "--history", str(history), "--client-id", "pumpdiag-reconnect"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
+                            stdout=stdout, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     try:
         _wait_for(proc, "mqtt: connected")
-        publish("fleet_a.csv")
-        time.sleep(3.0)                         # taken in and acknowledged; the broker has saved its state
+        publish("part_a")
+        wait_until(lambda: _records_in(history) == cut_b - 1, "part A taken in")
+        proc.send_signal(signal.SIGSTOP)
+        publish("part_b")                              # 20 in flight to the paused monitor, the rest queued
+        _saved_twice(tmp_path / "mosquitto.db")
         broker.kill()
         broker.wait(timeout=10)
+        proc.send_signal(signal.SIGCONT)
         _wait_for(proc, "reconnecting")
         broker = _start_broker(exe, conf, port)
-        publish("fleet_b.csv")                  # before the monitor is back: queued in its session
-        out, err = proc.communicate(timeout=120)
+        publish("part_c")                              # into the session, the monitor back or not
+        _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)
             proc.kill()
+        stdout.close()
         broker.terminate()
         broker.wait(timeout=10)
+    err = _seen_stderr[proc.pid] + err
     assert proc.returncode == 0, err
-    assert _seen_stderr[proc.pid].count("mqtt: connected") + err.count("mqtt: connected") == 2
-    events = _events(out)
+    events = _events((tmp_path / "events.jsonl").read_text())
+    assert not [e for e in events if e["event"] == "sample_dropped"], err
     # the same events of the same records (their order across pumps follows how the records were batched)
     assert sorted(events, key=lambda e: e["seq"]) == sorted(_events(uninterrupted.stdout), key=lambda e: e["seq"])
-    assert not [e for e in events if e["event"] == "sample_dropped"]
     assert_same_as_diagnose(reference, history, events)
+    assert err.count("mqtt: connected") == 2 and err.count("(session resumed)") == 1, err
+    # the paused monitor took in what reached its socket; the broker sent it again after the restart
+    assert "message(s) sent again by the broker, taken in already: skipped" in err, err
 
 
 _seen_stderr: dict[int, str] = {}

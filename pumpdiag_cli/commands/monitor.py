@@ -5,6 +5,7 @@ checkpoints; ``--report`` prints each pump's state from a history."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import tempfile
@@ -183,7 +184,9 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
         try:
             for chunk in chunks:
                 if chunk.lines:
-                    records = _records(parser, chunk.lines)
+                    records, again = _records(parser, chunk.lines, chunk.redelivered, fleet)
+                    if again:
+                        log(f"mqtt: {again} message(s) sent again by the broker, taken in already: skipped")
                     out = advance(core, fleet, records, keep_probabilities=store is not None and store.probabilities)
                     now = time.monotonic()
                     index = fleet.index()
@@ -219,19 +222,34 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     return fleet.seq
 
 
-def _records(parser: Parser, lines: list[tuple[str, str | None]]) -> list:
-    """The chunk's lines as records: in bulk when one pump's topic (or none) names them all."""
+def _records(parser: Parser, lines: list[tuple[str, str | None]], redelivered=frozenset(),
+             fleet: Fleet | None = None) -> tuple[list, int]:
+    """The chunk's lines as records (in bulk when one pump's topic, or none, names them all),
+    and how many were left out: those of ``redelivered`` lines (a message the broker sent
+    again) whose pump has taken in a sample of that time or later already, in ``fleet`` or
+    earlier in the chunk. So a QoS 1 redelivery is taken in once and is not a record (no
+    ``seq``, no dropped-sample event); a redelivered sample without a time is taken in again."""
     pumps = {pump for _, pump in lines}
-    if len(pumps) == 1:
+    if len(pumps) == 1 and not redelivered:
         parser.pump = pumps.pop()
-        return parser.parse_many([line for line, _ in lines])
-    records = []
-    for line, pump in lines:
+        return parser.parse_many([line for line, _ in lines]), 0
+    records, skipped, latest = [], 0, {}
+    index = fleet.index() if fleet is not None and redelivered else {}
+    for i, (line, pump) in enumerate(lines):
         parser.pump = pump
         r = parser.parse(line)
-        if r is not None:
-            records.append(r)
-    return records
+        if r is None:
+            continue
+        if r.problem is None and r.time is not None and r.pump is not None:
+            last = latest.get(r.pump, -math.inf)
+            if r.pump in index and not math.isnan(fleet.last_time[index[r.pump]]):
+                last = max(last, float(fleet.last_time[index[r.pump]]))
+            if i in redelivered and r.time <= last:
+                skipped += 1
+                continue
+            latest[r.pump] = max(last, r.time)
+        records.append(r)
+    return records, skipped
 
 
 def _position(chunk) -> dict:

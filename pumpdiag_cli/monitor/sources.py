@@ -26,6 +26,9 @@ READ_BYTES = 1 << 16
 class Chunk(NamedTuple):
     lines: list[tuple[str, str | None]]   # (line, the pump its topic names, or None)
     position: dict                        # where the source stands after these lines
+    #: indices of ``lines`` from messages the broker sent again (MQTT's DUP flag: sent
+    #: before, on this or an earlier connection, and perhaps taken in already)
+    redelivered: frozenset = frozenset()
 
 
 def _take(buffer: bytes, limit: int) -> tuple[list[str], bytes, int]:
@@ -152,7 +155,10 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
     (``client_id``, clean session off): what arrives while the monitor is down waits on the
     broker. A message is acknowledged only once its chunk is taken in (``Chunks.ack``), so
     what was received but not yet taken in when the monitor stops (a signal) is sent again.
-    A message's payload is one or more JSON lines; a topic ``…/<pump>/…`` matched by a ``+``
+    Message ids belong to a connection: a message received on an earlier connection is not
+    acknowledged on a later one (the id may name another message there); a broker that kept
+    the session sends it again, flagged DUP, and :attr:`Chunk.redelivered` names its lines
+    (the consumer skips those it has taken in already). A message's payload is one or more JSON lines; a topic ``…/<pump>/…`` matched by a ``+``
     of ``topic`` names the pump of lines that name none. A lost connection is reconnected
     with backoff (1 s doubling to 30 s)."""
     try:
@@ -162,17 +168,20 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
     host, port = _broker(url)
     plus = [i for i, part in enumerate(topic.split("/")) if part == "+"]
     inbox: queue.Queue = queue.Queue()
+    connection = [0]          # which connection (1, 2, …) the messages arrive on
     client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, clean_session=False,
                          manual_ack=True)
     client.reconnect_delay_set(1, 30)
 
     def on_connect(c, userdata, flags, reason, properties):
         if not reason.is_failure:
+            connection[0] += 1
             c.subscribe(topic, qos=1)
-        log(f"mqtt: connected to {host}:{port} ({reason})")
+        resumed = " (session resumed)" if not reason.is_failure and flags.session_present else ""
+        log(f"mqtt: connected to {host}:{port} ({reason}){resumed}")
 
     def on_message(c, userdata, message):
-        inbox.put((message.topic, message.payload, message.mid, message.qos))
+        inbox.put((message.topic, message.payload, message.mid, message.qos, bool(message.dup), connection[0]))
 
     client.on_connect = on_connect
     client.on_message = on_message
@@ -197,22 +206,26 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
                         messages.append(inbox.get_nowait())
                     except queue.Empty:
                         break
-                lines = []
-                for name, payload, _, _ in messages:
+                lines, again = [], []
+                for name, payload, _, _, dup, _ in messages:
                     parts = name.split("/")
                     pump = parts[plus[0]] if plus and len(parts) > plus[0] else None
-                    lines += [(line, pump) for line in payload.decode("utf-8", errors="replace").splitlines()]
+                    new = [(line, pump) for line in payload.decode("utf-8", errors="replace").splitlines()]
+                    if dup:
+                        again += range(len(lines), len(lines) + len(new))
+                    lines += new
                 received += len(messages)
                 last_data = time.monotonic()
                 yield Chunk(lines, {"kind": "mqtt", "client_id": client_id, "messages": received,
-                                    "acks": [(mid, qos) for _, _, mid, qos in messages]})
+                                    "acks": [(mid, qos, on) for _, _, mid, qos, _, on in messages]},
+                            frozenset(again))
         finally:
             client.loop_stop()
             client.disconnect()
 
     def ack(chunk: Chunk) -> None:
-        for mid, qos in chunk.position.get("acks", ()):
-            if qos:
+        for mid, qos, on in chunk.position.get("acks", ()):
+            if qos and on == connection[0]:
                 client.ack(mid, qos)
 
     return Chunks(chunks(), ack)
