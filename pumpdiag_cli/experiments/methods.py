@@ -95,6 +95,18 @@ def alarms(config: Config, method: str, z: Innovations, stats: dict[str, np.ndar
     return stat > h
 
 
+def recursion_rows(config: Config, recursions: list[tuple[str, float]]) -> det.RecursionRows:
+    """The rows of the IMM and log-linear recursions ``recursions`` ((method, α_p) pairs), as
+    ``diagnose --method`` and ``monitor --method`` run them: the IMM with ``compare``'s switch
+    probability and floor, log-linear with the diagnosis floor and no switching."""
+    c, d = config.compare, config.diagnosis
+    return det.RecursionRows(
+        alpha=np.array([a for _, a in recursions]),
+        switch=np.array([c.switch_probability if m == "IMM" else 0.0 for m, _ in recursions]),
+        floor=np.array([c.imm_floor if m == "IMM" else d.floor for m, _ in recursions]),
+        log_linear=np.array([m == "log-linear" for m, _ in recursions]), feedback=d.feedback)
+
+
 def with_methods(config: Config, d: Diagnosis) -> Diagnosis:
     """``d`` showing ``diagnosis.methods``: the other methods' probabilities added
     (``others``) and the shown (method, α_p) in order. The default set returns ``d`` as it is."""
@@ -104,13 +116,7 @@ def with_methods(config: Config, d: Diagnosis) -> Diagnosis:
     others: list[tuple[str, float, np.ndarray]] = []
     recursions = [(m, a) for m, a in dc.labels() if m in ("IMM", "log-linear")]
     if recursions:
-        c = config.compare
-        rows = det.RecursionRows(
-            alpha=np.array([a for _, a in recursions]),
-            switch=np.array([c.switch_probability if m == "IMM" else 0.0 for m, _ in recursions]),
-            floor=np.array([c.imm_floor if m == "IMM" else dc.floor for m, _ in recursions]),
-            log_linear=np.array([m == "log-linear" for m, _ in recursions]), feedback=dc.feedback)
-        p, _ = det.run_recursions(d.loglik, d.p_svm, rows)
+        p, _ = det.run_recursions(d.loglik, d.p_svm, recursion_rows(config, recursions))
         others += [(m, a, p[i]) for i, (m, a) in enumerate(recursions)]
     detectors = [m for m in dc.methods if m in DETECTOR_METHODS]
     if detectors:

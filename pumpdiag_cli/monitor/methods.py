@@ -72,12 +72,7 @@ def methods_core(config: Config, names: list[str]) -> Methods:
     recursions = [(m, a) for m, a in labels if m in ("IMM", "log-linear")]
     rows = None
     if recursions:
-        c = config.compare
-        rows = det.RecursionRows(
-            alpha=np.array([a for _, a in recursions]),
-            switch=np.array([c.switch_probability if m == "IMM" else 0.0 for m, _ in recursions]),
-            floor=np.array([c.imm_floor if m == "IMM" else d.floor for m, _ in recursions]),
-            log_linear=np.array([m == "log-linear" for m, _ in recursions]), feedback=d.feedback)
+        rows = exm.recursion_rows(config, recursions)
     detectors = tuple(m for m in DETECTOR_METHODS if m in names)
     dets = d.detectors
     return Methods(tuple(labels), rows, detectors, {m: exm.threshold(config, m) for m in detectors},

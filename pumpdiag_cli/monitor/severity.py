@@ -255,16 +255,12 @@ def advance_numpy(core, fleet, slots, sel, y: np.ndarray, samples: list[list], a
 
 def text(e: dict) -> str:
     """A severity event as ``--format text`` prints it, e.g. "S2 severity 0.72 [0.65, 0.80],
-    rate 0.012/step, RUL 23 steps [12, 61] to s = 1"."""
+    rate 0.012/step, RUL 23 steps [12, 61] to s = 1" (the RUL as the verdict line says it)."""
+    from pumpdiag_cli.report.held_severity import rul_phrase
+
     rul = e["rul"]
-    out = f"{e['state']} severity {e['estimate']:.3g} [{e['lo']:.3g}, {e['hi']:.3g}], rate {e['rate']:.3g}/step, "
-    if rul["limit_reached_step"] is not None:
-        out += f"limit reached at step {rul['limit_reached_step']}"
-    elif rul["steps"] is None:
-        out += "RUL not in sight (the severity is not growing)"
-    else:
-        hi = "∞" if rul["hi"] is None else f"{rul['hi']:.0f}"
-        out += f"RUL {rul['steps']:.0f} steps [{rul['lo']:.0f}, {hi}]"
+    out = (f"{e['state']} severity {e['estimate']:.3g} [{e['lo']:.3g}, {e['hi']:.3g}], rate {e['rate']:.3g}/step, "
+           + rul_phrase(rul))
     limit = "∞" if rul["limit"] is None else f"{rul['limit']:.3g}"
     return out + f" to s = {limit}"
 

@@ -117,6 +117,17 @@ def fragment(config: Config, estimate: dict[str, Any] | None, fault: str) -> dic
     return {"severity": severity, "rul": rul}
 
 
+def rul_phrase(rul: dict[str, Any]) -> str:
+    """A RUL as the verdict line and ``monitor --format text`` say it: "RUL 0 (limit reached at
+    step 341)", "RUL not in sight (the severity is not growing)" or "RUL 23 steps [12, 61]"."""
+    if rul["limit_reached_step"] is not None:
+        return f"RUL 0 (limit reached at step {rul['limit_reached_step']})"
+    if rul["steps"] is None:
+        return "RUL not in sight (the severity is not growing)"
+    hi = "∞" if rul["hi"] is None else f"{rul['hi']:.0f}"
+    return f"RUL {rul['steps']:.0f} steps [{rul['lo']:.0f}, {hi}]"
+
+
 def line_fragment(config: Config, part: dict[str, Any]) -> str:
     """The verdict line's short form of :func:`fragment`, e.g. "S1 severity 1.02 [0.95,
     1.10], RUL 0 (limit reached at step 341)"; "" when no fault is held."""
@@ -128,14 +139,7 @@ def line_fragment(config: Config, part: dict[str, Any]) -> str:
         return f"unisolated: RUL {steps} (mixture of {weights}; earliest {earliest})"
     if not sev:
         return ""
-    text = f"{sev['state']} severity {sev['estimate']:.2f} [{sev['lo']:.2f}, {sev['hi']:.2f}]"
-    if rul["limit_reached_step"] is not None:
-        text += f", RUL 0 (limit reached at step {rul['limit_reached_step']})"
-    elif rul["steps"] is None:
-        text += ", RUL not in sight (the severity is not growing)"
-    else:
-        hi = "∞" if rul["hi"] is None else f"{rul['hi']:.0f}"
-        text += f", RUL {rul['steps']:.0f} steps [{rul['lo']:.0f}, {hi}]"
+    text = f"{sev['state']} severity {sev['estimate']:.2f} [{sev['lo']:.2f}, {sev['hi']:.2f}], {rul_phrase(rul)}"
     if not limit_is_set(config):
         text += " to the catalogued size s = 1 (set prognosis.limit for your own)"
     return text
