@@ -813,6 +813,42 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
     assert "message(s) sent again by the broker, taken in already: skipped" in err, err
 
 
+@pytest.mark.parametrize("kill_after", [130, 444])
+def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, uninterrupted, kill_after):
+    """--state over MQTT: a message is acknowledged only once a checkpoint holds it, so the
+    samples taken in between the last checkpoint and a SIGKILL are sent again by the broker
+    (QoS 1, the persistent session) and the restarted monitor takes them in from the
+    checkpoint's filters: the events (by seq) and the history equal an uninterrupted run's,
+    nothing lost or doubled. (The pumps table's ``seq`` is the batch's last record, and a
+    broker's batches are not stdin's: it is left out.)"""
+    whole, done = uninterrupted()
+    state = work / f"broker-killed-{kill_after}"
+    shutil.rmtree(state, ignore_errors=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    args = [sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model", str(work / "svm" / "svm.skops"),
+            "--method", "all", "--source", broker, "--state", str(state), "--client-id", f"pumpdiag-kill-{kill_after}"]
+    killed = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work,
+                              env={**env, "PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
+    _wait_for(killed, "mqtt: connected")
+    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "fleet.csv"), "--rate", "0",
+                          "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+    assert pub.returncode == 0, pub.stderr
+    out_killed, _ = killed.communicate(timeout=120)
+    assert killed.returncode == -signal.SIGKILL
+    resumed = subprocess.run([*args, "--idle-exit", "3"], capture_output=True, text=True, cwd=work, env=env,
+                             timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming from" in resumed.stderr and "(session resumed)" in resumed.stderr, resumed.stderr
+    events = _events(out_killed) + _events(resumed.stdout)
+    assert not [e for e in events if e["event"] == "sample_dropped"], resumed.stderr
+    assert sorted(events, key=lambda e: e["seq"]) == sorted(_events(done.stdout), key=lambda e: e["seq"])
+    for table in ("events", "probabilities", "pumps"):
+        got, expected = _table(state / "history.sqlite", table), _table(whole / "history.sqlite", table)
+        if table == "pumps":
+            got, expected = got.drop(columns="seq"), expected.drop(columns="seq")
+        pd.testing.assert_frame_equal(got, expected)
+
+
 _seen_stderr: dict[int, str] = {}
 
 

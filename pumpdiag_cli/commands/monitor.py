@@ -31,6 +31,10 @@ from pumpdiag_cli.units import CHANNELS, INTERNAL_UNITS, UnitError, factor
 #: PUMPDIAG_MONITOR_KILL_AFTER=N: SIGKILL this process right after the batch that takes the
 #: N-th record (its events written and printed, no checkpoint after it): the tests' kill points.
 KILL_ENV = "PUMPDIAG_MONITOR_KILL_AFTER"
+#: With --state over MQTT a message is acknowledged only once a checkpoint holds it; one is
+#: written when the messages held reach half the source's window or have waited this long [s].
+HOLD_SECONDS = 1.0
+
 def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None,
                   reported: tuple[str, float] = ("SVM-MM", float("nan"))) -> list[int]:
     """Indices of ``--method`` values (a label as the stream has it: MM, SVM, SVM-MM(0.95),
@@ -181,6 +185,19 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     log(f"watching {source}" + (f" (topic {topic})" if source.startswith("mqtt://") else ""))
     with _Stop() as stop:
         chunks = _open(source, follow, position, idle_exit, stop, topic, client_id, log, config.monitor.batch_records)
+        # with --state, a broker's messages are acknowledged once a checkpoint holds them: a
+        # SIGKILL before it leaves them unacknowledged, and the broker sends them again
+        hold = state_dir is not None and getattr(chunks, "window", 0) > 0
+        held: list = []
+        bound = max(1, getattr(chunks, "window", 0) // 2)
+        since = 0.0
+
+        def checkpoint(where: dict) -> None:
+            state.save(state_dir, core, fleet, parser.header, where)
+            for taken in held:
+                chunks.ack(taken)
+            held.clear()
+
         try:
             for chunk in chunks:
                 if chunk.lines:
@@ -199,20 +216,26 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
                         store.write(out.events, out.probabilities, _pump_rows(core, fleet, touched))
                     if _print(out.events, printed_upto, fmt, alarms_only, emit):
                         flush()
-                    if hasattr(chunks, "ack"):   # taken in: the broker need not send these again
+                    if hold:
+                        since = since if held else now
+                        held.append(chunk)
+                    elif hasattr(chunks, "ack"):   # taken in: the broker need not send these again
                         chunks.ack(chunk)
                     if kill_after and fleet.seq >= kill_after:
                         os.kill(os.getpid(), signal.SIGKILL)
                     if state_dir is not None and fleet.seq >= next_checkpoint:
-                        state.save(state_dir, core, fleet, parser.header, _position(chunk))
+                        checkpoint(_position(chunk))
                         next_checkpoint = fleet.seq + every
+                if held and (sum(len(c.position.get("acks", ())) for c in held) >= bound
+                             or time.monotonic() - since >= HOLD_SECONDS):
+                    checkpoint(_position(chunk))   # so that the broker sends on (its window)
                 if stale_after:
                     _stale(fleet, last_seen, stale, stale_after, fmt, alarms_only, emit, flush, store)
                 position = _position(chunk)
+            if state_dir is not None:
+                checkpoint(position)
         finally:
             chunks.close()
-        if state_dir is not None:
-            state.save(state_dir, core, fleet, parser.header, position)
         if stop.signal is not None:
             log(f"stopped by {signal.Signals(stop.signal).name}; checkpoint written" if state_dir else
                 f"stopped by {signal.Signals(stop.signal).name}")

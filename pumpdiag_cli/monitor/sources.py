@@ -137,22 +137,36 @@ def follow_source(path: Path, position: dict | None = None, idle_exit: float = 0
 
 class Chunks:
     """A source's chunks with ``ack(chunk)``: what the consumer calls once a chunk is taken in
-    (its events written). Only the MQTT source acknowledges; the others have nothing to say."""
+    (its events written, or with ``--state`` its checkpoint). Only the MQTT source
+    acknowledges; the others have nothing to say. ``window``: how many messages the source
+    may be sent without acknowledging them (its Receive Maximum); ``close`` ends the
+    connection after the acknowledgements."""
 
-    def __init__(self, chunks: Iterator[Chunk], ack=lambda chunk: None):
-        self._chunks, self.ack = chunks, ack
+    def __init__(self, chunks: Iterator[Chunk], ack=lambda chunk: None, window: int = 0,
+                 shutdown=lambda: None):
+        self._chunks, self.ack, self.window, self._shutdown = chunks, ack, window, shutdown
 
     def __iter__(self):
         return self._chunks
 
     def close(self) -> None:
-        self._chunks.close()
+        try:
+            self._chunks.close()
+        finally:
+            self._shutdown()
+
+
+#: The Receive Maximum the MQTT source connects with (MQTT v5): the broker sends at most
+#: this many QoS 1 messages before it waits for their acknowledgements. Mosquitto honours it
+#: above its ``max_inflight_messages`` (20 by default, which is what an MQTT 3.1.1 client gets).
+RECEIVE_MAXIMUM = 1000
 
 
 def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, stop=lambda: False,
                 log=lambda _: None, limit: int = 1024) -> Chunks:
     """Messages of an MQTT broker (``mqtt://host:port``), QoS 1 in a persistent session
-    (``client_id``, clean session off): what arrives while the monitor is down waits on the
+    (MQTT v5, ``client_id``, clean start off, a session that never expires, Receive Maximum
+    :data:`RECEIVE_MAXIMUM`): what arrives while the monitor is down waits on the
     broker. A message is acknowledged only once its chunk is taken in (``Chunks.ack``), so
     what was received but not yet taken in when the monitor stops (a signal) is sent again.
     Message ids belong to a connection: a message received on an earlier connection is not
@@ -169,9 +183,15 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
     plus = [i for i, part in enumerate(topic.split("/")) if part == "+"]
     inbox: queue.Queue = queue.Queue()
     connection = [0]          # which connection (1, 2, …) the messages arrive on
-    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, clean_session=False,
+    from paho.mqtt.packettypes import PacketTypes
+    from paho.mqtt.properties import Properties
+
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv5,
                          manual_ack=True)
     client.reconnect_delay_set(1, 30)
+    connect = Properties(PacketTypes.CONNECT)
+    connect.ReceiveMaximum = RECEIVE_MAXIMUM
+    connect.SessionExpiryInterval = 0xFFFFFFFF   # the session outlives the connection (never expires)
 
     def on_connect(c, userdata, flags, reason, properties):
         if not reason.is_failure:
@@ -186,49 +206,49 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
     client.on_connect = on_connect
     client.on_message = on_message
     client.on_disconnect = lambda c, u, flags, reason, properties: log(f"mqtt: disconnected ({reason}); reconnecting")
-    client.connect_async(host, port, keepalive=30)
+    client.connect_async(host, port, keepalive=30, clean_start=False, properties=connect)
     client.loop_start()
 
     def chunks() -> Iterator[Chunk]:
         received, last_data = 0, time.monotonic()
-        try:
-            while not stop():
+        while not stop():
+            try:
+                first = inbox.get(timeout=TICK)
+            except queue.Empty:
+                if idle_exit and received and time.monotonic() - last_data > idle_exit:
+                    break
+                yield Chunk([], {"kind": "mqtt", "client_id": client_id, "messages": received})
+                continue
+            messages = [first]
+            while len(messages) < limit:
                 try:
-                    first = inbox.get(timeout=TICK)
+                    messages.append(inbox.get_nowait())
                 except queue.Empty:
-                    if idle_exit and received and time.monotonic() - last_data > idle_exit:
-                        break
-                    yield Chunk([], {"kind": "mqtt", "client_id": client_id, "messages": received})
-                    continue
-                messages = [first]
-                while len(messages) < limit:
-                    try:
-                        messages.append(inbox.get_nowait())
-                    except queue.Empty:
-                        break
-                lines, again = [], []
-                for name, payload, _, _, dup, _ in messages:
-                    parts = name.split("/")
-                    pump = parts[plus[0]] if plus and len(parts) > plus[0] else None
-                    new = [(line, pump) for line in payload.decode("utf-8", errors="replace").splitlines()]
-                    if dup:
-                        again += range(len(lines), len(lines) + len(new))
-                    lines += new
-                received += len(messages)
-                last_data = time.monotonic()
-                yield Chunk(lines, {"kind": "mqtt", "client_id": client_id, "messages": received,
-                                    "acks": [(mid, qos, on) for _, _, mid, qos, _, on in messages]},
-                            frozenset(again))
-        finally:
-            client.loop_stop()
-            client.disconnect()
+                    break
+            lines, again = [], []
+            for name, payload, _, _, dup, _ in messages:
+                parts = name.split("/")
+                pump = parts[plus[0]] if plus and len(parts) > plus[0] else None
+                new = [(line, pump) for line in payload.decode("utf-8", errors="replace").splitlines()]
+                if dup:
+                    again += range(len(lines), len(lines) + len(new))
+                lines += new
+            received += len(messages)
+            last_data = time.monotonic()
+            yield Chunk(lines, {"kind": "mqtt", "client_id": client_id, "messages": received,
+                                "acks": [(mid, qos, on) for _, _, mid, qos, _, on in messages]},
+                        frozenset(again))
 
     def ack(chunk: Chunk) -> None:
         for mid, qos, on in chunk.position.get("acks", ()):
             if qos and on == connection[0]:
                 client.ack(mid, qos)
 
-    return Chunks(chunks(), ack)
+    def shutdown() -> None:
+        client.disconnect()   # queued after the acknowledgements; the network thread sends both
+        client.loop_stop()
+
+    return Chunks(chunks(), ack, RECEIVE_MAXIMUM, shutdown)
 
 
 def _broker(url: str) -> tuple[str, int]:
