@@ -35,6 +35,7 @@ KILL_ENV = "PUMPDIAG_MONITOR_KILL_AFTER"
 #: written when the messages held reach half the source's window or have waited this long [s].
 HOLD_SECONDS = 1.0
 
+
 def event_methods(core_labels: list[tuple[str, float]], wanted: list[str] | None,
                   reported: tuple[str, float] = ("SVM-MM", float("nan"))) -> list[int]:
     """Indices of ``--method`` values (a label as the stream has it: MM, SVM, SVM-MM(0.95),
