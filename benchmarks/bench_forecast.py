@@ -115,32 +115,29 @@ def shared_path_bound(config: Config) -> str:
     return "shared path's bound (true s with rate 1/T / with its own mean slope): " + " | ".join(cells)
 
 
+def _print_profile_row(name: str, label: str, rows: dict[str, dict], started: float) -> None:
+    """One profile row: each fault's RUL error at 50 % / coverage, and the models' weights."""
+    cells = " | ".join(f"{f} {r['rul50']:.3f} / {r['coverage']:.3f}" for f, r in rows.items())
+    weights = ""
+    if "weights" in next(iter(rows.values())):
+        weights = "; weights at 50 % (lin, exp, rw): " + ", ".join(
+            f"{f} " + "/".join(f"{w:.2f}" for w in r["weights"]) for f, r in rows.items())
+    print(f"{name:22s} {label:16s} {cells}{weights} ({time.perf_counter() - started:.0f} s)")
+
+
 def profiles(seeds: int) -> None:
     print(f"\n## 1. Known fault, {seeds} seeds: RUL error at 50 % / pooled 90 % coverage")
     walk = load_config(None, PROFILES["random walk"])
     for label, extra in (("today (linear)", []), ("weighted models", [MODELS])):
         config = load_config(None, [*PROFILES["random walk"], *extra])
         t = time.perf_counter()
-        rows = {f: path_per_seed(config, f, seeds) for f in config.faults}
-        cells = " | ".join(f"{f} {r['rul50']:.3f} / {r['coverage']:.3f}" for f, r in rows.items())
-        weights = ""
-        if "weights" in next(iter(rows.values())):
-            weights = "; weights at 50 % (lin, exp, rw): " + ", ".join(
-                f"{f} " + "/".join(f"{w:.2f}" for w in r["weights"]) for f, r in rows.items())
-        print(f"{'random walk, per seed':22s} {label:16s} {cells}{weights} ({time.perf_counter() - t:.0f} s)")
+        _print_profile_row("random walk, per seed", label, {f: path_per_seed(config, f, seeds) for f in config.faults}, t)
     print(shared_path_bound(walk))
     for name, sets in PROFILES.items():
         for label, extra in (("today (linear)", []), ("weighted models", [MODELS])):
             config = load_config(None, [*sets, *extra])
             t = time.perf_counter()
-            rows = {f: known_fault(config, f, seeds) for f in config.faults}
-            cells = " | ".join(f"{f} {r['rul50']:.3f} / {r['coverage']:.3f}" for f, r in rows.items())
-            weights = ""
-            if "weights" in next(iter(rows.values())):
-                weights = "; weights at 50 % (lin, exp, rw): " + ", ".join(
-                    f"{f} " + "/".join(f"{w:.2f}" for w in r["weights"]) for f, r in rows.items())
-            print(f"{name:22s} {label:16s} {cells}{weights} ({time.perf_counter() - t:.0f} s)")
-
+            _print_profile_row(name, label, {f: known_fault(config, f, seeds) for f in config.faults}, t)
 
 MISMATCH = ["plant.pump.swash_angle_deg=15.2", "plant.relative_sigma=[0.01,0.01,0.01,0.015,0.015]"]
 

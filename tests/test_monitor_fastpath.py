@@ -124,14 +124,20 @@ def tol_of(reference_loops: str) -> float:
     return 0.0 if reference_loops == "numba" else 1e-12
 
 
+def _p1_behind(lines: list[str], others: int, own: int) -> list[str]:
+    """The stream ``lines`` (header first) with pump p1 falling behind: the other pumps'
+    first ``others`` rows, then p1's first ``own``, then the rest of each."""
+    header, rows = lines[0], lines[1:]
+    late = [r for r in rows if r.startswith("p1,")]
+    early = [r for r in rows if not r.startswith("p1,")]
+    return [header, *early[:others], *late[:own], *early[others:], *late[own:]]
+
+
 def test_fast_path_on_some_pumps_of_a_fleet(setup):
     """A pump that falls behind (its samples arrive later) is a group of its own, gathered
     and scattered by its slot: the same as the numpy path."""
     config, model, lines = setup
-    header, rows = lines[0], lines[1:]
-    late = [r for r in rows if r.startswith("p1,")]
-    early = [r for r in rows if not r.startswith("p1,")]
-    shuffled = [header, *early[:90], *late[:20], *early[90:], *late[20:]]
+    shuffled = _p1_behind(lines, 90, 20)
     cuts = _cuts(len(shuffled), 5)
     fleet, events, probabilities = _stream(config, model, shuffled, True, cuts)
     ref_fleet, ref_events, ref_probabilities = _stream(config, model, shuffled, False, cuts)
@@ -176,10 +182,7 @@ def test_compiled_severity_step_equals_its_numpy_reference(setup, monkeypatch, s
 
     config, model, lines = setup
     config = load_config(None, [*SETS, "monitor.report_every=3", f"monitor.severity_from={severity_from}"])
-    header, rows = lines[0], lines[1:]
-    late = [r for r in rows if r.startswith("p1,")]
-    early = [r for r in rows if not r.startswith("p1,")]
-    shuffled = [header, *early[:60], *late[:15], *early[60:], *late[15:]]
+    shuffled = _p1_behind(lines, 60, 15)
     cuts = _cuts(len(shuffled), 11)
     fleet, events, _ = _stream(config, model, shuffled, True, cuts)
     monkeypatch.setattr(sev, "advance", sev.advance_numpy)
