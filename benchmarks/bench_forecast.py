@@ -200,7 +200,7 @@ def plant(seeds: int) -> None:
 
 
 def jitter(seeds: int) -> None:
-    from pumpdiag_cli.commands.severity import relative_dt
+    from pumpdiag_cli.filters.timestep import relative_dt
     from pumpdiag_cli.prognosis.severity import estimate_severity
     from pumpdiag_cli.pump.faults import combined_theta
     from pumpdiag_cli.pump.model import measure, operating_state

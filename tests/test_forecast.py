@@ -118,7 +118,7 @@ def test_jittered_time_stamps_give_the_regular_recordings_rul_in_seconds():
     often while the wear starts (samples 100–199): at t = 20 s (half the ramp) the median
     RUL in seconds is within 5 % of the regular recording's with the time column; counted in
     steps (the time ignored) it is about half of it."""
-    from pumpdiag_cli.commands.severity import relative_dt
+    from pumpdiag_cli.filters.timestep import relative_dt
 
     config = Config()
     seeds, steps = 20, 400

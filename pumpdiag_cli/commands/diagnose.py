@@ -37,6 +37,7 @@ from pumpdiag_cli.diagnosis.probability import assess
 from pumpdiag_cli.experiments.methods import configured, needs_innovations, with_methods
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, simulate
+from pumpdiag_cli.filters.timestep import relative_dt
 from pumpdiag_cli.io import manifests, measurementfiles, runfolder, tablefiles
 from pumpdiag_cli.io.ingest import Run
 from pumpdiag_cli.report import tables
@@ -153,24 +154,26 @@ def diagnose_runs(config: Config, models: dict[str, Any], runs: Sequence[Run], l
     for length, members in by_length.items():
         log(f"diagnosing {len(members)} run(s) of {length} steps")
         y = np.stack([runs[i].y for i in members])
+        times = [_run_time(runs[i]) for i in members]
+        time = np.stack(times) if all(t is not None for t in times) else None
+        dt = None if time is None else relative_dt(time)[0]   # the bank's Δt: Q per nominal step
         d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p,
-                     innovations=innovations or needs_innovations(config))
+                     innovations=innovations or needs_innovations(config), dt=dt)
         d = with_methods(config, d)   # the methods of diagnosis.methods (--method) beside MM, SVM, SVM-MM
         truths = [_truth(config, runs[i]) for i in members]
         onset = np.array([t.onsets[0] for t in truths])
         faults = np.array(["" if t.faults == ("S0",) else t.faults[0] for t in truths], dtype=object)
-        times = [_run_time(runs[i]) for i in members]
         labels = [_iso_labels(runs[i]) for i in members]
         batches.append(Batch(
             ids={"run": ids[members]}, run=ids[members], d=d,
-            time=np.stack(times) if all(t is not None for t in times) else None,
+            time=time,
             missing=np.stack([np.isnan(runs[i].y).any(axis=1) for i in members]),
             absent=np.stack([np.isnan(runs[i].y) for i in members]),
             fault=faults,
             true_index=np.array([(d.states.index(f) if f in d.states else -1) if f else -2 for f in faults]),
             onset=onset, ramp_steps=np.array([t.ramp_steps for t in truths]),
             time_labels=np.stack(labels) if all(lab is not None for lab in labels) else None,
-            fit=batch_fit(config, y, d, onset), sensor=tuple(runs[i].sensor for i in members)))
+            fit=batch_fit(config, y, d, onset, dt=dt), sensor=tuple(runs[i].sensor for i in members)))
     return batches
 
 

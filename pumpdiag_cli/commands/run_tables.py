@@ -260,9 +260,10 @@ CAP_TOLERANCE = 1e-3
 
 
 def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | None = None,
-              runs: int = VERDICT_RUNS) -> model_fit.ModelFit:
+              runs: int = VERDICT_RUNS, dt: np.ndarray | None = None) -> model_fit.ModelFit:
     """The model-fit check of each run of ``y`` (runs, steps, 5) diagnosed as ``d``, judged
-    where the verdict method holds no alarm (before a known ``onset``), ``runs`` runs at a time."""
+    where the verdict method holds no alarm (before a known ``onset``), ``runs`` runs at a
+    time; ``dt`` (runs, steps) a time column's Δt in nominal steps, as the bank took it."""
     alarm, threshold = config.diagnosis.alarm, config.diagnosis.threshold
     method, alpha = verdict_method(config)
     def rows(r: slice) -> Diagnosis:   # the runs r of every method (--method's too)
@@ -276,7 +277,8 @@ def batch_fit(config: Config, y: np.ndarray, d: Diagnosis, onset: np.ndarray | N
         r = slice(lo, lo + runs)
         p = tables.method_axis(rows(r))[1][:, j]
         held = verdict.held_states(assess(p, threshold), alarm.confirm_steps, alarm.window, alarm.clear_steps)
-        parts.append(model_fit.check_runs(config, y[r], held != verdict.NORMAL, None if onset is None else onset[r]))
+        parts.append(model_fit.check_runs(config, y[r], held != verdict.NORMAL, None if onset is None else onset[r],
+                                          None if dt is None else dt[r]))
     if len(parts) == 1:
         return parts[0]
     return model_fit.ModelFit(*(parts[0].expected if k == "expected" else np.concatenate([getattr(q, k) for q in parts])

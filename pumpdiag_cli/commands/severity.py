@@ -96,7 +96,7 @@ def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None
     """What each method reports on the single-fault set, and the filters of the faults
     some method reports on a seed (on a file of healthy or single-fault runs, mostly one of
     four); with ``known``, one more row that is told the true fault from onset. ``dt``
-    (seeds, steps): each step's Δt in nominal steps (:func:`relative_dt`), None = steps."""
+    (seeds, steps): each step's Δt in nominal steps (:func:`filters.timestep.relative_dt`), None = steps."""
     faults = d.states[1:]
     labels = [(m, a) for m, a, _ in methods(d)]
     current = np.stack([current_fault(assess(p, config.diagnosis.threshold)) - 1 for _, _, p in methods(d)], axis=1)
@@ -118,18 +118,6 @@ def filter_single(config: Config, y: np.ndarray, d: Diagnosis, known: str | None
         needed |= (wins[0] | (wins[3] >= 0)).any(axis=(1, 2))[:, None]
     run, rows = single_fault_rows(config, y, faults, needed, estimator(config), dt)
     return Filtered(faults, labels, current, run, rows, wins)
-
-
-def relative_dt(time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A recording's time column (runs, steps) as the severity filter's Δt: each step's
-    Δt over the run's median Δt (the nominal step; the first step's is 1), and that median
-    (runs,), the time unit per nominal step."""
-    time = np.asarray(time, dtype=float)
-    if time.shape[1] < 2:
-        return np.ones_like(time), np.ones(len(time))
-    diff = np.diff(time, axis=1)
-    nominal = np.median(diff, axis=1)
-    return np.concatenate([np.ones((len(time), 1)), diff / nominal[:, None]], axis=1), nominal
 
 
 def filtered_stage(config: Config, f: Filtered) -> Stage:

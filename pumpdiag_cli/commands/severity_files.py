@@ -20,7 +20,6 @@ from pumpdiag_cli.commands.severity import (
     block_diagnosis,
     filter_single,
     filtered_stage,
-    relative_dt,
     run_truth,
     severity_figure,
     severity_summary,
@@ -31,6 +30,7 @@ from pumpdiag_cli.commands.severity import (
 )
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
+from pumpdiag_cli.filters.timestep import relative_dt
 from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
 from pumpdiag_cli.report import tables
 from pumpdiag_cli.report.held_severity import held_estimates
@@ -67,11 +67,11 @@ class RunFilters:
         for members in by_length.values():
             y = np.stack([runs[i].y for i in members])
             names = [runs[i].run for i in members]
-            d = next((dd for ids, dd in diagnosed if list(map(str, ids)) == names), None)
-            if d is None:
-                d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p)
             times = [runs[i].time for i in members]
             dt = relative_dt(np.stack(times))[0] if all(t is not None for t in times) else None
+            d = next((dd for ids, dd in diagnosed if list(map(str, ids)) == names), None)
+            if d is None:
+                d = diagnose(config, y, model_set, models[model_set.key], config.diagnosis.alpha_p, dt=dt)
             self.batches.append((members, y, d))
             self.dts.append(dt)
         self.plan = [(b, lo, min(lo + block_runs, len(members)))

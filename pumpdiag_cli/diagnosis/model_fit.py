@@ -69,10 +69,12 @@ def nis_band(steps: np.ndarray | int, n_y: int = 5, level: float = LEVEL) -> tup
     return n_y - half, n_y + half
 
 
-def data_noise_innovations(config: Config, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The normal model's filter on ``y`` (runs, steps, 5) with R at ``noise.relative_sigma``:
-    whitened innovations w, normalised residuals e / √S_cc and residuals relative to the
-    nominal measurement, each (runs, steps, 5); NaN where a channel is missing."""
+def data_noise_innovations(config: Config, y: np.ndarray,
+                           dt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The normal model's filter on ``y`` (runs, steps, 5) with R at ``noise.relative_sigma``
+    (and Δt · Q with a time column's ``dt`` (runs, steps), as the bank): whitened innovations
+    w, normalised residuals e / √S_cc and residuals relative to the nominal measurement, each
+    (runs, steps, 5); NaN where a channel is missing."""
     from pumpdiag_cli.filters.bank import filter_tuning
     from pumpdiag_cli.filters.fastbank import run_fast_bank
     from pumpdiag_cli.pump.model import measurement_model, nominal_measurement
@@ -81,7 +83,7 @@ def data_noise_innovations(config: Config, y: np.ndarray) -> tuple[np.ndarray, n
     at_noise = config.model_copy(update={"filter": config.filter.model_copy(
         update={"measurement_noise_relative": tuple(float(s) for s in sigma)})})
     run = run_fast_bank(np.asarray(y, dtype=float), measurement_model(np.zeros((1, 4)), config.pump),
-                        filter_tuning(at_noise), innovations=True)
+                        filter_tuning(at_noise), innovations=True, dt=dt)
     absent = np.isnan(y)
     z = np.where(absent, np.nan, run.residual_normal / run.sd_normal)
     rel = np.where(absent, np.nan, run.residual_normal / nominal_measurement(config.pump))
@@ -136,11 +138,13 @@ def model_fit(white: np.ndarray, z: np.ndarray, rel: np.ndarray, use: np.ndarray
                     offset, worst, np.asarray(early_alarm))
 
 
-def check_runs(config: Config, y: np.ndarray, alarmed: np.ndarray, onset: np.ndarray | None = None) -> ModelFit:
+def check_runs(config: Config, y: np.ndarray, alarmed: np.ndarray, onset: np.ndarray | None = None,
+               dt: np.ndarray | None = None) -> ModelFit:
     """:func:`model_fit` of runs ``y`` (runs, steps, 5) whose verdict's alarm is on at
-    ``alarmed`` (runs, steps), with known onsets ``onset`` (runs,) where there are some."""
+    ``alarmed`` (runs, steps), with known onsets ``onset`` (runs,) where there are some, and
+    a time column's ``dt`` (runs, steps) where there is one."""
     use, early = healthy_steps(alarmed, onset)
-    return model_fit(*data_noise_innovations(config, y), use, early)
+    return model_fit(*data_noise_innovations(config, y, dt), use, early)
 
 
 def summary_text(fit: ModelFit, i: int) -> str:

@@ -142,16 +142,18 @@ class Diagnosis(NamedTuple):
 
 
 def diagnose(config: Config, y: np.ndarray, model_set: ModelSet, svm_model: Pipeline,
-             alphas: Sequence[float], innovations: bool = False) -> Diagnosis:
+             alphas: Sequence[float], innovations: bool = False, dt: np.ndarray | None = None) -> Diagnosis:
     """MM, SVM and SVM-MM at every α_p on measurements ``y`` (seeds, steps, 5).
 
     The bank and the SVM run once; the α_p axis only enters the cheap recursion.
-    ``innovations`` also keeps the normal filter's whitened innovations and σ.
+    ``innovations`` also keeps the normal filter's whitened innovations and σ. ``dt``
+    (seeds, steps): a recording's Δt in nominal steps (:func:`filters.timestep.relative_dt`),
+    the bank's process noise Δt · Q per step; None (or regular sampling) = steps.
     """
     from pumpdiag_cli.diagnosis.svm import posterior
 
     bank = run_fast_bank(y, measurement_model(model_set.thetas, config.pump), filter_tuning(config),
-                         innovations=innovations)
+                         innovations=innovations, dt=dt)
     p_svm = posterior(svm_model, svm_features(config, bank.residual_normal), model_set.size)
     alphas = np.asarray(alphas, dtype=float)
     d = config.diagnosis

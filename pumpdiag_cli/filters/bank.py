@@ -50,11 +50,12 @@ class BankRun(NamedTuple):
     jitter: int
 
 
-def run_bank(config: Config, y: np.ndarray, thetas: np.ndarray) -> BankRun:
+def run_bank(config: Config, y: np.ndarray, thetas: np.ndarray, dt: np.ndarray | None = None) -> BankRun:
     """Filter ``y`` (..., steps, 5) with one UKF per row of ``thetas`` (models, 4).
 
     Missing channels are NaN in ``y``: the filter updates with the channels present and
-    predicts only when none is. Returns full histories; meant for tests and small runs.
+    predicts only when none is. ``dt`` (..., steps): each step's Δt in nominal steps, its
+    prediction adding Δt · Q (None: Q). Returns full histories; meant for tests and small runs.
     """
     tuning = filter_tuning(config)
     y = np.asarray(y, dtype=float)
@@ -73,7 +74,8 @@ def run_bank(config: Config, y: np.ndarray, thetas: np.ndarray) -> BankRun:
         yk = y[..., k, :]
         present = ~np.isnan(yk)
         obs = np.where(present, yk, 0.0)[..., None, :]
-        res = ukf_step(x, P, obs, tuning.Q, tuning.R, tuning.weights, h, present[..., None, :])
+        Q = tuning.Q if dt is None else np.asarray(dt, dtype=float)[..., k, None, None, None] * tuning.Q
+        res = ukf_step(x, P, obs, Q, tuning.R, tuning.weights, h, present[..., None, :])
         x, P = res.x, res.P
         jitter += res.jitter
         out_e.append(res.residual)

@@ -28,6 +28,7 @@ import numpy as np
 from pumpdiag_cli.errors import NumericalError
 from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.bank import Tuning
+from pumpdiag_cli.filters.timestep import irregular_rows
 from pumpdiag_cli.filters.ukf import JITTER, LOG_2PI, ukf_step
 from pumpdiag_cli.pump.model import MeasurementModel, affine_form, measure_components
 
@@ -124,6 +125,7 @@ def run_fast_bank(
     shared: bool | None = None,
     innovations: bool = False,
     state: BankState | None = None,
+    dt: np.ndarray | None = None,
 ) -> FastBankRun:
     """Filter ``y`` (seeds, steps, 5) with every model of ``models`` (arrays of shape (models,)).
 
@@ -144,8 +146,21 @@ def run_fast_bank(
     (``restart.after``, the outputs) count from this block's first step. Per-seed
     covariances in ``state`` (from the general path) that differ between seeds make the
     general path run; where they are the same (one seed), the shared path takes over again.
+
+    ``dt`` (seeds, steps): each step's Δt in nominal steps (:func:`timestep.relative_dt`);
+    step k predicts P̂ = P + Δt_k Q. Rows whose every Δt is 1 (:func:`timestep.irregular_rows`)
+    run exactly as without ``dt``; the others take the general path.
     """
-    chosen = shared is None
+    irregular = irregular_rows(dt)
+    dt = np.asarray(dt, dtype=float) if irregular is not None and irregular.any() else None
+    plain = not (keep_all or track is not None or restart is not None or state is not None)
+    if dt is not None and plain and not irregular.all():   # the regular rows as without dt, then merged
+        return _merge_rows(run_fast_bank(y[~irregular], models, tuning, innovations=innovations),
+                           run_fast_bank(y[irregular], models, tuning, innovations=innovations, dt=dt[irregular]),
+                           irregular)
+    chosen = shared is None and dt is None
+    if dt is not None:   # per-step Q: every seed's covariances differ
+        shared = False
     if chosen:
         shared = not (keep_all or track is not None or restart is not None
                       or (state is not None and not _same_for_every_seed(state.P)))
@@ -158,7 +173,7 @@ def run_fast_bank(
             run = _run_general(y, models, tuning, keep_all, track, restart, innovations, state)
             finite = bool(np.isfinite(run.loglik).all())
     else:
-        run = _run_general(y, models, tuning, keep_all, track, restart, innovations, state)
+        run = _run_general(y, models, tuning, keep_all, track, restart, innovations, state, dt)
         finite = bool(np.isfinite(run.loglik).all())
     if not finite:
         raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
@@ -171,8 +186,25 @@ def _same_for_every_seed(P: np.ndarray) -> bool:
     return P.ndim == 3 or bool(np.all(P == P[:1]))
 
 
-def _run_general(y, models, tuning, keep_all, track, restart, innovations=False, state=None) -> FastBankRun:
-    """The structure-of-arrays UKF (see the module docstring)."""
+def _merge_rows(regular: FastBankRun, irregular: FastBankRun, rows: np.ndarray) -> FastBankRun:
+    """One run of the rows of two (their outputs and end states; ``rows`` marks the second's)."""
+    def merge(a, b):
+        if a is None or isinstance(a, int):
+            return a if a is None else a + b
+        out = np.empty((len(rows), *np.shape(b)[1:]), dtype=np.result_type(a, b))
+        out[~rows], out[rows] = a, b
+        return out
+    P_regular = regular.state.P   # (models, 3, 3) from the shared path: the same for each of its rows
+    if P_regular.ndim == 3:
+        P_regular = np.broadcast_to(P_regular, (int((~rows).sum()), *P_regular.shape))
+    end = BankState(merge(regular.state.x, irregular.state.x), merge(P_regular, irregular.state.P),
+                    irregular.state.steps)
+    return FastBankRun(*(merge(a, b) for a, b in zip(regular[:-1], irregular[:-1], strict=True)), end)
+
+
+def _run_general(y, models, tuning, keep_all, track, restart, innovations=False, state=None, dt=None) -> FastBankRun:
+    """The structure-of-arrays UKF (see the module docstring); ``dt`` (seeds, steps) scales
+    each step's Q (None: Q each step)."""
     y = np.asarray(y, dtype=float)
     n_seeds, steps, _ = y.shape
     n_models = np.shape(models.flow_gain)[0]
@@ -216,8 +248,11 @@ def _run_general(y, models, tuning, keep_all, track, restart, innovations=False,
             now = after == k - 1     # rows whose new filters start with this step
             x = [np.where(now, restart.x[:, a, None], x[a]) for a in range(N_X)]
             P = {ab: np.where(now, restart.P[:, ab[0], ab[1], None], P[ab]) for ab in _TRI_X}
-        # 1. predict: the random walk leaves the mean, adds Q
-        Pp = {ab: P[ab] + Q[ab] if Q[ab] != 0.0 else P[ab] for ab in _TRI_X}
+        # 1. predict: the random walk leaves the mean, adds Q (Δt Q with a time column)
+        if dt is None:
+            Pp = {ab: P[ab] + Q[ab] if Q[ab] != 0.0 else P[ab] for ab in _TRI_X}
+        else:
+            Pp = {ab: P[ab] + dt[:, k, None] * Q[ab] if Q[ab] != 0.0 else P[ab] for ab in _TRI_X}
         # 2. sigma points from (x̂, P̂): offsets are the columns of √(n+λ) chol(P̂)
         L, _, jit = _cholesky(Pp, N_X)
         jitter += jit

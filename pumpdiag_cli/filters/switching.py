@@ -22,25 +22,28 @@ import numpy as np
 from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.bank import Tuning
 from pumpdiag_cli.filters.fastbank import N_X, N_Y, BankState, FastBankRun, Restart, run_fast_bank
+from pumpdiag_cli.filters.timestep import irregular_rows
 from pumpdiag_cli.filters.ukf import ukf_step
 from pumpdiag_cli.pump.model import MeasurementModel, affine_form, measure_components
 
 
 def posterior_at(y: np.ndarray, models: MeasurementModel, tuning: Tuning, steps: np.ndarray,
-                 model: int) -> tuple[np.ndarray, np.ndarray]:
+                 model: int, dt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Model ``model``'s posterior mean and covariance after each step of ``steps``
     (increasing, distinct).
 
     Returns x (seeds, len(steps), 3) and P (len(steps), 3, 3) (the same for every seed),
     from the bank run over ``y`` (seeds, steps, 5) in blocks that end at the wanted steps
     (each continued from the previous block's state: the same numbers as one pass). With
-    missing channels the general bank's tracked history instead (per seed: P (seeds, …)).
+    missing channels, or an irregular ``dt`` (seeds, steps; see :func:`run_fast_bank`), the
+    general bank's tracked history instead (per seed: P (seeds, …)).
     """
     ends = np.asarray(steps, dtype=int)
     if np.any(np.diff(ends) <= 0):
         raise ValueError("posterior_at needs increasing, distinct steps")
-    if np.isnan(y).any():
-        run = run_fast_bank(y, models, tuning, track=model)
+    irregular = irregular_rows(dt)
+    if np.isnan(y).any() or (irregular is not None and irregular.any()):
+        run = run_fast_bank(y, models, tuning, track=model, dt=dt)
         return run.x[:, ends], run.P[:, ends]
     xs, Ps = [], []
     state, start = None, 0
@@ -83,13 +86,15 @@ def _group_covariances(models: MeasurementModel, tuning: Tuning, P_start: np.nda
     return K, whiten, logdet, P, jitter
 
 
-def run_restarted(y: np.ndarray, models: MeasurementModel, tuning: Tuning, restart: Restart) -> FastBankRun:
+def run_restarted(y: np.ndarray, models: MeasurementModel, tuning: Tuning, restart: Restart,
+                  dt: np.ndarray | None = None) -> FastBankRun:
     """``run_fast_bank(y, models, tuning, restart=restart)`` on the shared path.
 
     Every row first runs from the tuning's x₀, P₀ (what the general bank's rows do before
     their restart: one shared pass over all rows); then the rows restarted after step s,
     from the same P, run steps s + 1 … as one group of the shared loop, their means starting
-    from their own ``restart.x`` and the group's covariance rows from ``restart.P``.
+    from their own ``restart.x`` and the group's covariance rows from ``restart.P``. An
+    irregular ``dt`` (rows, steps; see :func:`run_fast_bank`) makes the general bank run.
     """
     y = np.asarray(y, dtype=float)
     n_rows, steps, _ = y.shape
@@ -99,8 +104,9 @@ def run_restarted(y: np.ndarray, models: MeasurementModel, tuning: Tuning, resta
     rows_of = [np.flatnonzero(after == s) for s in shifts]
     P_start = np.asarray(restart.P, dtype=float)
     same = all(np.all(P_start[rows] == P_start[rows[:1]]) for rows in rows_of)
-    if not same or np.isnan(y).any():
-        return run_fast_bank(y, models, tuning, restart=restart)
+    irregular = irregular_rows(dt)
+    if not same or np.isnan(y).any() or (irregular is not None and irregular.any()):
+        return run_fast_bank(y, models, tuning, restart=restart, dt=dt)
 
     base = run_fast_bank(y, models, tuning)               # the shared pass from x₀, P₀
     loglik, res0 = base.loglik, base.residual_normal

@@ -42,6 +42,7 @@ import numpy as np
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.filters.bank import filter_tuning
+from pumpdiag_cli.filters.timestep import REGULAR_DT
 from pumpdiag_cli.filters.ukf import JITTER, LOG_2PI, UnscentedWeights, unscented_weights
 from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
 from pumpdiag_cli.pump.model import measurement_model
@@ -52,9 +53,6 @@ S, RATE = 3, 4
 PRIOR_SEVERITY_SD = 1.0
 #: Prior standard deviation of ṡ, in units of 1/T (the linear ramp's rate).
 PRIOR_RATE_SD = 3.0
-#: A time column whose every Δt is within this of its median (relative) is regular sampling:
-#: the step filter runs unchanged (a file's rounded time stamps do not move it).
-REGULAR_DT = 1e-6
 
 
 class SeverityTuning(NamedTuple):

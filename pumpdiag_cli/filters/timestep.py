@@ -1,0 +1,36 @@
+"""A recording's time column as the filters' Δt, in nominal steps (issue 25, Deliver 3).
+
+The state models are random walks per nominal step (SPEC §3), so a step of Δt nominal
+steps adds Δt · Q to the prediction covariance. One home for the diagnosis bank
+(:mod:`pumpdiag_cli.filters.fastbank`) and the severity filter
+(:mod:`pumpdiag_cli.prognosis.severity`): both take :func:`relative_dt`'s Δt and treat a
+run whose every Δt is 1 to within :data:`REGULAR_DT` as regular (today's step filters).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: |Δt − 1| up to this is regular sampling: ISO-8601 times as float seconds since 1970
+#: carry ~2e-7 s of rounding, so a 1 s logger's steps differ from 1 by up to ~5e-7.
+REGULAR_DT = 1e-6
+
+
+def relative_dt(time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A recording's time column (runs, steps) as the filters' Δt: each step's Δt over the
+    run's median Δt (the nominal step; the first step's is 1), and that median (runs,),
+    the time unit per nominal step."""
+    time = np.asarray(time, dtype=float)
+    if time.shape[1] < 2:
+        return np.ones_like(time), np.ones(len(time))
+    diff = np.diff(time, axis=1)
+    nominal = np.median(diff, axis=1)
+    return np.concatenate([np.ones((len(time), 1)), diff / nominal[:, None]], axis=1), nominal
+
+
+def irregular_rows(dt: np.ndarray | None) -> np.ndarray | None:
+    """Which rows of ``dt`` (rows, steps) have a step whose Δt is not 1 (beyond
+    :data:`REGULAR_DT`); None for ``dt`` None (steps: every row regular)."""
+    if dt is None:
+        return None
+    return (np.abs(np.asarray(dt, dtype=float) - 1.0) > REGULAR_DT).any(axis=-1)

@@ -1,0 +1,145 @@
+"""The diagnosis bank on real time (issue 25, Deliver 3): with a time column each step's
+prediction adds Δt · Q (the state models are random walks per nominal step); regular
+sampling, or no time column, runs exactly today's filters."""
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from pumpdiag_cli.config import Config
+from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.experiments.simulate import simulate, single_fault
+from pumpdiag_cli.filters.bank import filter_tuning, run_bank
+from pumpdiag_cli.filters.fastbank import BankState, Restart, run_fast_bank
+from pumpdiag_cli.filters.switching import posterior_at, run_restarted
+from pumpdiag_cli.filters.timestep import REGULAR_DT, irregular_rows, relative_dt
+from pumpdiag_cli.pump.model import measurement_model
+
+
+def _pump_as_linear(config, thetas):
+    """H and b of Eq. 21, which is affine in (N, M, p_i) for a fixed θ."""
+    mm = measurement_model(thetas, config.pump)
+    H = np.zeros((len(thetas), 5, 3))
+    H[:, 0, 0] = H[:, 1, 1] = H[:, 2, 2] = 1.0
+    H[:, 3, 1] = mm.pressure_gain
+    H[:, 3, 2] = 1.0
+    H[:, 4, 0] = mm.flow_gain
+    b = np.zeros((len(thetas), 5))
+    b[:, 3] = mm.pressure_offset
+    return H, b
+
+
+def _kalman(x, P, ys, dts, H, b, Q, R):
+    """Textbook KF of x_k = x_{k−1} + w_k, w_k ~ N(0, Δt_k Q): log-likelihoods per step."""
+    out = []
+    for y, dt in zip(ys, dts, strict=True):
+        P = P + dt * Q
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        e = y - (H @ x + b)
+        x = x + K @ e
+        A = np.eye(3) - K @ H
+        P = A @ P @ A.T + K @ R @ K.T
+        out.append(multivariate_normal(mean=np.zeros(5), cov=S).logpdf(e))
+    return np.array(out)
+
+
+def _dts(rng, shape):
+    return rng.choice([0.5, 1.0, 2.0], size=shape, p=[0.25, 0.5, 0.25])
+
+
+def test_both_banks_with_a_time_column_equal_the_kalman_filter_with_dt_q():
+    """The pump model is affine in the state, so the UKF is exact: both banks with Δt ∈
+    {0.5, 1, 2} give the KF's log-likelihoods with Q_k = Δt_k Q, and not the step KF's."""
+    config = Config()
+    ms = single_model_set(config)
+    y = simulate(config, single_fault(config, "S2"), [0, 1])[:, :80]
+    dt = _dts(np.random.default_rng(3), y.shape[:2])
+    tuning = filter_tuning(config)
+    fast = run_fast_bank(y, measurement_model(ms.thetas, config.pump), tuning, dt=dt)
+    ref = run_bank(config, y, ms.thetas, dt=dt)
+    H, b = _pump_as_linear(config, ms.thetas)
+    for seed in range(2):
+        for i in range(ms.size):
+            kf = _kalman(tuning.x0, tuning.P0, y[seed], dt[seed], H[i], b[i], tuning.Q, tuning.R)
+            np.testing.assert_allclose(fast.loglik[seed, :, i], kf, rtol=1e-8)
+            np.testing.assert_allclose(ref.loglik[seed, :, i], kf, rtol=1e-8)
+    steps_kf = _kalman(tuning.x0, tuning.P0, y[0], np.ones(80), H[0], b[0], tuning.Q, tuning.R)
+    assert np.abs(fast.loglik[0, :, 0] - steps_kf).max() > 1e-3   # Δt does enter
+
+
+def test_a_gap_predicts_p_plus_dt_q():
+    """One step with no channel and Δt = 5 is a prediction only: P after it = P before + 5 Q
+    (and Δt = 0.5: + Q/2), exactly as the random walk says."""
+    config = Config()
+    ms = single_model_set(config)
+    y = simulate(config, single_fault(config, "S1"), [0])[:, :40].copy()
+    y[0, 20] = y[0, 30] = np.nan
+    dt = np.ones((1, 40))
+    dt[0, 20], dt[0, 30] = 5.0, 0.5
+    Q = filter_tuning(config).Q
+    run = run_fast_bank(y, measurement_model(ms.thetas, config.pump), filter_tuning(config), track=2, dt=dt)
+    np.testing.assert_allclose(run.P[0, 20], run.P[0, 19] + 5.0 * Q, rtol=1e-12)
+    np.testing.assert_allclose(run.P[0, 30], run.P[0, 29] + 0.5 * Q, rtol=1e-12)
+    np.testing.assert_array_equal(run.x[0, 20], run.x[0, 19])
+
+
+def test_regular_sampling_runs_todays_bank_byte_for_byte():
+    """No time column, Δt = 1 and Δt = 1 ± 1e-7 (rounded time stamps) give identical
+    outputs; in a batch with an irregular run the regular runs stay identical too, and the
+    irregular run equals its own run alone."""
+    config = Config()
+    ms = single_model_set(config)
+    models, tuning = measurement_model(ms.thetas, config.pump), filter_tuning(config)
+    y = simulate(config, single_fault(config, "S3"), range(4))[:, :150]
+    today = run_fast_bank(y, models, tuning, innovations=True)
+    rounded = 1.0 + 1e-7 * np.random.default_rng(1).uniform(-1, 1, y.shape[:2])
+    assert REGULAR_DT > 1e-7 and not irregular_rows(rounded).any()
+    for dt in (None, np.ones(y.shape[:2]), rounded):
+        run = run_fast_bank(y, models, tuning, innovations=True, dt=dt)
+        for field in ("loglik", "residual_normal", "white_normal", "sd_normal"):
+            np.testing.assert_array_equal(getattr(run, field), getattr(today, field))
+    mixed = rounded.copy()
+    mixed[2, 60:70] = 2.0
+    run = run_fast_bank(y, models, tuning, innovations=True, dt=mixed)
+    keep = [0, 1, 3]
+    for field in ("loglik", "residual_normal", "white_normal", "sd_normal"):
+        np.testing.assert_array_equal(getattr(run, field)[keep], getattr(today, field)[keep])
+    alone = run_fast_bank(y[2:3], models, tuning, innovations=True, dt=mixed[2:3])
+    np.testing.assert_array_equal(run.loglik[2], alone.loglik[0])
+    assert not np.allclose(run.loglik[2, 60:], today.loglik[2, 60:], rtol=1e-6)
+    np.testing.assert_array_equal(run.state.x[keep], today.state.x[keep])
+    np.testing.assert_array_equal(run.state.P[keep], np.broadcast_to(today.state.P, (3, *today.state.P.shape)))
+
+
+def test_restarts_missing_channels_and_blocks_keep_working_with_dt():
+    """With an irregular Δt: a restart after step s equals a fresh bank from the restart's
+    posterior on the steps after s; two blocks equal one pass; missing channels still skip."""
+    config = Config()
+    ms = single_model_set(config)
+    models, tuning = measurement_model(ms.thetas, config.pump), filter_tuning(config)
+    y = simulate(config, single_fault(config, "S4"), range(3))[:, :120].copy()
+    y[1, 50, 2] = np.nan
+    y[2, 70] = np.nan
+    dt = _dts(np.random.default_rng(7), y.shape[:2])
+    s = 59
+    x_s, P_s = posterior_at(y, models, tuning, np.array([s]), 1, dt=dt)
+    restart = Restart(np.full(3, s), x_s[:, 0], P_s[:, 0])
+    restarted = run_restarted(y, models, tuning, restart, dt=dt)
+    fresh_state = BankState(np.broadcast_to(x_s[:, 0, None], (3, ms.size, 3)),
+                            np.broadcast_to(P_s[:, 0, None], (3, ms.size, 3, 3)), 0)
+    fresh = run_fast_bank(y[:, s + 1:], models, tuning, state=fresh_state, dt=dt[:, s + 1:])
+    np.testing.assert_allclose(restarted.loglik[:, s + 1:], fresh.loglik, rtol=1e-12, atol=1e-12)
+    whole = run_fast_bank(y, models, tuning, dt=dt)
+    first = run_fast_bank(y[:, :50], models, tuning, dt=dt[:, :50])
+    second = run_fast_bank(y[:, 50:], models, tuning, state=first.state, dt=dt[:, 50:])
+    np.testing.assert_allclose(np.concatenate([first.loglik, second.loglik], axis=1), whole.loglik, rtol=1e-12)
+    assert whole.missing_steps == 2 and (whole.loglik[2, 70] == 0).all()
+    ref = run_bank(config, y, ms.thetas, dt=dt)
+    np.testing.assert_allclose(whole.loglik, ref.loglik, rtol=1e-9)
+
+
+def test_relative_dt_is_each_step_over_the_runs_median():
+    dt, nominal = relative_dt(np.array([[0.0, 0.5, 1.0, 2.0, 2.5, 3.0]]))
+    np.testing.assert_allclose(dt, [[1.0, 1.0, 1.0, 2.0, 1.0, 1.0]])
+    assert nominal == pytest.approx([0.5])
