@@ -143,3 +143,62 @@ def test_relative_dt_is_each_step_over_the_runs_median():
     dt, nominal = relative_dt(np.array([[0.0, 0.5, 1.0, 2.0, 2.5, 3.0]]))
     np.testing.assert_allclose(dt, [[1.0, 1.0, 1.0, 2.0, 1.0, 1.0]])
     assert nominal == pytest.approx([0.5])
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """A model and one S2 run (short schedule) three ways: no time column, a regular time
+    column (0.5 s steps), and irregular times (samples dropped: Δt of 0.5, 1 and 2.5 s)."""
+    import pandas as pd
+
+    from tests.test_diagnose_outputs import SHORT, SVM, invoke
+
+    folder = tmp_path_factory.mktemp("bankdt")
+    assert invoke("train-svm", *SVM, "--out", folder / "svm").exit_code == 0
+    assert invoke("simulate", *SHORT, "--fault", "S2", "--seeds", "1", "--out", folder / "sim").exit_code == 0
+    frame = pd.read_csv(folder / "sim" / "measurements.csv").drop(columns=["scenario", "seed", "true_state", "ramp"])
+    frame.drop(columns=["step"]).to_csv(folder / "plain.csv", index=False)
+    timed = frame.assign(time=frame["step"] * 0.5).drop(columns=["step"])
+    timed.to_csv(folder / "timed.csv", index=False)
+    k = frame["step"]
+    drop = k.between(20, 23) | ((k > 60) & (k % 2 == 1)) | ((k > 90) & (k % 3 == 0))
+    timed[~drop].to_csv(folder / "irregular.csv", index=False)
+    return folder
+
+
+def _diagnose(recordings, name, out):
+    from tests.test_diagnose_outputs import SVM, invoke
+
+    return invoke("diagnose", *SVM, "--model", recordings / "svm" / "svm.skops", "--measurements",
+                  recordings / name, "--out", out, "--no-figures")
+
+
+def test_a_regular_time_column_gives_the_probabilities_of_no_time_column(recordings, tmp_path):
+    import pandas as pd
+
+    for name in ("plain.csv", "timed.csv"):
+        assert _diagnose(recordings, name, tmp_path / name).exit_code == 0
+    plain = pd.read_csv(tmp_path / "plain.csv" / "probabilities.csv", dtype=str)
+    timed = pd.read_csv(tmp_path / "timed.csv" / "probabilities.csv", dtype=str)
+    assert "time" in timed and "time" not in plain
+    pd.testing.assert_frame_equal(timed.drop(columns=["time"]), plain)
+
+
+def test_diagnose_on_irregular_times_exits_0_and_says_what_the_regular_recording_says(recordings, tmp_path):
+    """The same run with samples dropped: exit 0, S2 isolated, the first alarm at the same
+    time (to within a sample of the sparser part), and the same model-fit judgement (this
+    short run's 38 healthy samples are on the check's edge either way)."""
+    import json
+    import re
+
+    said = {}
+    for name in ("timed.csv", "irregular.csv"):
+        result = _diagnose(recordings, name, tmp_path / name)
+        assert result.exit_code == 0, result.output
+        line = result.stdout.strip().splitlines()[0]
+        assert "isolated S2" in line and "Traceback" not in result.output
+        fit = json.loads((tmp_path / name / "summary.json").read_text())["runs"][0]["model_fit"]["ok"]
+        said[name] = (float(re.search(r"first alarm step \d+ \(t = ([\d.]+)\)", line).group(1)), fit,
+                      "does not fit" in result.output)
+    (t_regular, *rest_regular), (t_irregular, *rest_irregular) = said.values()
+    assert abs(t_irregular - t_regular) <= 1.5 and rest_irregular == rest_regular
