@@ -135,7 +135,7 @@ def main() -> None:
     print(f"load before: {os.getloadavg()[0]:.2f}")
     table = study(config, models["S0"], args.seeds)
     pd.set_option("display.width", 200)
-    print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}", formatters={"max_dp": "{:.1e}".format}))
     print(f"load after the study: {os.getloadavg()[0]:.2f}")
     for k, seconds, load in cost(config, models, args.repeats):
         print(f"diagnose 20 runs × 400 samples, {k} time: {seconds:.2f} s (median of {args.repeats}; load {load})")

@@ -150,6 +150,7 @@ def test_stdin_equals_diagnose(work, name):
     history.unlink(missing_ok=True)
     run = _monitor(work, "--source", "-", "--history", str(history), stdin=(work / f"{name}.csv").read_text())
     assert run.returncode == 0, run.stderr
+    assert "monitor's filters count samples" in run.stderr   # a stream's Δt does not scale Q (issue 25)
     events = _events(run.stdout)
     assert_same_as_diagnose(reference, history, events)
     assert not [e for e in events if e["event"] == "sample_dropped"]

@@ -165,6 +165,9 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
     if config.prognosis.write:
         for what in severity.unsupported(config):
             log(f"note: monitor does not stream {what}")
+    # a stream has no run whose median Δt would be the nominal step (diagnose's time column)
+    log("note: monitor's filters count samples (each one nominal step, Q per sample); "
+        "a time column's gaps do not scale Q as they do in diagnose --measurements")
     fleet, header, position = Fleet.empty(core), None, {}
     if state_dir is not None:
         loaded = state.load(state_dir, core)
