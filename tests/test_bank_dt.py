@@ -12,7 +12,7 @@ from pumpdiag_cli.experiments.simulate import simulate, single_fault
 from pumpdiag_cli.filters.bank import filter_tuning, run_bank
 from pumpdiag_cli.filters.fastbank import BankState, Restart, run_fast_bank
 from pumpdiag_cli.filters.switching import posterior_at, run_restarted
-from pumpdiag_cli.filters.timestep import REGULAR_DT, irregular_rows, relative_dt
+from pumpdiag_cli.filters.timestep import BANK_JITTER, REGULAR_DT, irregular_rows, relative_dt
 from pumpdiag_cli.pump.model import measurement_model
 
 
@@ -110,6 +110,33 @@ def test_regular_sampling_runs_todays_bank_byte_for_byte():
     assert not np.allclose(run.loglik[2, 60:], today.loglik[2, 60:], rtol=1e-6)
     np.testing.assert_array_equal(run.state.x[keep], today.state.x[keep])
     np.testing.assert_array_equal(run.state.P[keep], np.broadcast_to(today.state.P, (3, *today.state.P.shape)))
+
+
+def test_a_loggers_jitter_runs_the_step_bank_and_moves_the_probabilities_negligibly():
+    """A run whose Δt stays within BANK_JITTER of 1 takes the step bank (byte for byte:
+    the fast path), and that costs nothing a user could read: the reference bank told the
+    jitter (Δt · Q every step) gives MM probabilities within 1e-3 of it. A jitter beyond
+    the tolerance takes the Δt path."""
+    config = Config()
+    ms = single_model_set(config)
+    models, tuning = measurement_model(ms.thetas, config.pump), filter_tuning(config)
+    y = simulate(config, single_fault(config, "S2"), range(3))[:, :240]
+    rng = np.random.default_rng(7)
+    jitter = 1.0 + BANK_JITTER * rng.uniform(-1.0, 1.0, y.shape[:2])
+    assert not irregular_rows(jitter, BANK_JITTER).any()
+    today = run_fast_bank(y, models, tuning)
+    np.testing.assert_array_equal(run_fast_bank(y, models, tuning, dt=jitter).loglik, today.loglik)
+
+    def probabilities(loglik):   # Eq. 5 without the floor: the posterior over the models
+        cum = np.cumsum(loglik, axis=1)
+        return np.exp(cum - np.logaddexp.reduce(cum, axis=-1, keepdims=True))
+
+    told = run_bank(config, y, ms.thetas, dt=jitter)
+    steps = probabilities(run_bank(config, y, ms.thetas).loglik)
+    assert np.abs(probabilities(told.loglik) - steps).max() < 1e-3
+    wider = jitter.copy()
+    wider[1, 100] = 1.0 + 2 * BANK_JITTER
+    assert irregular_rows(wider, BANK_JITTER).tolist() == [False, True, False]
 
 
 def test_restarts_missing_channels_and_blocks_keep_working_with_dt():

@@ -28,7 +28,7 @@ import numpy as np
 from pumpdiag_cli.errors import NumericalError
 from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.bank import Tuning
-from pumpdiag_cli.filters.timestep import irregular_rows
+from pumpdiag_cli.filters.timestep import BANK_JITTER, irregular_rows
 from pumpdiag_cli.filters.ukf import JITTER, LOG_2PI, ukf_step
 from pumpdiag_cli.pump.model import MeasurementModel, affine_form, measure_components
 
@@ -148,10 +148,11 @@ def run_fast_bank(
     general path run; where they are the same (one seed), the shared path takes over again.
 
     ``dt`` (seeds, steps): each step's Δt in nominal steps (:func:`timestep.relative_dt`);
-    step k predicts P̂ = P + Δt_k Q. Rows whose every Δt is 1 (:func:`timestep.irregular_rows`)
-    run exactly as without ``dt``; the others take the general path.
+    step k predicts P̂ = P + Δt_k Q. Rows whose every Δt is within
+    :data:`timestep.BANK_JITTER` of 1 run exactly as without ``dt`` (a logger's jitter
+    moves the probabilities by less than it costs); the others take the general path.
     """
-    irregular = irregular_rows(dt)
+    irregular = irregular_rows(dt, BANK_JITTER)
     dt = np.asarray(dt, dtype=float) if irregular is not None and irregular.any() else None
     plain = not (keep_all or track is not None or restart is not None or state is not None)
     if dt is not None and plain and not irregular.all():   # the regular rows as without dt, then merged

@@ -15,6 +15,13 @@ import numpy as np
 #: carry ~2e-7 s of rounding, so a 1 s logger's steps differ from 1 by up to ~5e-7.
 REGULAR_DT = 1e-6
 
+#: The diagnosis bank's tolerance: a run whose every |Δt − 1| is at most this runs the
+#: step bank (the shared path), as a logger's jitter of a few per cent should. Q is tiny
+#: against R (0.1 % against 5 % of the nominal values by default), so Δt · Q moves the
+#: probabilities by ~2e-5 at 1 % jitter and ~3e-4 at 10 % (``tests/test_bank_dt.py``),
+#: while the per-row general path costs ~2.4 ms a step whatever the number of runs.
+BANK_JITTER = 0.05
+
 
 def relative_dt(time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A recording's time column (runs, steps) as the filters' Δt: each step's Δt over the
@@ -28,9 +35,9 @@ def relative_dt(time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([np.ones((len(time), 1)), diff / nominal[:, None]], axis=1), nominal
 
 
-def irregular_rows(dt: np.ndarray | None) -> np.ndarray | None:
+def irregular_rows(dt: np.ndarray | None, tolerance: float = REGULAR_DT) -> np.ndarray | None:
     """Which rows of ``dt`` (rows, steps) have a step whose Δt is not 1 (beyond
-    :data:`REGULAR_DT`); None for ``dt`` None (steps: every row regular)."""
+    ``tolerance``); None for ``dt`` None (steps: every row regular)."""
     if dt is None:
         return None
-    return (np.abs(np.asarray(dt, dtype=float) - 1.0) > REGULAR_DT).any(axis=-1)
+    return (np.abs(np.asarray(dt, dtype=float) - 1.0) > tolerance).any(axis=-1)
