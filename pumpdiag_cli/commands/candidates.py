@@ -13,9 +13,9 @@ over the faults g whose severity filter puts s above zero (the lower end of its 
     F(t) = Σ_f π_f F_f(t),   F_f(t) = P(fault f's severity reaches its limit within t)
 
 (:func:`~pumpdiag_cli.prognosis.rul.rul_cdf` of each filter's (s, ṡ); quantiles by
-bisection), and ``rul_earliest``, the earliest median RUL of any candidate with π_f ≥
-:data:`MIN_WEIGHT` — "the earliest any candidate reaches its limit". severity.csv gets
-one row per candidate (``candidate`` true, ``weight`` π_f) and one mixture row (fault
+bisection; :func:`~pumpdiag_cli.prognosis.candidate_mix.candidate_mixture`), and
+``rul_earliest``, the earliest median RUL of any candidate with π_f ≥ ``MIN_WEIGHT`` —
+"the earliest any candidate reaches its limit". severity.csv gets one row per candidate (``candidate`` true, ``weight`` π_f) and one mixture row (fault
 ``any``) per step of that window; prognosis.csv scores the forecast from detection on
 (the mixture before isolation, the reported fault's after) beside today's from isolation.
 """
@@ -29,14 +29,10 @@ import pandas as pd
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis.probability import assess
-from pumpdiag_cli.prognosis.rul import RUL_FRACTIONS, Forecast, cdf_quantiles, forecast, rul_cdf, true_rul_rows
+from pumpdiag_cli.prognosis.candidate_mix import candidate_mixture
+from pumpdiag_cli.prognosis.rul import RUL_FRACTIONS, Forecast, forecast, true_rul_rows
 from pumpdiag_cli.prognosis.severity import severity_interval
 from pumpdiag_cli.report.held_severity import MIXTURE
-
-#: A candidate below this weight does not set the earliest RUL.
-MIN_WEIGHT = 0.01
-#: Forecasts beyond this many ramp lengths are "never" (∞).
-HORIZON_RAMPS = 100.0
 
 
 class Candidates(NamedTuple):
@@ -110,31 +106,15 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
             weight = np.where(np.isnan(weight), np.nan, own if how == "severity" else np.nan_to_num(weight) * own)
     weight = np.where(window[..., None], weight, np.nan)
     si, mi, k = np.nonzero(window)
-    m_s, rate, c = est["s"][si, :, k], est["rate"][si, :, k], cov[si, :, k]
-    lim = np.asarray(limits, dtype=float)[None]
-    finite = np.isfinite(m_s)
-    # a fault whose severity is not above zero (its interval's lower end ≤ 0) is no candidate;
-    # the weights are renormalised over the others (over all, if none is)
-    present = finite & (est["s_lo"][si, :, k] > 0)
-    present = np.where(present.any(axis=1, keepdims=True), present, finite)
-    w = np.where(present, np.nan_to_num(weight[si, mi, k]), 0.0)                # (E, faults)
-    with np.errstate(invalid="ignore"):
-        w = np.nan_to_num(w / w.sum(axis=1, keepdims=True))
+    both = candidate_mixture(est["s"][si, :, k], est["rate"][si, :, k], cov[si, :, k], est["s_lo"][si, :, k],
+                             weight[si, mi, k], fc.median[si, :, k], limits, level, config.schedule.ramp_steps)
     weight = weight.copy()
-    weight[si, mi, k] = np.where(finite, w, np.nan)
-
-    def cdf(t: np.ndarray) -> np.ndarray:
-        f = rul_cdf(t[:, None], np.where(finite, m_s, 0.0), np.where(finite, rate, 0.0),
-                    np.where(finite[..., None, None], c, 1.0), lim)
-        return (w * f).sum(axis=1)
-
-    mix_e = cdf_quantiles(cdf, (len(si),), level, HORIZON_RAMPS * config.schedule.ramp_steps)
+    weight[si, mi, k] = both.weight
     mix = Forecast(*(np.full((seeds, methods, steps), np.nan) for _ in range(3)))
-    for full, part in zip(mix, mix_e):
+    for full, part in zip(mix, both.mix):
         full[si, mi, k] = part
-    med = np.where((w >= MIN_WEIGHT) & finite, fc.median[si, :, k], np.inf)
     earliest = np.full((seeds, methods, steps), np.nan)
-    earliest[si, mi, k] = med.min(axis=1) if len(si) else med.reshape(0)
+    earliest[si, mi, k] = both.earliest
     return Candidates(window, alarmed, weight, est, fc, mix, earliest, np.asarray(limits, dtype=float))
 
 

@@ -19,9 +19,9 @@ import numpy as np
 from pumpdiag_cli.commands.common import Log, load_or_train, quiet
 from pumpdiag_cli.config import ALPHA_METHODS, Config, method_label, method_names
 from pumpdiag_cli.errors import InputError
+from pumpdiag_cli.monitor import candidates, severity, sources, state
 from pumpdiag_cli.monitor import events as ev
 from pumpdiag_cli.monitor import methods as streamed
-from pumpdiag_cli.monitor import severity, sources, state
 from pumpdiag_cli.monitor.history import History, report
 from pumpdiag_cli.monitor.parse import Parser
 from pumpdiag_cli.monitor.stream import ACTIVE, PENDING, Core, Fleet, advance
@@ -86,6 +86,8 @@ def text_line(e: dict) -> str:
         return f"{head} step {e['step']}: {held}; {e['samples_dropped']} dropped"
     if e["event"] == "severity":
         return f"{head} [{_label(e)}] " + severity.text(e)
+    if e["event"] == "candidates":
+        return f"{head} [{_label(e)}] " + candidates.text(e)
     if e["event"] == "model_fit":   # as diagnose's verdict line says it
         row = SimpleNamespace(**{f"model_fit_{k}": v for k, v in e.items()})
         row.model_fit_statistic = float("nan") if e["statistic"] is None else e["statistic"]

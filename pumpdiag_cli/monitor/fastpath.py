@@ -262,4 +262,5 @@ def run(path: SharedPath, core, fleet, slots, sel, y, seqs, labels, k0, n: int, 
     if keep:
         ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
     fleet.steps[sel] = k0 + n
+    out.p = p   # the methods' probabilities, for the candidates' weights (:mod:`.candidates`)
     return assessed

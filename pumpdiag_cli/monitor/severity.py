@@ -24,9 +24,10 @@ RUL, into buffers made once per batch shape); a Python dict is built only for an
 is due. Without numba, :func:`advance_numpy` (the reference: numpy's batch of the filter, one
 call for rows = pumps × faults) runs, with the same numbers (a test holds them equal).
 
-Not streamed: ``prognosis.models`` other than ``[linear]`` and ``prognosis.from_detection``'s
-candidates (see :func:`unsupported`); the Δt-aware filter of an irregular time column
-(a file's Δt is relative to its whole run's median, which a stream does not know yet).
+``prognosis.models`` beyond ``[linear]`` and ``prognosis.from_detection``'s candidates go
+through :mod:`.prognosis` (numpy batches of the models' filters, built from this module's
+steps: :func:`reports`, :func:`running`, :func:`due`, :func:`emit_severity`). Not streamed:
+the Δt-aware filter of an irregular time column (see :func:`unsupported`).
 """
 
 from __future__ import annotations
@@ -64,14 +65,12 @@ class SeverityCore(NamedTuple):
 
 
 def unsupported(config: Config) -> list[str]:
-    """What of the ``prognosis`` section a stream does not follow (said on stderr)."""
-    p = config.prognosis
-    out = []
-    if tuple(p.models) != ("linear",):
-        out.append(f"prognosis.models {list(p.models)} (the stream runs the linear IMM)")
-    if p.from_detection:
-        out.append("prognosis.from_detection (no candidates' forecast before isolation)")
-    return out
+    """What of the ``prognosis`` section a stream does not follow (said on stderr): the
+    degradation models and the candidates are streamed (:mod:`.prognosis`); the Δt-aware
+    filter of an irregular time column is not (a file's Δt is relative to its whole run's
+    median, which a stream does not know yet): the stream's filters count samples."""
+    return ["the Δt-aware severity filter of an irregular time column (the stream's severity filters count "
+            "samples; the RUL's time is the steps × the mean Δt so far)"]
 
 
 def severity_core(config: Config, states: tuple[str, ...]) -> SeverityCore | None:
@@ -167,7 +166,50 @@ def advance_numpy(core, fleet, slots, sel, y: np.ndarray, samples: list[list], a
     G, n, _ = y.shape
     F = len(sc.faults)
     models = len(sc.tuning.Q)
-    # the fault each method reports: its last definite state carried in, as current_fault over the whole run
+    reported, times, t0 = reports(core, fleet, sel, assessed, samples, k0)
+    start, run_rows, index = running(core, fleet, sel, reported)
+    if run_rows.any():
+        pick = np.flatnonzero(run_rows)
+        gs = pick // F
+        initial_state = (fleet.sev_x[sel].reshape(G * F, models, N_AUG)[pick],
+                         fleet.sev_P[sel].reshape(G * F, models, N_AUG, N_AUG)[pick],
+                         fleet.sev_mu[sel].reshape(G * F, models)[pick])
+        run: SeverityRun = estimate_severity(core.config, y[gs], np.zeros((len(pick), 4)), sc.delta[pick % F],
+                                             start.reshape(-1)[pick], tuning=sc.tuning, initial=initial_state)
+        put_rows(fleet, sel, ("sev_x", "sev_P", "sev_mu"), run.final, pick)
+    if not (reported >= 0).any():
+        return
+    found = due(core, fleet, sel, reported, run.s, index, k0)
+    if found is None:
+        return
+    # the interval and the RUL of the emitted (pump, fault, step)s only (severity.csv's numbers of them)
+    row, at = found.row, found.at
+    picked = SeverityRun(run.s[row, at], run.rate[row, at], run.cov[row, at], None, None, 0)
+    fc = forecast(picked.s, picked.rate, picked.cov, sc.limits[found.f], sc.level)
+    emit_severity(core, fleet, slots, seqs, labels, times, t0, found, picked, fc, events)
+
+
+class Due(NamedTuple):
+    """The severity events due in a batch: each one's pump g, event method m, step i of the
+    batch, fault f, whether ŝ first reached the limit there, the step it first did (−1: not
+    yet), its row in the batch's filters and step there, and the step of the stream."""
+
+    g: np.ndarray
+    m: np.ndarray
+    i: np.ndarray
+    f: np.ndarray
+    first: np.ndarray
+    reached: np.ndarray
+    row: np.ndarray
+    at: np.ndarray
+    step: np.ndarray
+
+
+def reports(core, fleet, sel, assessed: np.ndarray, samples: list[list], k0: np.ndarray):
+    """The fault each event method reports at each step of the batch (G, Me, n) (−1: none),
+    its last definite Eq. 13 state carried in as :func:`current_fault` over the whole run
+    (``sev_last`` updated); the samples' times (G, n) and each pump's first time (``sev_t0``)."""
+    n = assessed.shape[-1]
     carried = fleet.sev_last[sel]
     joined = np.concatenate([carried[..., None], assessed], axis=-1)
     current = current_fault(joined)[..., 1:] - 1                                  # (G, methods, n), −1 none
@@ -179,15 +221,24 @@ def advance_numpy(core, fleet, slots, sel, y: np.ndarray, samples: list[list], a
     times = np.array([[np.nan if s[1] is None else s[1] for s in pump] for pump in samples], dtype=float)
     t0 = np.where(np.isnan(fleet.sev_t0[sel]) & (k0 == 0), times[:, 0], fleet.sev_t0[sel])
     fleet.sev_t0[sel] = t0
-    methods = core.event_methods
-    reported = current[:, methods]                                                # (G, Me, n)
-    # the filters that run: every fault's from the pump's first step (severity_from: start, diagnose's
-    # numbers), or (reported) each fault's from the step an event method first reports it
+    return current[:, core.event_methods], times, t0
+
+
+def running(core, fleet, sel, reported: np.ndarray, also: np.ndarray | None = None):
+    """The filters that run: every fault's from the pump's first step (severity_from: start,
+    diagnose's numbers), or (reported) each fault's from the step an event method first
+    reports it (or, ``also`` (G, n) bool, every fault's from the first step it is true:
+    the candidates' window). Returns each row's start (G, F), the rows run (G·F,) and each
+    row's index among them (−1: not run); ``sev_on`` updated."""
+    sc = core.severity
+    G, _, n = reported.shape
+    F = len(sc.faults)
     on = fleet.sev_on[sel]                                                        # (G, F)
     start = np.zeros((G, F), np.int64)
     if sc.from_reported:
-        is_f = reported[:, :, :, None] == np.arange(F)                            # (G, Me, n, F)
-        seen = is_f.any(axis=1)                                                   # (G, n, F)
+        seen = (reported[:, :, :, None] == np.arange(F)).any(axis=1)              # (G, n, F)
+        if also is not None:
+            seen = seen | also[:, :, None]
         new = ~on & seen.any(axis=1)
         start = np.where(new, np.argmax(seen, axis=1), 0)
         run_rows = (on | new).reshape(-1)
@@ -196,27 +247,30 @@ def advance_numpy(core, fleet, slots, sel, y: np.ndarray, samples: list[list], a
         run_rows = np.ones(G * F, bool)
         fleet.sev_on[sel] = True
     index = np.where(run_rows, np.cumsum(run_rows) - 1, -1)                       # (G·F,) row in the run
-    if run_rows.any():
-        pick = np.flatnonzero(run_rows)
-        gs = pick // F
-        initial_state = (fleet.sev_x[sel].reshape(G * F, models, N_AUG)[pick],
-                         fleet.sev_P[sel].reshape(G * F, models, N_AUG, N_AUG)[pick],
-                         fleet.sev_mu[sel].reshape(G * F, models)[pick])
-        run: SeverityRun = estimate_severity(core.config, y[gs], np.zeros((len(pick), 4)), sc.delta[pick % F],
-                                             start.reshape(-1)[pick], tuning=sc.tuning, initial=initial_state)
-        for name, value in zip(("sev_x", "sev_P", "sev_mu"), run.final):
-            whole = getattr(fleet, name)[sel]
-            flat = whole.reshape(G * F, *whole.shape[2:])
-            flat[pick] = value
-            getattr(fleet, name)[sel] = whole
-    if not (reported >= 0).any():
-        return
+    return start, run_rows, index
+
+
+def put_rows(fleet, sel, names: tuple[str, ...], values: tuple, pick: np.ndarray) -> None:
+    """The rows ``pick`` (of pumps × faults) of the fleet's arrays ``names`` set to ``values``."""
+    for name, value in zip(names, values):
+        whole = getattr(fleet, name)[sel]
+        flat = whole.reshape(whole.shape[0] * whole.shape[1], *whole.shape[2:])
+        flat[pick] = value
+        getattr(fleet, name)[sel] = whole
+
+
+def due(core, fleet, sel, reported: np.ndarray, s: np.ndarray, index: np.ndarray, k0: np.ndarray) -> Due | None:
+    """The severity events due: on every ``monitor.report_every``-th step a method reports a
+    fault, and where its ŝ (``s`` (rows run, n)) first reaches the limit (``sev_reached``
+    updated); None if there are none."""
+    sc = core.severity
+    F = len(sc.faults)
+    n = reported.shape[-1]
+    methods = core.event_methods
     step = k0[:, None] + np.arange(n)[None]                                       # (G, n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dt = np.where(np.isnan(times), 1.0, (times - t0[:, None]) / step)         # the mean Δt so far
     g_, m_, i_ = np.nonzero(reported >= 0)
     f_ = reported[g_, m_, i_]
-    s_now = run.s[index[g_ * F + f_], i_]
+    s_now = s[index[g_ * F + f_], i_]
     reached = fleet.sev_reached[sel][:, methods]                                  # (G, Me, F)
     hit = s_now >= sc.limits[f_]
     first = np.zeros(len(g_), bool)
@@ -231,26 +285,39 @@ def advance_numpy(core, fleet, slots, sel, y: np.ndarray, samples: list[list], a
     periodic = (sc.every > 0) & ((step[g_, i_] + 1) % max(sc.every, 1) == 0)
     emit = np.flatnonzero(periodic | first)
     if not len(emit):
-        return
-    # the interval and the RUL of the emitted (pump, fault, step)s only (severity.csv's numbers of them)
-    row, at = index[g_[emit] * F + f_[emit]], i_[emit]
-    picked = SeverityRun(run.s[row, at], run.rate[row, at], run.cov[row, at], None, None, 0)
+        return None
+    g, m, i, f = g_[emit], m_[emit], i_[emit], f_[emit]
+    return Due(g, m, i, f, first[emit], reached[g, m, f], index[g * F + f], i, step[g, i])
+
+
+def mean_dt(times: np.ndarray, t0: np.ndarray, g: int, i: int, step: int) -> float:
+    """The mean Δt so far at sample ``i`` of pump ``g`` of the batch (its ``step`` > 0): the
+    RUL's time unit per step (1 without a time)."""
+    t = times[g, i]
+    return 1.0 if np.isnan(t) else float((t - t0[g]) / step)
+
+
+def emit_severity(core, fleet, slots, seqs, labels, times, t0, d: Due, picked: SeverityRun, fc, events: list,
+                  extra: list[dict] | None = None) -> None:
+    """The severity events ``d`` with their estimates ``picked`` (one element each) and RULs
+    ``fc``; ``extra``: more fields of each (the degradation models' weights)."""
+    sc = core.severity
     est = severity_interval(picked, sc.level)
-    fc = forecast(picked.s, picked.rate, picked.cov, sc.limits[f_[emit]], sc.level)
-    for q, e in enumerate(emit):
-        g, m, i, f = g_[e], m_[e], i_[e], f_[e]
-        j = methods[m]
+    for q in range(len(d.g)):
+        g, i, f, step = int(d.g[q]), int(d.i[q]), int(d.f[q]), int(d.step[q])
         key = sc.faults[f]
         median, lo, hi = (float(a[q]) for a in fc)
-        events.append(event("severity", fleet.ids[slots[g]], int(seqs[g, i]), int(step[g, i]), labels[g][i],
-                            **method_fields(core, j), reason="limit_reached" if first[e] else "report",
+        events.append(event("severity", fleet.ids[slots[g]], int(seqs[g, i]), step, labels[g][i],
+                            **method_fields(core, core.event_methods[int(d.m[q])]),
+                            reason="limit_reached" if d.first[q] else "report",
                             state=key, state_name=core.names.get(key, key),
                             estimate=float(est["s"][q]), lo=float(est["s_lo"][q]), hi=float(est["s_hi"][q]),
                             rate=float(est["rate"][q]),
                             rul={"steps": _finite(median), "lo": _finite(lo), "hi": _finite(hi),
-                                 "time": _finite(median * dt[g, i]) if step[g, i] else None,
+                                 "time": _finite(median * mean_dt(times, t0, g, i, step)) if step else None,
                                  "limit": _finite(sc.limits[f]),
-                                 "limit_reached_step": _reached(reached[g, m, f], step[g, i])}))
+                                 "limit_reached_step": _reached(d.reached[q], step)},
+                            **(extra[q] if extra else {})))
 
 
 def text(e: dict) -> str:
@@ -262,7 +329,9 @@ def text(e: dict) -> str:
     out = (f"{e['state']} severity {e['estimate']:.3g} [{e['lo']:.3g}, {e['hi']:.3g}], rate {e['rate']:.3g}/step, "
            + rul_phrase(rul))
     limit = "∞" if rul["limit"] is None else f"{rul['limit']:.3g}"
-    return out + f" to s = {limit}"
+    weights = [(k.removeprefix("w_"), v) for k, v in e.items() if k.startswith("w_") and v is not None]
+    models = ("; weights " + ", ".join(f"{k} {v:.2f}" for k, v in weights)) if weights else ""
+    return out + f" to s = {limit}" + models
 
 
 def _reached(first: int, step: int) -> int | None:

@@ -4,7 +4,8 @@
 A checkpoint holds every pump's filter means (and covariances where they left the shared
 recursion; otherwise the step count is the steady-state index), the recursion's priors,
 the SVM window's last residuals, the alarm logic, the running NIS, the samples held for the
-unit check, the severity filters, the CSV header and the source's position; and what made it: the config (every
+unit check, the severity filters (and the degradation models' filters and weights, the candidates'
+windows and own weights), the CSV header and the source's position; and what made it: the config (every
 section but ``monitor``) and a digest of the SVM model, so that a restart under another
 config or model is refused, naming what differs.
 """
@@ -21,14 +22,16 @@ from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.io.runfolder import atomic_path
 from pumpdiag_cli.monitor.fit import ARRAYS as FIT_ARRAYS
 from pumpdiag_cli.monitor.methods import ARRAYS as METHOD_ARRAYS
+from pumpdiag_cli.monitor.prognosis import ARRAYS as PROGNOSIS_ARRAYS
 from pumpdiag_cli.monitor.severity import ARRAYS as SEVERITY_ARRAYS
 from pumpdiag_cli.monitor.stream import Core, Fleet
 
 FILE = "checkpoint.npz"
-FORMAT = 3          # 2: with the severity filters; 3: with the extra methods' carries and the model-fit window
+FORMAT = 4          # 2: with the severity filters; 3: with the extra methods' carries and the model-fit window;
+#                     4: with the degradation models' filters and weights and the candidates' carries
 _ARRAYS = ("status", "steps", "general", "x", "P", "prior", "tail", "recent", "normal_run", "alarmed", "value",
-           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS, *METHOD_ARRAYS,
-           *FIT_ARRAYS)
+           "held", "held_p", "alarms", "last_time", "dropped", "nis", "misfit", *SEVERITY_ARRAYS, *PROGNOSIS_ARRAYS,
+           *METHOD_ARRAYS, *FIT_ARRAYS)
 
 
 def config_record(core: Core) -> dict:
@@ -85,7 +88,8 @@ def load(folder: Path, core: Core) -> tuple[Fleet, list[str] | None, dict] | Non
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
-            arrays = {name: data[name] for name in _ARRAYS}
+            # an older format lacks arrays: say so, not that a key is missing
+            arrays = {name: data[name] for name in _ARRAYS} if meta.get("format") == FORMAT else {}
     except (OSError, ValueError, KeyError) as exc:
         raise InputError(f"{path}: not a pumpdiag monitor checkpoint ({exc.__class__.__name__})") from None
     if meta.get("format") != FORMAT:

@@ -31,6 +31,7 @@ from pumpdiag_cli.filters.ukf import LOG_2PI
 from pumpdiag_cli.monitor import events as ev
 from pumpdiag_cli.monitor import fastpath, fit
 from pumpdiag_cli.monitor import methods as mth
+from pumpdiag_cli.monitor import prognosis as prog
 from pumpdiag_cli.monitor import severity as sev
 from pumpdiag_cli.monitor.alarm import AlarmState, initial_alarm, run_held
 from pumpdiag_cli.monitor.parse import Record
@@ -77,6 +78,8 @@ class Core:
         self.fast: fastpath.SharedPath | None = None
         #: the severity filters' constants (None: prognosis.write off), :mod:`.severity`
         self.severity = sev.severity_core(config, self.states)
+        #: the degradation models and the candidates (None: neither), :mod:`.prognosis`
+        self.prognosis = prog.prognosis_core(config, self.severity)
         #: the verdict method's index, whose alarms the model-fit check leaves out (:mod:`.fit`)
         self.fit_method = fit.verdict_index(self)
 
@@ -127,6 +130,13 @@ class Fleet:
     sev_last: np.ndarray = None        # (P, methods) the last definite Eq. 13 state (−1: none yet)
     sev_reached: np.ndarray = None     # (P, methods, faults) the step ŝ first reached the limit (−1)
     sev_t0: np.ndarray = None          # (P,) the first sample's time (the mean Δt of the RUL's time)
+    deg_x: np.ndarray = None           # (P, faults, models, IMM models, 5) prognosis.models' filters (:mod:`.prognosis`)
+    deg_P: np.ndarray = None           # (P, faults, models, IMM models, 5, 5)
+    deg_mu: np.ndarray = None          # (P, faults, models, IMM models) their IMMs' log model probabilities
+    deg_logw: np.ndarray = None        # (P, faults, models) the models' log weights
+    cand_after: np.ndarray = None      # (P, methods) bool: an alarm raised (:mod:`.candidates`)
+    cand_open: np.ndarray = None       # (P, methods) bool: the candidates' window open at the last step
+    cand_logw: np.ndarray = None       # (P, faults) the candidates' own log weights
     pending: list = field(default_factory=list)   # per pump: [(seq, time, label, y, gap)] before the unit check
     seq: int = 0                       # records read so far (each record's number)
     unassigned_dropped: int = 0        # dropped lines that named no pump
@@ -143,7 +153,8 @@ class Fleet:
         f.held, f.held_p, f.alarms = np.zeros((0, n_methods), np.int64), np.zeros((0, n_methods)), np.zeros(0, np.int64)
         f.last_time, f.dropped = np.zeros(0), np.zeros(0, np.int64)
         f.nis, f.misfit = np.zeros(0), np.zeros(0, bool)
-        for name, rows in {**sev.initial(core, 0), **mth.initial(core, 0), **fit.initial(core, 0)}.items():
+        for name, rows in {**sev.initial(core, 0), **prog.initial(core, 0), **mth.initial(core, 0),
+                           **fit.initial(core, 0)}.items():
             setattr(f, name, rows)
         return f
 
@@ -169,6 +180,7 @@ class Fleet:
         }
         grow.update(initial_alarm((k, n_methods), core.alarm[1])._asdict())
         grow.update(sev.initial(core, k))
+        grow.update(prog.initial(core, k))
         grow.update(mth.initial(core, k))
         grow.update(fit.initial(core, k))
         for name, rows in grow.items():
@@ -182,6 +194,8 @@ class Output:
     def __init__(self):
         self.events: list[dict] = []
         self.probabilities: list[tuple] = []
+        #: the last group's probabilities (G, methods, n, states), for the candidates' weights
+        self.p: np.ndarray | None = None
 
 
 def advance(core: Core, fleet: Fleet, records: list[Record], keep_probabilities: bool = False) -> Output:
@@ -298,7 +312,7 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
         if core.fast.usable:
             assessed = fastpath.run(core.fast, core, fleet, slots, sel, y, seqs, labels, k0, n, out, keep, _features)
             if core.severity is not None:
-                sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
+                prog.advance(core, fleet, slots, sel, y, samples, assessed, out.p, seqs, labels, k0, out.events)
             return
     innovations = mth.needs_innovations(core)
     if general:
@@ -348,7 +362,7 @@ def _diagnose_group(core: Core, fleet: Fleet, slots: np.ndarray, samples: list[l
         ev.status(core, fleet, slots, held, p, seqs, labels, k0, every, out.events)
     fit.advance(core, fleet, slots, sel, y, held, k0, seqs, labels, out.events)   # diagnose's model-fit check
     if core.severity is not None:   # after the status events, as on the fast path
-        sev.advance(core, fleet, slots, sel, y, samples, assessed, seqs, labels, k0, out.events)
+        prog.advance(core, fleet, slots, sel, y, samples, assessed, p, seqs, labels, k0, out.events)
     if keep:
         ev.probability_rows(core, [fleet.ids[s] for s in slots], p, assessed, held, labels, k0, out.probabilities)
     fleet.steps[sel] = k0 + n

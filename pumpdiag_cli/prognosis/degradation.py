@@ -168,6 +168,22 @@ def estimate_exponential(config: Config, y: np.ndarray, base_theta: np.ndarray, 
     their covariance (rows, steps, 2, 2), the log-likelihood of each step (rows, steps) and
     the jitter. Batch on the last axis, the loop over steps only. ``dt`` as for
     :func:`estimate_severity`: s + c₀ ← (s + c₀) e^{λ Δt}, each noise a random walk over Δt."""
+    return exponential_run(config, y, base_theta, delta_theta, start, dt)[:4]
+
+
+def exponential_prior(config: Config, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The exponential model's filter at its start, (x (rows, 5), P (rows, 5, 5))."""
+    base_tuning = severity_tuning(config)
+    P0 = base_tuning.P0.copy()
+    P0[RATE, RATE] = (PRIOR_GROWTH_SD / config.schedule.ramp_steps) ** 2
+    return np.broadcast_to(base_tuning.x0, (rows, N_AUG)), np.broadcast_to(P0, (rows, N_AUG, N_AUG))
+
+
+def exponential_run(config: Config, y: np.ndarray, base_theta: np.ndarray, delta_theta: np.ndarray,
+                    start: np.ndarray | None = None, dt: np.ndarray | None = None, initial: tuple | None = None):
+    """:func:`estimate_exponential`, and the filters' last state (x (rows, 5), P (rows, 5, 5));
+    ``initial`` is each row's state to start from (default :func:`exponential_prior`): a
+    stream's batches so continue one filter."""
     y = np.asarray(y, dtype=float)
     rows, steps, _ = y.shape
     base_tuning = severity_tuning(config)
@@ -178,16 +194,15 @@ def estimate_exponential(config: Config, y: np.ndarray, base_theta: np.ndarray, 
     Q[:3, :3, 0] = base_tuning.Q[0, :3, :3]
     Q[S, S, 0] = (EXP_SEVERITY_NOISE / t) ** 2
     Q[RATE, RATE, 0] = (GROWTH_CHANGE / t) ** 2 / t
-    P0 = base_tuning.P0.copy()
-    P0[RATE, RATE] = (PRIOR_GROWTH_SD / t) ** 2
     start = np.zeros(rows, dtype=int) if start is None else np.asarray(start, dtype=int)
     present_all = ~np.isnan(y)
     obs = np.ascontiguousarray(np.moveaxis(np.where(present_all, y, 0.0), 0, -1))   # (steps, 5, rows)
     present = np.moveaxis(present_all, 0, -1)
     base = np.asarray(base_theta, dtype=float).T
     delta = np.asarray(delta_theta, dtype=float).T
-    x = np.repeat(base_tuning.x0[:, None], rows, axis=1)
-    P = np.repeat(P0[..., None], rows, axis=2)
+    x_init, P_init = exponential_prior(config, rows) if initial is None else initial
+    x = np.ascontiguousarray(np.asarray(x_init, dtype=float).T)                      # (5, rows)
+    P = np.ascontiguousarray(np.moveaxis(np.asarray(P_init, dtype=float), 0, -1))    # (5, 5, rows)
     est = np.full((rows, steps, 2), np.nan)
     cov = np.full((rows, steps, 2, 2), np.nan)
     loglik = np.full((rows, steps), np.nan)
@@ -215,19 +230,27 @@ def estimate_exponential(config: Config, y: np.ndarray, base_theta: np.ndarray, 
         est[:, k] = np.where(active[:, None], x[S:].T, np.nan)
         cov[:, k] = np.where(active[:, None, None], np.moveaxis(P[S:, S:], -1, 0), np.nan)
         loglik[:, k] = np.where(active, ll, np.nan)
-    return est, cov, loglik, jitter
+    return est, cov, loglik, jitter, (x.T.copy(), np.moveaxis(P, -1, 0).copy())
 
 
 def model_weights(loglik: np.ndarray, switch: float) -> np.ndarray:
     """Markov-switching model weights (rows, steps, models) from each model's one-step
     log-likelihoods ``loglik`` (models, rows, steps); NaN where a row has not started."""
+    return weights_from(loglik, switch)[0]
+
+
+def weights_from(loglik: np.ndarray, switch: float, log_w: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`model_weights` continued from each row's log weights ``log_w`` (rows, models)
+    (default uniform), and the log weights after the last step (a stream's next batch
+    starts from them)."""
     from scipy.special import logsumexp
 
     n, rows, steps = loglik.shape
     pi = np.full((n, n), switch / max(n - 1, 1))
     np.fill_diagonal(pi, 1.0 - switch if n > 1 else 1.0)
     log_pi = np.log(pi)
-    log_w = np.full((rows, n), -np.log(n))
+    log_w = np.full((rows, n), -np.log(n)) if log_w is None else np.asarray(log_w, dtype=float)
     out = np.full((rows, steps, n), np.nan)
     for k in range(steps):
         ll = loglik[:, :, k].T                                     # (rows, models)
@@ -237,41 +260,51 @@ def model_weights(loglik: np.ndarray, switch: float) -> np.ndarray:
         post -= logsumexp(post, axis=1, keepdims=True)
         log_w = np.where(active[:, None], post, log_w)
         out[:, k] = np.where(active[:, None], np.exp(log_w), np.nan)
-    return out
+    return out, log_w
 
 
 def estimate_models(config: Config, y: np.ndarray, base_theta: np.ndarray, delta_theta: np.ndarray,
-                    start: np.ndarray | None = None, dt: np.ndarray | None = None) -> SeverityRun:
+                    start: np.ndarray | None = None, dt: np.ndarray | None = None,
+                    initial: tuple | None = None) -> SeverityRun:
     """Every model of ``prognosis.models`` on the same rows, and their weights: a
     :class:`SeverityRun` whose (s, ṡ) are the weighted mixture's moments and whose
     ``models`` holds each model's (:class:`DegradationRuns`). numpy only (the linear
-    filters' per-step likelihoods come from the numpy batch)."""
+    filters' per-step likelihoods come from the numpy batch).
+
+    ``initial`` = (each model's filter state, the log weights (rows, models)), as the run's
+    ``final`` holds them (a linear or random-walk model's IMM state (x, P, log μ) of
+    :func:`estimate_severity`, the exponential's (x, P) of :func:`exponential_run`); default
+    the priors and uniform weights. A stream's batches so continue the models and weights."""
     names = tuple(config.prognosis.models)
     rows, steps = np.shape(y)[:2]
-    s, rate, cov, ll = [], [], [], []
+    s, rate, cov, ll, finals = [], [], [], [], []
     growth = np.full((rows, steps, 2), np.nan)
     growth_cov = np.full((rows, steps, 2, 2), np.nan)
     walk_q, jitter, modes = 0.0, 0, None
     c0 = config.prognosis.growth_offset
-    for name in names:
+    states, log_w = (None, None) if initial is None else initial
+    for j, name in enumerate(names):
+        state = None if states is None else states[j]
         if name == "exponential":
-            growth, growth_cov, loglik, jit = estimate_exponential(config, y, base_theta, delta_theta, start, dt)
+            growth, growth_cov, loglik, jit, last = exponential_run(config, y, base_theta, delta_theta, start, dt,
+                                                                    state)
             m_s, lam = growth[..., 0], growth[..., 1]
             J = np.zeros((rows, steps, 2, 2))     # (s, ṡ = λ s) from (s, λ)
             J[..., 0, 0] = 1.0
             J[..., 1, 0], J[..., 1, 1] = lam, m_s + c0
             s.append(m_s), rate.append(lam * (m_s + c0)), cov.append(J @ growth_cov @ np.swapaxes(J, -1, -2))
-            ll.append(loglik)
+            ll.append(loglik), finals.append(last)
             jitter += jit
             continue
         tuning = None
         if name == "random_walk":
             tuning, walk_q = walk_tuning(config)
-        run = estimate_severity(config, y, base_theta, delta_theta, start, compiled=False, tuning=tuning, dt=dt)
-        s.append(run.s), rate.append(run.rate), cov.append(run.cov), ll.append(run.loglik)
+        run = estimate_severity(config, y, base_theta, delta_theta, start, compiled=False, tuning=tuning, dt=dt,
+                                initial=state)
+        s.append(run.s), rate.append(run.rate), cov.append(run.cov), ll.append(run.loglik), finals.append(run.final)
         jitter += run.jitter
         modes = run.modes if modes is None else modes
-    weights = model_weights(np.stack(ll), config.prognosis.model_switch)
+    weights, log_w = weights_from(np.stack(ll), config.prognosis.model_switch, log_w)
     S_, R_, C_ = np.stack(s), np.stack(rate), np.stack(cov)
     w = np.nan_to_num(np.moveaxis(weights, -1, 0))                      # (models, rows, steps)
     x = np.stack([S_, R_])                                               # (2, models, rows, steps)
@@ -279,8 +312,20 @@ def estimate_models(config: Config, y: np.ndarray, base_theta: np.ndarray, delta
     mean, mix_cov = _moments(x, Pm, w)
     runs = DegradationRuns(names, S_, R_, C_, growth, growth_cov, c0, weights, walk_q, config.prognosis.walk_cv)
     mix = SeverityRun(mean[0], mean[1], np.moveaxis(mix_cov, (0, 1), (-2, -1)),
-                      modes if modes is not None else weights, np.full((rows, N_AUG), np.nan), jitter, None, runs)
+                      modes if modes is not None else weights, np.full((rows, N_AUG), np.nan), jitter, None, runs,
+                      final=(tuple(finals), log_w))
     return mix
+
+
+def model_priors(config: Config, rows: int) -> tuple:
+    """:func:`estimate_models`' ``initial`` at the start: every model's prior, uniform weights."""
+    from pumpdiag_cli.prognosis.severity_kernel import prior_state
+
+    states = tuple(exponential_prior(config, rows) if name == "exponential"
+                   else prior_state(walk_tuning(config)[0] if name == "random_walk" else severity_tuning(config), rows)
+                   for name in config.prognosis.models)
+    n = len(config.prognosis.models)
+    return states, np.full((rows, n), -np.log(n))
 
 
 def model_cdfs(runs: DegradationRuns, limit: np.ndarray):
