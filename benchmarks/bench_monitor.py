@@ -6,6 +6,7 @@ loopback, and peak memory against the stream's length and the number of pumps.
     python benchmarks/bench_monitor.py --quick         # 100 pumps, 300 paced samples
     python benchmarks/bench_monitor.py --skip-mqtt     # without the broker (needs mosquitto and paho-mqtt)
     python benchmarks/bench_monitor.py --fleet-severity both   # the fleet with and without severity/RUL
+    python benchmarks/bench_monitor.py --prognosis     # the cost of prognosis.models / from_detection only
 
 Severity and RUL are on (``prognosis.write``, the default) in every figure unless it says
 otherwise: the monitor streams them and ``diagnose`` writes severity.csv, so the fleet's ratio
@@ -117,10 +118,12 @@ def paced_latency(model: Path, sets: list[str], one: Path, samples: int, echo: b
     return np.array(out)
 
 
-def in_process(model: Path, sets: list[str], pumps: int, steps: int, every: int) -> dict[str, np.ndarray]:
+def in_process(model: Path, sets: list[str], pumps: int, steps: int, every: int,
+               variants: dict[str, list[str]] | None = None) -> dict[str, np.ndarray]:
     """``monitor.stream.advance`` of one sample per pump at a time, severity on and off
     alternating sample by sample (the same records, ``monitor.report_every`` = ``every``):
-    seconds per pump-sample, from step 40."""
+    seconds per pump-sample, from step 40. ``variants``: other configs (name → --set
+    values) alternated the same way instead of severity on/off."""
     from pumpdiag_cli.commands.common import load_or_train, quiet
     from pumpdiag_cli.commands.monitor import _warm_up
     from pumpdiag_cli.config import load_config
@@ -130,13 +133,14 @@ def in_process(model: Path, sets: list[str], pumps: int, steps: int, every: int)
 
     plain = [s for s in sets if s != "--set"]
     runs = {}
-    for write in ("true", "false"):
-        config = load_config(None, [*plain, f"prognosis.write={write}", f"monitor.report_every={every}"])
+    variants = variants or {w: [f"prognosis.write={w}"] for w in ("true", "false")}
+    for name, extra in variants.items():
+        config = load_config(None, [*plain, *extra, f"monitor.report_every={every}"])
         with tempfile.TemporaryDirectory() as tmp:
             svm = load_or_train(config, model, Path(tmp), quiet)["S0"]
         core = Core(config, svm)
         _warm_up(core)
-        runs[write] = (core, Fleet.empty(core))
+        runs[name] = (core, Fleet.empty(core))
     quarter = steps // 4
     sim = load_config(None, [f"schedule.normal_steps={quarter}", f"schedule.ramp_steps={2 * quarter}",
                              f"schedule.fault_steps={steps - 3 * quarter}"])
@@ -150,6 +154,23 @@ def in_process(model: Path, sets: list[str], pumps: int, steps: int, every: int)
             if k >= 40:
                 times[write].append((time.perf_counter() - t) / pumps)
     return {w: np.array(v) for w, v in times.items()}
+
+
+#: The prognosis variants of ``--prognosis``, alternated sample by sample.
+PROGNOSIS = {"linear IMM": [],
+             "3 models": ["prognosis.models=[linear,exponential,random_walk]"],
+             "candidates": ["prognosis.from_detection=true"],
+             "3 models + candidates": ["prognosis.models=[linear,exponential,random_walk]",
+                                       "prognosis.from_detection=true"]}
+
+
+def prognosis_costs(model: Path, sets: list[str], pumps: int) -> None:
+    """Per pump-sample in process, each variant of :data:`PROGNOSIS` alternating (report_every 10)."""
+    for n, steps in ((1, 400), (pumps, 100)):
+        inp = in_process(model, sets, n, steps, 10, PROGNOSIS)
+        print(f"in process, monitor.stream.advance, {n} pump(s), one sample each at a time, report_every 10 "
+              f"({load()}): " + "; ".join(f"{k} {np.median(v) * 1e6:.1f} µs" for k, v in inp.items())
+              + " per pump-sample (median, alternating)")
 
 
 def free_port() -> int:
@@ -219,6 +240,9 @@ def main() -> None:
     ap.add_argument("--fleet-severity", choices=("on", "off", "both"), default="on",
                     help="the fleet with severity/RUL on (the default: monitor streams them, diagnose writes "
                          "severity.csv), off (prognosis.write=false on both), or both")
+    ap.add_argument("--prognosis", action="store_true",
+                    help="only the in-process cost per pump-sample of prognosis.models and prognosis.from_detection "
+                         "(1 pump and --pumps pumps, alternating with the linear IMM alone)")
     args = ap.parse_args()
     if args.quick:
         args.pumps, args.paced = 100, 300
@@ -235,6 +259,9 @@ def main() -> None:
         print(f"# pumpdiag monitor benchmark ({os.cpu_count()} cores); severity/RUL on (prognosis.write, the "
               "default) unless a line says otherwise")
 
+        if args.prognosis:
+            prognosis_costs(model, sets, args.pumps)
+            return
         one = recording(config, 1, 4000, tmp / "one.csv")
         lat = paced_latency(model, sets, one, args.paced)
         floor = paced_latency(model, sets, one, args.paced, echo=True)
