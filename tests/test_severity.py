@@ -261,9 +261,9 @@ def test_profiles():
     s = profile_values(step.schedule.profile, 200)
     assert (s[:49] == 0).all() and (s[49:] == 0.8).all()
     walk = load_config(None, ["schedule.profile.kind=random_walk"])
-    a = single_fault(walk, "S2").ramp
-    b = single_fault(walk, "S2").ramp
-    assert np.array_equal(a, b) and not np.array_equal(a, single_fault(walk, "S3").ramp)   # keyed by scenario
+    a = single_fault(walk, "S2").ramps([0])[0]
+    b = single_fault(walk, "S2").ramps([0])[0]
+    assert np.array_equal(a, b) and not np.array_equal(a, single_fault(walk, "S3").ramps([0])[0])   # keyed by scenario
     ramp = a[100:300]
     assert ramp[-1] == pytest.approx(1.0) and np.all(np.diff(ramp) >= 0) and not np.allclose(ramp, np.arange(1, 201) / 200)
 

@@ -217,24 +217,26 @@ def detection_metrics(config: Config, c: Candidates, mi: int, reported_fault: np
     forecast: the reported fault's, or the mixture before isolation) and
     ``rul_error_<f>_detection`` (that forecast's relative RUL error at f of the ramp).
     ``reported_fault``/``reported_rul`` (seeds, steps): the method's report after isolation;
-    ``true_rul`` (steps,): NaN where there is no end of life ahead."""
+    ``true_rul`` (steps,) or (seeds, steps) (a path per seed): NaN where there is no end of life ahead."""
     seeds, _, steps = c.window.shape
     k = np.arange(steps)
+    true_rul = np.broadcast_to(true_rul, (seeds, steps))
     rul = np.where(c.window[:, mi], c.mix.median[:, mi], np.where(reported_fault >= 0, reported_rul, np.nan))
     has = (reported_fault >= 0) | c.window[:, mi]
     alarm = c.alarmed[:, mi] & (k[None] >= onset)
     det = np.where(alarm.any(axis=1), np.argmax(alarm, axis=1), steps)
     live = np.isfinite(true_rul) & (true_rul > 0)
-    span = (k[None] >= det[:, None]) & live[None]
+    span = (k[None] >= det[:, None]) & live
     with np.errstate(invalid="ignore", divide="ignore"):
         share = (has & span).sum(axis=1) / span.sum(axis=1)
     out = {"forecast_share": np.where(span.any(axis=1), share, np.nan)}
     for f in RUL_FRACTIONS:
         kf = onset + int(round(f * config.schedule.ramp_steps)) - 1
         key = f"rul_error_{int(f * 100)}_detection"
-        if kf >= steps or not live[kf]:
+        if kf >= steps or not live[:, kf].any():
             out[key] = np.full(seeds, np.nan)
             continue
         with np.errstate(invalid="ignore"):
-            out[key] = np.where(has[:, kf], np.abs(rul[:, kf] - true_rul[kf]) / true_rul[kf], np.nan)
+            out[key] = np.where(has[:, kf] & live[:, kf], np.abs(rul[:, kf] - true_rul[:, kf]) / true_rul[:, kf],
+                                np.nan)
     return out

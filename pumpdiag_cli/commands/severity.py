@@ -20,7 +20,7 @@ from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis.metrics import isolation_step
 from pumpdiag_cli.diagnosis.probability import assess
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, methods, single_model_set
-from pumpdiag_cli.experiments.simulate import Scenario, profile_generator, scenario_by_name, simulate
+from pumpdiag_cli.experiments.simulate import Scenario, scenario_by_name, simulate
 from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
 from pumpdiag_cli.prognosis.degradation import estimator, mixture_forecast
 from pumpdiag_cli.prognosis.rul import (
@@ -30,7 +30,6 @@ from pumpdiag_cli.prognosis.rul import (
     forecast,
     limit_severity,
     prognosis_metrics,
-    true_end_of_life,
 )
 from pumpdiag_cli.prognosis.rul import true_rul_rows as _true_rul_rows
 from pumpdiag_cli.prognosis.severity import (
@@ -40,7 +39,7 @@ from pumpdiag_cli.prognosis.severity import (
     rows_for_faults,
     single_fault_rows,
 )
-from pumpdiag_cli.pump.faults import combined_theta, two_fault_ramps
+from pumpdiag_cli.pump.faults import combined_theta
 from pumpdiag_cli.report import tables
 from pumpdiag_cli.report.held_severity import held_estimates
 from pumpdiag_cli.report.prognosis_table import KNOWN, METRICS, estimator_text, prognosis_markdown, summarise
@@ -253,8 +252,8 @@ def stage_metrics(config: Config, stage: Stage, probs: dict[str, np.ndarray], fa
         for key in ("valid_steps", "covered_steps", *METRICS):
             part[key] = m[key]
         if stage.candidates is not None and method != KNOWN:   # scored from detection on, too
-            eol = true_end_of_life(true_severity, limit, onset)
-            true_rul = np.where((eol >= 0) & (k <= eol) & (k >= onset), eol - k, np.nan).astype(float)
+            truth = np.broadcast_to(np.asarray(true_severity, dtype=float), (len(seeds), steps))
+            true_rul = _true_rul_rows(truth, limit, np.full(len(seeds), onset))
             for key, value in detection_metrics(config, stage.candidates, mi, rep.fault[:, mi], fc.median[:, mi],
                                                 true_rul, onset).items():
                 part[key] = value
@@ -279,12 +278,14 @@ def scenario_outputs(config: Config, scenario: Scenario, y: np.ndarray, d: Diagn
     stage = single_stage(config, y, d, known=fault)
     onset = scenario.onsets[0]
     probs = {tables.method_label(m, a): p[..., d.states.index(fault)] for m, a, p in methods(d)}
-    frame = stage_frame(stage, [scenario.name] * len(seeds), seeds, true_severity=scenario.ramp, true_fault=fault,
+    truth = scenario.ramps(seeds)         # (steps,), or (seeds, steps) on a random walk
+    frame = stage_frame(stage, [scenario.name] * len(seeds), seeds, true_severity=truth, true_fault=fault,
                         onset=onset)
-    metrics = stage_metrics(config, stage, probs, fault, scenario.ramp, onset, scenario.name, seeds)
+    metrics = stage_metrics(config, stage, probs, fault, truth, onset, scenario.name, seeds)
     if figure and out is not None:
         title = f"Severity and RUL ({scenario.name}), seed {seeds[0]}"
-        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage, 0, scenario.ramp, fault, title, onset),
+        first = truth if truth.ndim == 1 else truth[0]
+        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage, 0, first, fault, title, onset),
                                         f"severity_{scenario.name}")], children=1)
     return SeverityOutputs([frame], [metrics])
 
@@ -301,8 +302,7 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     threshold = config.diagnosis.threshold
     steps = y.shape[1]
     k = np.arange(steps)
-    r1, r2 = two_fault_ramps(config.schedule, (profile_generator(config, scenario.name, 1),
-                                               profile_generator(config, scenario.name, 2)))
+    r1, r2 = scenario.severities(range(seeds))   # (steps,) each, or (seeds, steps) on a random walk
     n_set1 = d.first_set.size
     # stage 1: the single set until the switch
     faults = d.first_set.states[1:]
@@ -336,7 +336,8 @@ def pair_outputs(config: Config, first: str, second: str, models: dict[str, Any]
     mets = [stage_metrics(config, stage2, {}, second, r2, scenario.onsets[1], scenario.name, range(seeds), 2, iso2)]
     if out is not None:
         title = f"Severity and RUL of the second fault ({scenario.name}), seed 0"
-        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage2, 0, r2, second, title,
+        r2_first = r2 if r2.ndim == 1 else r2[0]
+        figurefiles.draw_figures(out, [(lambda: severity_figure(config, stage2, 0, r2_first, second, title,
                                                                 scenario.onsets[1]), f"severity_{scenario.name}")],
                                  children=1)
     return SeverityOutputs(frames, mets)

@@ -14,8 +14,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pumpdiag_cli.config import Config
-from pumpdiag_cli.pump.faults import NORMAL, combined_theta, single_fault_ramp, theta_of, two_fault_ramps
+from pumpdiag_cli.config import Config, ScheduleConfig
+from pumpdiag_cli.pump.faults import (
+    NORMAL,
+    combined_theta,
+    held_ramp,
+    profile_values,
+    single_fault_ramp,
+    theta_of,
+    two_fault_ramps,
+    two_fault_schedule,
+)
 from pumpdiag_cli.pump.model import measure, nominal_measurement, operating_state
 
 
@@ -30,59 +39,123 @@ def generator(base_seed: int, domain: str, index: int) -> np.random.Generator:
 
 
 @dataclass(frozen=True)
+class Walks:
+    """How a random-walk scenario draws its severity paths: one per (scenario, seed index)
+    and fault, keyed by the base seed, the scenario's name, the fault's order and the seed
+    index (never by worker or order of the seeds), so a chunk of seeds draws the same paths
+    as the whole run."""
+
+    base_seed: int
+    schedule: ScheduleConfig
+    changes: tuple[np.ndarray, ...]   # (4,) the full θ of each fault, in order of onset
+
+    def severities(self, name: str, seed_indices: Sequence[int]) -> tuple[np.ndarray, ...]:
+        """Each fault's severity r(k) per seed, (seeds, steps) each."""
+        t = self.schedule.ramp_steps
+        values = [np.stack([profile_values(self.schedule.profile, t, profile_generator_of(self.base_seed, name, order, i))
+                            for i in seed_indices]).reshape(len(seed_indices), t)
+                  for order in range(1, len(self.changes) + 1)]
+        if len(values) == 1:
+            return (held_ramp(self.schedule, values[0]),)
+        return two_fault_schedule(self.schedule, values[0], values[1])
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """What happens to the pump over the steps of one experiment."""
+    """What happens to the pump over the steps of one experiment.
+
+    ``theta`` and ``ramp`` are the same for every seed, except on a random-walk profile
+    (``walks``), where every seed has a path of its own and they are None: read them through
+    :meth:`thetas` / :meth:`ramps` / :meth:`severities`, which work for every profile."""
 
     name: str                    # "S1", "S1+S2", "U1"
     faults: tuple[str, ...]      # the faults in order of onset
-    theta: np.ndarray            # (steps, 4) the true parameter change per step
-    ramp: np.ndarray             # (steps,) severity of the fault developing at that step
+    theta: np.ndarray | None     # (steps, 4) the true parameter change per step (None: per seed)
+    ramp: np.ndarray | None      # (steps,) severity of the fault developing at that step (None: per seed)
     true_state: np.ndarray       # (steps,) str: S0 before onset, then the fault (combined: "S1+S2")
     onsets: tuple[int, ...]      # first ramp step of each fault
     ramp_steps: int              # transition length T of Eq. 22–23
+    walks: Walks | None = None   # a random-walk profile: the paths, drawn per seed
+    fault_ramps: tuple[np.ndarray, ...] | None = None   # (steps,) each fault's severity (shared paths)
 
     @property
     def steps(self) -> int:
-        return len(self.ramp)
+        return len(self.true_state)
+
+    @property
+    def per_seed(self) -> bool:
+        """Whether each seed has a severity path of its own (a random-walk profile)."""
+        return self.walks is not None
+
+    def severities(self, seed_indices: Sequence[int]) -> tuple[np.ndarray, ...]:
+        """Each fault's true severity: (steps,) shared by the seeds, or (seeds, steps) per seed."""
+        if self.walks is not None:
+            return self.walks.severities(self.name, seed_indices)
+        return self.fault_ramps if self.fault_ramps is not None else (self.ramp,)
+
+    def ramps(self, seed_indices: Sequence[int]) -> np.ndarray:
+        """The severity of the fault developing at each step: ``ramp`` (steps,), or
+        (seeds, steps) per seed."""
+        if self.walks is None:
+            return self.ramp
+        r = self.severities(seed_indices)
+        return r[0] if len(r) == 1 else np.where(np.arange(self.steps) >= self.onsets[1], r[1], r[0])
+
+    def thetas(self, seed_indices: Sequence[int]) -> np.ndarray:
+        """The true parameter change: ``theta`` (steps, 4), or (seeds, steps, 4) per seed."""
+        if self.walks is None:
+            return self.theta
+        return sum(r[..., None] * change for r, change in zip(self.severities(seed_indices), self.walks.changes))
 
 
-def profile_generator(config: Config, scenario: str, order: int = 1) -> np.random.Generator | None:
-    """The generator of a random-walk severity profile: one path per scenario (and per fault
-    of a pair), keyed by the base seed and the scenario's name, shared by its noise seeds."""
+def profile_generator_of(base_seed: int, scenario: str, order: int, seed_index: int) -> np.random.Generator:
+    """The generator of a random-walk severity path: fault ``order`` (1, 2) of ``scenario``
+    on seed ``seed_index``."""
+    return generator(base_seed, f"profile:{scenario}:{order}", int(seed_index))
+
+
+def _walks(config: Config, changes: Sequence[np.ndarray]) -> Walks | None:
     if config.schedule.profile.kind != "random_walk":
         return None
-    return generator(config.monte_carlo.base_seed, f"profile:{scenario}", order)
+    return Walks(config.monte_carlo.base_seed, config.schedule, tuple(changes))
+
+
+def _single(config: Config, name: str, change: np.ndarray) -> Scenario:
+    onset = config.schedule.normal_steps
+    steps = onset + config.schedule.ramp_steps + config.schedule.fault_steps
+    true_state = np.where(np.arange(steps) >= onset, name, NORMAL)
+    walks = _walks(config, [change])
+    if walks is not None:
+        return Scenario(name, (name,), None, None, true_state, (onset,), config.schedule.ramp_steps, walks)
+    ramp = single_fault_ramp(config.schedule)
+    return Scenario(name, (name,), ramp[:, None] * change, ramp, true_state, (onset,), config.schedule.ramp_steps)
 
 
 def single_fault(config: Config, fault: str) -> Scenario:
     """The paper's single-fault run: 100 normal, 200 ramp, 100 full (SPEC §2)."""
-    ramp = single_fault_ramp(config.schedule, profile_generator(config, fault))
-    theta = ramp[:, None] * theta_of(config.faults[fault].change)
-    onset = config.schedule.normal_steps
-    true_state = np.where(np.arange(len(ramp)) >= onset, fault, NORMAL)
-    return Scenario(fault, (fault,), theta, ramp, true_state, (onset,), config.schedule.ramp_steps)
+    return _single(config, fault, theta_of(config.faults[fault].change))
 
 
 def unknown_fault(config: Config, name: str) -> Scenario:
     """A single-fault run whose change is outside the catalogue (``scenarios.unknown``)."""
-    ramp = single_fault_ramp(config.schedule, profile_generator(config, name))
-    theta = ramp[:, None] * theta_of(config.scenarios.unknown[name])
-    onset = config.schedule.normal_steps
-    true_state = np.where(np.arange(len(ramp)) >= onset, name, NORMAL)
-    return Scenario(name, (name,), theta, ramp, true_state, (onset,), config.schedule.ramp_steps)
+    return _single(config, name, theta_of(config.scenarios.unknown[name]))
 
 
 def two_faults(config: Config, first: str, second: str) -> Scenario:
     """Two faults in sequence: 100/200/100/200/100 with the first held (SPEC §2, §8)."""
     name = f"{first}+{second}"
-    r1, r2 = two_fault_ramps(config.schedule, (profile_generator(config, name, 1), profile_generator(config, name, 2)))
-    theta = r1[:, None] * combined_theta(config, (first,)) + r2[:, None] * combined_theta(config, (second,))
     s = config.schedule
     onsets = (s.normal_steps, s.normal_steps + s.ramp_steps + s.fault_steps)
-    k = np.arange(len(r1))
-    true_state = np.where(k >= onsets[1], f"{first}+{second}", np.where(k >= onsets[0], first, NORMAL))
+    k = np.arange(onsets[1] + s.ramp_steps + s.fault_steps)
+    true_state = np.where(k >= onsets[1], name, np.where(k >= onsets[0], first, NORMAL))
+    changes = (combined_theta(config, (first,)), combined_theta(config, (second,)))
+    walks = _walks(config, changes)
+    if walks is not None:
+        return Scenario(name, (first, second), None, None, true_state, onsets, s.ramp_steps, walks)
+    r1, r2 = two_fault_ramps(s)
+    theta = r1[:, None] * changes[0] + r2[:, None] * changes[1]
     ramp = np.where(k >= onsets[1], r2, r1)
-    return Scenario(f"{first}+{second}", (first, second), theta, ramp, true_state, onsets, s.ramp_steps)
+    return Scenario(name, (first, second), theta, ramp, true_state, onsets, s.ramp_steps, fault_ramps=(r1, r2))
 
 
 def healthy(steps: int, name: str = "healthy") -> Scenario:
@@ -100,10 +173,10 @@ def scenario_by_name(config: Config, name: str) -> Scenario:
     return single_fault(config, name)
 
 
-def clean_measurements(config: Config, scenario: Scenario) -> np.ndarray:
+def clean_measurements(config: Config, scenario: Scenario, seed_indices: Sequence[int] = (0,)) -> np.ndarray:
     """Noise-free y = g(x₀, θ(k)) of the model with the true state held at the operating
-    point, (steps, 5)."""
-    return measure(operating_state(config.pump), scenario.theta, config.pump)
+    point, (steps, 5) (on a random walk (seeds, steps, 5), one path per seed)."""
+    return measure(operating_state(config.pump), scenario.thetas(seed_indices), config.pump)
 
 
 def sigma_array(sigma: float | Sequence[float]) -> float | np.ndarray:
@@ -168,7 +241,7 @@ def plant_measurements(config: Config, scenario: Scenario, seed_indices: Sequenc
     With the default plant this is :func:`clean_measurements`."""
     pump = config.plant_pump
     x = plant_state(config, scenario, seed_indices)
-    clean = measure(x, scenario.theta, pump)
+    clean = measure(x, scenario.thetas(seed_indices), pump)
     bias = np.asarray(config.plant.bias_relative)
     if bias.any():
         clean = clean + bias * nominal_measurement(pump)

@@ -158,6 +158,12 @@ def true_end_of_life(severity: np.ndarray, limit: float, start: int = 0) -> int:
     return int(hit[0]) + start if len(hit) else -1
 
 
+def true_end_of_life_rows(true_severity: np.ndarray, limit: float, start: int = 0) -> np.ndarray:
+    """:func:`true_end_of_life` of every row of ``true_severity`` (rows, steps) at once: (rows,)."""
+    hit = true_severity[:, start:] >= limit - 1e-12
+    return np.where(hit.any(axis=1), np.argmax(hit, axis=1) + start, -1)
+
+
 def true_rul_rows(true_severity: np.ndarray, limit: float, onset: np.ndarray) -> np.ndarray:
     """The true RUL (steps to the true end of life, from onset on; NaN elsewhere) of every run at once: ``true_severity`` (runs, steps), ``onset`` (runs,)."""
     k = np.arange(true_severity.shape[1])
@@ -176,7 +182,8 @@ def prognosis_metrics(config: Config, est: dict[str, np.ndarray], fc: Forecast, 
     """Per-row metrics (rows = seeds of one fault and method).
 
     ``est`` holds s, s_lo, s_hi (rows, steps); ``valid`` (rows, steps) marks the steps on
-    which the method reports this fault (from its isolation on); ``true_severity`` (steps,).
+    which the method reports this fault (from its isolation on); ``true_severity`` (steps,), or
+    (rows, steps) when every row has a severity path of its own (a random walk).
     Returns arrays of shape (rows,), NaN where not available:
 
     * ``severity_rmse``, ``coverage``: over the valid steps (``covered_steps`` of the
@@ -202,37 +209,41 @@ def prognosis_metrics(config: Config, est: dict[str, np.ndarray], fc: Forecast, 
     coverage = np.where(n_valid > 0, coverage, np.nan)
     out = {"valid_steps": n_valid.astype(float), "covered_steps": covered.astype(float), "severity_rmse": rmse,
            "coverage": coverage}
-    eol = true_end_of_life(true_severity, limit, onset)
+    truth = np.broadcast_to(np.asarray(true_severity, dtype=float), (rows, steps))
+    eol = true_end_of_life_rows(truth, limit, onset)            # (rows,): a path of its own per row
     k = np.arange(steps)
-    true_rul = np.where((eol >= 0) & (k <= eol), eol - k, np.nan).astype(float)
+    true_rul = np.where((eol[:, None] >= 0) & (k[None, :] <= eol[:, None]), eol[:, None] - k[None, :],
+                        np.nan).astype(float)
     for f in RUL_FRACTIONS:
         kf = onset + int(round(f * ramp_steps)) - 1
-        if eol < 0 or kf >= steps or kf >= eol:
+        if kf >= steps:
             out[f"rul_error_{int(f * 100)}"] = np.full(rows, np.nan)
             continue
         with np.errstate(invalid="ignore"):
-            rel = np.abs(fc.median[:, kf] - true_rul[kf]) / true_rul[kf]
-        out[f"rul_error_{int(f * 100)}"] = np.where(valid[:, kf], rel, np.nan)
-    if eol < 0 or eol <= onset:
+            rel = np.abs(fc.median[:, kf] - true_rul[:, kf]) / true_rul[:, kf]
+        out[f"rul_error_{int(f * 100)}"] = np.where(valid[:, kf] & (eol >= 0) & (kf < eol), rel, np.nan)
+    scored = (eol >= 0) & (eol > onset)
+    if not scored.any():
         out.update(horizon=np.full(rows, np.nan), alpha_lambda=np.full(rows, np.nan), cone_mass=np.full(rows, np.nan))
         return out
     life = eol - onset
-    window = slice(onset, eol)
+    window = (k[None, :] >= onset) & (k[None, :] < eol[:, None])
     with np.errstate(invalid="ignore"):
-        good = valid[:, window] & (np.abs(fc.median[:, window] - true_rul[window]) <= p.alpha * life)
+        good = valid & (np.abs(fc.median - true_rul) <= p.alpha * life[:, None])
     # first step from which every step up to EoL is good: scan from the end
-    bad_after = np.flip(np.logical_or.accumulate(np.flip(~good, axis=1), axis=1), axis=1)
-    stays = ~bad_after
+    bad_after = np.flip(np.logical_or.accumulate(np.flip(window & ~good, axis=1), axis=1), axis=1)
+    stays = ~bad_after & window
     first = np.where(stays.any(axis=1), np.argmax(stays, axis=1), -1)
-    out["horizon"] = np.where(first >= 0, life - first, np.nan).astype(float)
-    k_lam = onset + int(round(p.lam * life))
-    r = true_rul[k_lam]
-    mass = rul_cdf(np.float64((1 + p.alpha) * r), est["s"][:, k_lam], est["rate"][:, k_lam], cov[:, k_lam], limit) \
-        - rul_cdf(np.float64((1 - p.alpha) * r), est["s"][:, k_lam], est["rate"][:, k_lam], cov[:, k_lam], limit)
-    mass = np.maximum(mass, 0.0)
-    ok = valid[:, k_lam]
+    out["horizon"] = np.where(scored & (first >= 0), eol - first, np.nan).astype(float)
+    k_lam = np.where(scored, onset + np.round(p.lam * life).astype(int), onset)
+    at = np.arange(rows), k_lam
+    r = true_rul[at]
     with np.errstate(invalid="ignore"):
-        hit = np.abs(fc.median[:, k_lam] - r) <= p.alpha * r
+        mass = rul_cdf((1 + p.alpha) * r, est["s"][at], est["rate"][at], cov[at], limit) \
+            - rul_cdf((1 - p.alpha) * r, est["s"][at], est["rate"][at], cov[at], limit)
+        hit = np.abs(fc.median[at] - r) <= p.alpha * r
+    mass = np.maximum(mass, 0.0)
+    ok = valid[at] & scored
     out["cone_mass"] = np.where(ok, mass, np.nan)
     out["alpha_lambda"] = np.where(ok, hit.astype(float), np.nan)
     return out

@@ -69,8 +69,17 @@ def single_fault_ramp(schedule: ScheduleConfig, rng: np.random.Generator | None 
     carries 1/T of the fault and the last all of it), then the ramp's last value over the
     fault steps.
     """
-    ramp = profile_values(schedule.profile, schedule.ramp_steps, rng)
-    return np.concatenate([np.zeros(schedule.normal_steps), ramp, np.full(schedule.fault_steps, ramp[-1])])
+    return held_ramp(schedule, profile_values(schedule.profile, schedule.ramp_steps, rng))
+
+
+def held_ramp(schedule: ScheduleConfig, values: np.ndarray, before: int | None = None) -> np.ndarray:
+    """Profile ``values`` (..., T) of one ramp placed in a schedule: 0 over ``before`` steps
+    (default the normal steps), the values, then their last value over the fault steps;
+    shape (..., before + T + fault_steps)."""
+    before = schedule.normal_steps if before is None else before
+    lead = values.shape[:-1]
+    return np.concatenate([np.zeros((*lead, before)), values,
+                           np.broadcast_to(values[..., -1:], (*lead, schedule.fault_steps))], axis=-1)
 
 
 def two_fault_ramps(schedule: ScheduleConfig, rngs: tuple[np.random.Generator | None, np.random.Generator | None]
@@ -80,13 +89,15 @@ def two_fault_ramps(schedule: ScheduleConfig, rngs: tuple[np.random.Generator | 
     With the paper's 100/200/100 this is 100/200/100/200/100 = 700 steps; the second ramp
     starts where the single-fault schedule would have ended. Both ramps follow the profile.
     """
-    first = single_fault_ramp(schedule, rngs[0])
     t = schedule.ramp_steps
-    first = np.concatenate([first, np.full(t + schedule.fault_steps, first[-1])])
-    ramp2 = profile_values(schedule.profile, t, rngs[1])
-    second = np.concatenate([
-        np.zeros(schedule.normal_steps + t + schedule.fault_steps),
-        ramp2,
-        np.full(schedule.fault_steps, ramp2[-1]),
-    ])
-    return first, second
+    return two_fault_schedule(schedule, profile_values(schedule.profile, t, rngs[0]),
+                              profile_values(schedule.profile, t, rngs[1]))
+
+
+def two_fault_schedule(schedule: ScheduleConfig, first: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`two_fault_ramps` of given profile values (..., T) of each ramp."""
+    t = schedule.ramp_steps
+    r1 = held_ramp(schedule, first)
+    r1 = np.concatenate([r1, np.broadcast_to(r1[..., -1:], (*r1.shape[:-1], t + schedule.fault_steps))], axis=-1)
+    r2 = held_ramp(schedule, second, schedule.normal_steps + t + schedule.fault_steps)
+    return r1, r2

@@ -26,11 +26,12 @@ def method_label(method: str, alpha_p: float) -> str:
 def measurements_frame(scenario: Scenario, seeds: Sequence[int], y: np.ndarray) -> pd.DataFrame:
     """One row per seed × step: scenario, seed, step, ramp, true_state and the five channels."""
     n_seeds, steps, _ = y.shape
+    ramp = scenario.ramps(seeds)     # (steps,), or (seeds, steps): a random-walk path per seed
     frame = pd.DataFrame({
         "scenario": scenario.name,
         "seed": np.repeat(np.asarray(seeds), steps),
         "step": np.tile(np.arange(steps), n_seeds),
-        "ramp": np.tile(scenario.ramp, n_seeds),
+        "ramp": np.tile(ramp, n_seeds) if ramp.ndim == 1 else ramp.reshape(-1),
         "true_state": np.tile(scenario.true_state, n_seeds),
     })
     for c, name in enumerate(CHANNELS):
