@@ -10,9 +10,8 @@ profiles,detection,detection-plant,plant,jitter`` to run some parts). Prints, pe
    ŝ, per fault, for linear (the paper), exponential (``rate: 3``) and random-walk wear,
    with today's linear estimator (``prognosis.models: [linear]``) and with the weighted
    models (``[linear, exponential, random_walk]``), and the weights at 50 %. The simulator's
-   random walk is one path per scenario, shared by the seeds, so its row measures one path
-   per fault; "random walk, per seed" gives every seed a path of its own, and the shared
-   path's bound says what a forecaster told the true s could reach on it.
+   random walk draws a path per seed, so its row measures 100 realisations of the wear
+   (``--profile "random walk"`` runs that profile only).
 2. **From detection on** (``prognosis.from_detection``), MM and SVM-MM(0.98) on the paper's
    linear ramp: the share of steps between the first alarm after onset and the true end of
    life with a forecast, and the RUL error at 50 % of the ramp of that forecast (the
@@ -64,7 +63,7 @@ def known_fault(config: Config, fault: str, seeds: int) -> dict[str, float]:
     onset = config.schedule.normal_steps
     steps = y.shape[1]
     valid = np.broadcast_to(np.arange(steps) >= onset, (len(y), steps))
-    m = prognosis_metrics(config, severity_interval(run, level), fc, run.cov, valid, scenario.ramp, onset,
+    m = prognosis_metrics(config, severity_interval(run, level), fc, run.cov, valid, scenario.ramps(range(seeds)), onset,
                           config.schedule.ramp_steps, 1.0)
     out = {"rul50": float(np.nanmedian(m["rul_error_50"])),
            "coverage": pooled_coverage(m["valid_steps"], m["covered_steps"])}
@@ -72,47 +71,6 @@ def known_fault(config: Config, fault: str, seeds: int) -> dict[str, float]:
         k = onset + config.schedule.ramp_steps // 2 - 1
         out["weights"] = np.nanmedian(run.models.weights[:, k], axis=0)
     return out
-
-
-def path_per_seed(config: Config, fault: str, seeds: int) -> dict[str, float]:
-    """:func:`known_fault` on the random walk with a path of its own for every seed (the
-    simulator draws one path per scenario, shared by its noise seeds; here seed i's path is
-    the scenario's under base seed + i + 1). The bridge reaches 1 at the ramp's last step on
-    every path, so the true RUL is the same; the severity's coverage is scored per path."""
-    mc = config.monte_carlo
-    scenarios = [single_fault(config.model_copy(update={"monte_carlo": mc.model_copy(
-        update={"base_seed": mc.base_seed + i + 1})}), fault) for i in range(seeds)]
-    y = np.concatenate([simulate(config, sc, [i]) for i, sc in enumerate(scenarios)])
-    truth = np.stack([sc.ramp for sc in scenarios])
-    y, base, delta = rows_for_faults(config, y, (fault,))
-    run = dg.estimator(config)(config, y, base, delta)
-    level = config.prognosis.interval
-    fc = (forecast(run.s, run.rate, run.cov, 1.0, level) if run.models is None
-          else dg.mixture_forecast(run.models, 1.0, level, config.schedule.ramp_steps))
-    onset, t = config.schedule.normal_steps, config.schedule.ramp_steps
-    k, eol = onset + t // 2 - 1, onset + t - 1
-    est = severity_interval(run, level)
-    inside = (est["s_lo"][:, onset:] <= truth[:, onset:]) & (truth[:, onset:] <= est["s_hi"][:, onset:])
-    out = {"rul50": float(np.nanmedian(np.abs(fc.median[:, k] - (eol - k)) / (eol - k))),
-           "coverage": float(inside.mean())}
-    if run.models is not None:
-        out["weights"] = np.nanmedian(run.models.weights[:, k], axis=0)
-    return out
-
-
-def shared_path_bound(config: Config) -> str:
-    """What the shared random-walk path allows at half the ramp: the RUL error of a
-    forecast told the true s and either the true mean rate 1/T or the path's own mean
-    slope since onset (the best a forecaster that does not know the bridge can learn)."""
-    onset, t = config.schedule.normal_steps, config.schedule.ramp_steps
-    k, eol = onset + t // 2 - 1, onset + t - 1
-    cells = []
-    for fault in config.faults:
-        r = single_fault(config, fault).ramp
-        told = abs((1 - r[k]) * t / (eol - k) - 1)
-        own = abs((1 - r[k]) / (r[k] / (k - onset + 1)) / (eol - k) - 1)
-        cells.append(f"{fault} s {r[k]:.3f}: {told:.3f} / {own:.3f}")
-    return "shared path's bound (true s with rate 1/T / with its own mean slope): " + " | ".join(cells)
 
 
 def _print_profile_row(name: str, label: str, rows: dict[str, dict], started: float) -> None:
@@ -125,19 +83,16 @@ def _print_profile_row(name: str, label: str, rows: dict[str, dict], started: fl
     print(f"{name:22s} {label:16s} {cells}{weights} ({time.perf_counter() - started:.0f} s)")
 
 
-def profiles(seeds: int) -> None:
+def profiles(seeds: int, only: str | None = None) -> None:
     print(f"\n## 1. Known fault, {seeds} seeds: RUL error at 50 % / pooled 90 % coverage")
-    walk = load_config(None, PROFILES["random walk"])
-    for label, extra in (("today (linear)", []), ("weighted models", [MODELS])):
-        config = load_config(None, [*PROFILES["random walk"], *extra])
-        t = time.perf_counter()
-        _print_profile_row("random walk, per seed", label, {f: path_per_seed(config, f, seeds) for f in config.faults}, t)
-    print(shared_path_bound(walk))
     for name, sets in PROFILES.items():
+        if only and name != only:
+            continue
         for label, extra in (("today (linear)", []), ("weighted models", [MODELS])):
             config = load_config(None, [*sets, *extra])
             t = time.perf_counter()
             _print_profile_row(name, label, {f: known_fault(config, f, seeds) for f in config.faults}, t)
+
 
 MISMATCH = ["plant.pump.swash_angle_deg=15.2", "plant.relative_sigma=[0.01,0.01,0.01,0.015,0.015]"]
 
@@ -173,7 +128,7 @@ def detection(seeds: int, plant: bool = False) -> None:
             config = base.model_copy(update={"prognosis": base.prognosis.model_copy(
                 update={"candidate_weights": how, "confirm_weight": confirm})})
             stage = single_stage(config, y, d, known=fault)
-            m = stage_metrics(config, stage, probs, fault, scenario.ramp, scenario.onsets[0], scenario.name,
+            m = stage_metrics(config, stage, probs, fault, scenario.ramps(range(seeds)), scenario.onsets[0], scenario.name,
                               range(seeds))
             cells = []
             for label in ("MM", "SVM-MM(0.98)"):
@@ -235,9 +190,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--only", default="profiles,detection,detection-plant,plant,jitter")
+    parser.add_argument("--profile", default=None, choices=list(PROFILES), help="part 1: this profile only")
     args = parser.parse_args()
     print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, {args.seeds} seeds")
-    parts = {"profiles": profiles, "detection": detection, "detection-plant": lambda n: detection(n, plant=True),
+    parts = {"profiles": lambda n: profiles(n, args.profile), "detection": detection, "detection-plant": lambda n: detection(n, plant=True),
              "plant": plant, "jitter": jitter}
     for name in args.only.split(","):
         t = time.perf_counter()

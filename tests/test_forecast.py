@@ -226,7 +226,7 @@ def test_a_forecast_exists_from_detection_on(model_file, tmp_path):
     # the option adds rows and columns; today's rows (the option off) are unchanged
     _diagnose(model_file, _measured_file(tmp_path, "S1", 4), tmp_path / "b")
     today = pd.read_csv(tmp_path / "b" / "severity.csv")
-    pd.testing.assert_frame_equal(isolated.drop(columns=["candidate", "weight", "rul_earliest"]).reset_index(drop=True),
+    pd.testing.assert_frame_equal(isolated.drop(columns=["candidate", "weight", "rul_earliest", "filter_weight"]).reset_index(drop=True),
                                   today)
 
 

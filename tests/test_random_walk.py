@@ -128,3 +128,21 @@ def test_diagnose_scores_a_random_walk_against_each_seeds_own_path(tmp_path):
     for seed, part in sev.groupby("seed"):
         np.testing.assert_allclose(part["true_severity"], paths[seed][part["step"]], atol=1e-9)
     assert (out / "prognosis.csv").exists()
+
+
+def test_a_random_walk_sweep_is_the_same_bytes_in_any_chunking_and_at_any_worker_count(tmp_path):
+    def sweep(out, chunk, jobs):
+        result = runner.invoke(app, ["sweep-alpha", "--set", WALK[0], "--set", "svm.train_steps_per_state=100",
+                                     "--set", f"sweep.chunk_seeds={chunk}", "--fault", "S2", "--seeds", "4",
+                                     "--alphas", "0.98,1", "--no-figures", "--jobs", str(jobs), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        return (out / "sweep.csv").read_bytes()
+
+    serial = sweep(tmp_path / "a", 1, 1)
+    assert sweep(tmp_path / "b", 1, 2) == serial
+    # one chunk of all four seeds: the same rows (a chunk's rows are α-major, so in another order)
+    sweep(tmp_path / "c", 4, 1)
+    key = ["alpha_p", "seed"]
+    a, c = (pd.read_csv(tmp_path / d / "sweep.csv").sort_values(key, ignore_index=True) for d in "ac")
+    pd.testing.assert_frame_equal(a, c)
+    assert a["seed"].nunique() == 4

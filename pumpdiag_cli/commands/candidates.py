@@ -50,6 +50,7 @@ class Candidates(NamedTuple):
     mix: Forecast          # (seeds, methods, steps) the mixture's RUL (NaN outside the window)
     earliest: np.ndarray   # (seeds, methods, steps)
     limits: np.ndarray     # (faults,) each fault's severity limit
+    own: np.ndarray | None = None   # (seeds, steps, faults) each filter's weight (the confirm test's)
 
 
 def windows(config: Config, probabilities: list[np.ndarray], current: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -97,6 +98,7 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
     fc = Forecast(*(gather(a) for a in fc_rows))
     cov = gather(run.cov)
     how = config.prognosis.candidate_weights
+    own = None
     if run.loglik is not None:   # each candidate's own evidence, its severity free
         from pumpdiag_cli.prognosis.degradation import model_weights
 
@@ -135,14 +137,15 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
     med = np.where((w >= MIN_WEIGHT) & finite, fc.median[si, :, k], np.inf)
     earliest = np.full((seeds, methods, steps), np.nan)
     earliest[si, mi, k] = med.min(axis=1) if len(si) else med.reshape(0)
-    return Candidates(window, alarmed, weight, est, fc, mix, earliest, np.asarray(limits, dtype=float))
+    return Candidates(window, alarmed, weight, est, fc, mix, earliest, np.asarray(limits, dtype=float),
+                      None if own is None else own[:, 0])
 
 
 def subset(c: Candidates, rows: np.ndarray) -> Candidates:
     """The runs ``rows`` of the candidates."""
     return Candidates(c.window[rows], c.alarmed[rows], c.weight[rows], {k: v[rows] for k, v in c.est.items()},
                       Forecast(*(a[rows] for a in c.fc)), Forecast(*(a[rows] for a in c.mix)), c.earliest[rows],
-                      c.limits)
+                      c.limits, None if c.own is None else c.own[rows])
 
 
 def with_candidates(part: pd.DataFrame, c: Candidates, faults: tuple[str, ...], mi: int, base: dict,
@@ -207,6 +210,8 @@ def candidate_rows(c: Candidates, faults: tuple[str, ...], mi: int, base: dict[s
     frame["candidate"] = True
     frame["weight"] = np.where(is_mix, 1.0, c.weight[rr, mi, kk, fi])
     frame["rul_earliest"] = np.where(is_mix, c.earliest[rr, mi, kk], med)
+    if c.own is not None:   # each candidate's own filter weight: what prognosis.confirm_weight tests
+        frame["filter_weight"] = np.where(is_mix, np.nan, c.own[rr, kk, fi])
     return frame, rr
 
 

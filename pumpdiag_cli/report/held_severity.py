@@ -56,10 +56,15 @@ def held_estimates(config: Config, frame: pd.DataFrame) -> dict[Key, dict[str, A
     limit = np.array([limits[(m, f)] for m, f in zip(frame["model_set"], frame["fault"])], dtype=float)
     work = frame.assign(limit_x=limit, reached_x=np.where(frame["s_hat"].to_numpy() >= limit, frame["step"], np.nan))
     keys = ["run", "seed", "method", "alpha_p", "fault"]
-    grouped = work.groupby(keys, sort=False, dropna=False)
+    candidate = frame["candidate"].to_numpy(dtype=bool) if "candidate" in frame else np.zeros(len(frame), bool)
+    # a fault's own rows: its isolated reports (its candidate rows beside them are the window's)
+    own = work[~candidate | (work["fault"] == MIXTURE).to_numpy()] if candidate.any() else work
+    grouped = own.groupby(keys, sort=False, dropna=False)
     reached = grouped["reached_x"].min()
-    last = work.sort_values("step", kind="stable").groupby(keys, sort=False, dropna=False).tail(1)
+    first = grouped["step"].min()
+    last = own.sort_values("step", kind="stable").groupby(keys, sort=False, dropna=False).tail(1)
     weights = _candidate_weights(frame, last)
+    doubts = _unconfirmed(frame[candidate], last) if candidate.any() else {}
     for r in last.itertuples(index=False):
         hit = reached.loc[(r.run, r.seed, r.method, r.alpha_p, r.fault)]
         key = (str(r.run), str(r.seed), tables.method_label(r.method, r.alpha_p), str(r.fault))
@@ -70,6 +75,30 @@ def held_estimates(config: Config, frame: pd.DataFrame) -> dict[Key, dict[str, A
         if r.fault == MIXTURE:   # before isolation: the candidates' weights at that step, the earliest RUL
             at = weights.get((r.run, r.seed, r.method, r.alpha_p, r.step), {})
             out[key].update(earliest=float(r.rul_earliest), candidates=at)
+        elif candidate.any():    # prognosis.from_detection: does the fault's own filter confirm it?
+            doubt = doubts.get((r.run, r.seed, r.method, r.alpha_p, r.step))
+            out[key]["confirmed"] = doubt is None
+            if doubt is not None:
+                out[key]["unconfirmed"] = {"isolated_step": int(first.loc[(r.run, r.seed, r.method, r.alpha_p, r.fault)]),
+                                           "filter_weight": doubt.get(str(r.fault)),
+                                           "candidates": doubt}
+    return out
+
+
+def _unconfirmed(candidates: pd.DataFrame, last: pd.DataFrame) -> dict[tuple, dict[str, float]]:
+    """The isolated faults of ``last`` whose step still has candidate rows: an isolation the
+    fault's own severity filter does not confirm (it weighs less than
+    ``prognosis.confirm_weight`` among the candidates, so their window stays open). Each:
+    every candidate's filter weight at that step, largest first."""
+    isolated = last[last["fault"] != MIXTURE]
+    if not len(isolated) or "filter_weight" not in candidates:
+        return {}
+    keys = ["run", "seed", "method", "alpha_p", "step"]
+    rows = candidates[candidates["fault"] != MIXTURE].merge(isolated[keys].drop_duplicates(), on=keys)
+    out: dict[tuple, dict[str, float]] = {}
+    for r in rows.sort_values("filter_weight", ascending=False, kind="stable").itertuples(index=False):
+        w = float(r.filter_weight)
+        out.setdefault((r.run, r.seed, r.method, r.alpha_p, r.step), {})[str(r.fault)] = w if math.isfinite(w) else None
     return out
 
 
@@ -106,6 +135,10 @@ def fragment(config: Config, estimate: dict[str, Any] | None, fault: str) -> dic
         return {"severity": None, "rul": None}
     e = estimate
     severity = {"state": fault, "estimate": e["s_hat"], "lo": e["s_lo"], "hi": e["s_hi"], "rate": e["s_rate"]}
+    if "confirmed" in e:   # prognosis.from_detection: whether the fault's own severity filter confirms it
+        severity["confirmed"] = e["confirmed"]
+        if not e["confirmed"]:
+            severity["unconfirmed"] = e["unconfirmed"]
     reached = e["limit_reached_step"]
     if reached is not None:
         steps = lo = hi = time = 0.0
@@ -128,6 +161,21 @@ def rul_phrase(rul: dict[str, Any]) -> str:
     return f"RUL {rul['steps']:.0f} steps [{rul['lo']:.0f}, {hi}]"
 
 
+def _weight(w: float) -> str:
+    """A weight as the line shows it: "0.03", "< 0.01" (not "0.00": it is not zero)."""
+    return "< 0.01" if 0 < w < 0.005 else f"{w:.2f}"
+
+
+def unconfirmed_phrase(fault: str, doubt: dict[str, Any]) -> str:
+    """"S4 isolated at step 180, unconfirmed: its severity filter weighs 0.03 of the
+    candidates (S1 0.95)": an isolation its own severity filter contradicts."""
+    w = doubt["filter_weight"]
+    others = ", ".join(f"{f} {_weight(v)}" for f, v in doubt["candidates"].items() if f != fault and v is not None)
+    weighs = "has no weight among the candidates" if w is None else f"weighs {_weight(w)} of the candidates"
+    return (f"{fault} isolated at step {doubt['isolated_step']}, unconfirmed: its severity filter {weighs}"
+            + (f" ({others})" if others else ""))
+
+
 def line_fragment(config: Config, part: dict[str, Any]) -> str:
     """The verdict line's short form of :func:`fragment`, e.g. "S1 severity 1.02 [0.95,
     1.10], RUL 0 (limit reached at step 341)"; "" when no fault is held."""
@@ -140,6 +188,8 @@ def line_fragment(config: Config, part: dict[str, Any]) -> str:
     if not sev:
         return ""
     text = f"{sev['state']} severity {sev['estimate']:.2f} [{sev['lo']:.2f}, {sev['hi']:.2f}], {rul_phrase(rul)}"
+    if sev.get("confirmed") is False:
+        text = unconfirmed_phrase(sev["state"], sev["unconfirmed"]) + "; " + text
     if not limit_is_set(config):
         text += " to the catalogued size s = 1 (set prognosis.limit for your own)"
     return text
