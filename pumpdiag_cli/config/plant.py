@@ -88,7 +88,7 @@ class StepProfile(Strict):
 
 class RandomWalkProfile(Strict):
     """Random degradation: s rises by gamma-distributed increments (a gamma process), one
-    draw per scenario, scaled to reach 1 at the ramp's end. ``shape`` is each step's gamma
+    path per scenario and seed (keyed by the seed index), scaled to reach 1 at the ramp's end. ``shape`` is each step's gamma
     shape: 1 gives exponential increments, large values a nearly linear ramp (the
     coefficient of variation of an increment is 1/√shape)."""
 
