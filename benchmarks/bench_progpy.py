@@ -219,7 +219,7 @@ def metric_rows(config: Config, fault: str, method: str, est: dict, fc: Forecast
     rows, steps = est["s"].shape
     onset = scenario.onsets[0]
     valid = np.broadcast_to(np.arange(steps) >= onset, (rows, steps))
-    m = prognosis_metrics(config, est, fc, cov, valid, scenario.ramp, onset, scenario.ramp_steps, limit)
+    m = prognosis_metrics(config, est, fc, cov, valid, scenario.ramps(range(rows)), onset, scenario.ramp_steps, limit)
     part = pd.DataFrame({"scenario": fault, "fault": fault, "order": 1, "seed": np.arange(rows), "method": method,
                          "alpha_p": np.nan})
     for key in ("valid_steps", "covered_steps", *METRICS):
