@@ -46,6 +46,7 @@ class Candidates(NamedTuple):
     mix: Forecast          # (seeds, methods, steps) the mixture's RUL (NaN outside the window)
     earliest: np.ndarray   # (seeds, methods, steps)
     limits: np.ndarray     # (faults,) each fault's severity limit
+    own: np.ndarray | None = None   # (seeds, steps, faults) each filter's weight (the confirm test's)
 
 
 def windows(config: Config, probabilities: list[np.ndarray], current: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -93,6 +94,7 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
     fc = Forecast(*(gather(a) for a in fc_rows))
     cov = gather(run.cov)
     how = config.prognosis.candidate_weights
+    own = None
     if run.loglik is not None:   # each candidate's own evidence, its severity free
         from pumpdiag_cli.prognosis.degradation import model_weights
 
@@ -115,14 +117,15 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
         full[si, mi, k] = part
     earliest = np.full((seeds, methods, steps), np.nan)
     earliest[si, mi, k] = both.earliest
-    return Candidates(window, alarmed, weight, est, fc, mix, earliest, np.asarray(limits, dtype=float))
+    return Candidates(window, alarmed, weight, est, fc, mix, earliest, np.asarray(limits, dtype=float),
+                      None if own is None else own[:, 0])
 
 
 def subset(c: Candidates, rows: np.ndarray) -> Candidates:
     """The runs ``rows`` of the candidates."""
     return Candidates(c.window[rows], c.alarmed[rows], c.weight[rows], {k: v[rows] for k, v in c.est.items()},
                       Forecast(*(a[rows] for a in c.fc)), Forecast(*(a[rows] for a in c.mix)), c.earliest[rows],
-                      c.limits)
+                      c.limits, None if c.own is None else c.own[rows])
 
 
 def with_candidates(part: pd.DataFrame, c: Candidates, faults: tuple[str, ...], mi: int, base: dict,
@@ -187,6 +190,8 @@ def candidate_rows(c: Candidates, faults: tuple[str, ...], mi: int, base: dict[s
     frame["candidate"] = True
     frame["weight"] = np.where(is_mix, 1.0, c.weight[rr, mi, kk, fi])
     frame["rul_earliest"] = np.where(is_mix, c.earliest[rr, mi, kk], med)
+    if c.own is not None:   # each candidate's own filter weight: what prognosis.confirm_weight tests
+        frame["filter_weight"] = np.where(is_mix, np.nan, c.own[rr, kk, fi])
     return frame, rr
 
 
@@ -197,24 +202,26 @@ def detection_metrics(config: Config, c: Candidates, mi: int, reported_fault: np
     forecast: the reported fault's, or the mixture before isolation) and
     ``rul_error_<f>_detection`` (that forecast's relative RUL error at f of the ramp).
     ``reported_fault``/``reported_rul`` (seeds, steps): the method's report after isolation;
-    ``true_rul`` (steps,): NaN where there is no end of life ahead."""
+    ``true_rul`` (steps,) or (seeds, steps) (a path per seed): NaN where there is no end of life ahead."""
     seeds, _, steps = c.window.shape
     k = np.arange(steps)
+    true_rul = np.broadcast_to(true_rul, (seeds, steps))
     rul = np.where(c.window[:, mi], c.mix.median[:, mi], np.where(reported_fault >= 0, reported_rul, np.nan))
     has = (reported_fault >= 0) | c.window[:, mi]
     alarm = c.alarmed[:, mi] & (k[None] >= onset)
     det = np.where(alarm.any(axis=1), np.argmax(alarm, axis=1), steps)
     live = np.isfinite(true_rul) & (true_rul > 0)
-    span = (k[None] >= det[:, None]) & live[None]
+    span = (k[None] >= det[:, None]) & live
     with np.errstate(invalid="ignore", divide="ignore"):
         share = (has & span).sum(axis=1) / span.sum(axis=1)
     out = {"forecast_share": np.where(span.any(axis=1), share, np.nan)}
     for f in RUL_FRACTIONS:
         kf = onset + int(round(f * config.schedule.ramp_steps)) - 1
         key = f"rul_error_{int(f * 100)}_detection"
-        if kf >= steps or not live[kf]:
+        if kf >= steps or not live[:, kf].any():
             out[key] = np.full(seeds, np.nan)
             continue
         with np.errstate(invalid="ignore"):
-            out[key] = np.where(has[:, kf], np.abs(rul[:, kf] - true_rul[kf]) / true_rul[kf], np.nan)
+            out[key] = np.where(has[:, kf] & live[:, kf], np.abs(rul[:, kf] - true_rul[:, kf]) / true_rul[:, kf],
+                                np.nan)
     return out

@@ -164,12 +164,10 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
         raise InputError(f"--method: {exc}") from None
     core = Core(config, models["S0"], None, extra)
     core.event_methods = event_methods(core.labels, methods, config.diagnosis.reported())
-    if config.prognosis.write:
-        for what in severity.unsupported(config):
-            log(f"note: monitor does not stream {what}")
     # a stream has no run whose median Δt would be the nominal step (diagnose's time column)
-    log("note: monitor's filters count samples (each one nominal step, Q per sample); "
-        "a time column's gaps do not scale Q as they do in diagnose --measurements")
+    log("note: monitor's filters count samples (each one nominal step): a time column's gaps do not "
+        "scale Q as they do in diagnose --measurements"
+        + ("; a RUL's time is its steps × the pump's mean Δt so far" if config.prognosis.write else ""))
     fleet, header, position = Fleet.empty(core), None, {}
     if state_dir is not None:
         loaded = state.load(state_dir, core)

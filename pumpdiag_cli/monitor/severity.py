@@ -27,7 +27,8 @@ call for rows = pumps × faults) runs, with the same numbers (a test holds them 
 ``prognosis.models`` beyond ``[linear]`` and ``prognosis.from_detection``'s candidates go
 through :mod:`.prognosis` (numpy batches of the models' filters, built from this module's
 steps: :func:`reports`, :func:`running`, :func:`due`, :func:`emit_severity`). Not streamed:
-the Δt-aware filter of an irregular time column (see :func:`unsupported`).
+the Δt-aware filter of an irregular time column (the stream's filters count samples; the
+command says so on stderr).
 """
 
 from __future__ import annotations
@@ -62,15 +63,6 @@ class SeverityCore(NamedTuple):
     from_reported: bool     # monitor.severity_from: reported (else start)
     #: the compiled call's constants and buffers, made on first use (:func:`_buffers`)
     cache: dict
-
-
-def unsupported(config: Config) -> list[str]:
-    """What of the ``prognosis`` section a stream does not follow (said on stderr): the
-    degradation models and the candidates are streamed (:mod:`.prognosis`); the Δt-aware
-    filter of an irregular time column is not (a file's Δt is relative to its whole run's
-    median, which a stream does not know yet): the stream's filters count samples."""
-    return ["the Δt-aware severity filter of an irregular time column (the stream's severity filters count "
-            "samples; the RUL's time is the steps × the mean Δt so far)"]
 
 
 def severity_core(config: Config, states: tuple[str, ...]) -> SeverityCore | None:
