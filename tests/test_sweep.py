@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pandas as pd
 import pytest
 from helpers import manifest_paths
@@ -61,6 +62,31 @@ def test_sweep_summary_is_the_same_read_in_blocks_of_any_size(serial):
     written = pd.read_csv(out / "sweep_summary.csv")
     assert list(written.columns) == list(whole.columns) and len(written) == len(whole) == 12
     assert (written["eps_d_never"] == whole["eps_d_never"]).all()
+
+
+def test_sweep_summary_agrees_with_a_groupby_of_the_rows(serial):
+    """Each fault × α_p row of the summary against pandas' own grouping of sweep.csv: the
+    median and 90 % interval of the seeds that reached it, the never count, the means."""
+    from pumpdiag_cli.commands.sweep_alpha import summarise_sweep
+
+    out, _ = serial
+    rows = pd.read_csv(out / "sweep.csv")
+    for block_rows in (200_000, 7):   # whole, and blocks that end inside a fault × α_p's run
+        summary = summarise_sweep(out / "sweep.csv", ["S1", "S2", "S3", "S4"], block_rows=block_rows)
+        assert list(summary["scenario"]) == [f for f in ("S1", "S2", "S3", "S4") for _ in range(3)]
+        for r in summary.itertuples():
+            group = rows[(rows["scenario"] == r.scenario) & (rows["alpha_p"] == r.alpha_p)]
+            assert r.seeds == len(group) == 6
+            for col in ("eps_d", "eps_i"):
+                v = group[col].to_numpy()
+                reached = v[~np.isnan(v)]
+                expected = (np.median(reached), np.quantile(reached, 0.05), np.quantile(reached, 0.95)) \
+                    if len(reached) else (np.nan,) * 3
+                np.testing.assert_allclose([getattr(r, f"{col}_median"), getattr(r, f"{col}_lo"),
+                                            getattr(r, f"{col}_hi")], expected, rtol=0, atol=1e-12)
+                assert getattr(r, f"{col}_never") == len(v) - len(reached)
+            assert r.false_alarm_steps_mean == pytest.approx(group["false_alarm_steps"].mean(), abs=1e-12)
+            assert r.wrong_isolation_steps_mean == pytest.approx(group["wrong_isolation_steps"].mean(), abs=1e-12)
 
 
 def test_sweep_is_identical_with_two_jobs(serial, tmp_path):

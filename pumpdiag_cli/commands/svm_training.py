@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import pickle
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -61,6 +62,27 @@ def _import_training() -> None:
     import sklearn.svm  # noqa: F401
 
 
+def _import_skops_to_write() -> None:
+    """skops, for this child that only writes a model file: imported without the list of
+    scikit-learn's estimators it trusts when it loads one (:func:`sklearn.utils.all_estimators`
+    imports every module of scikit-learn, 0.6 s of CPU, twice what the fit costs). What
+    ``skops.io.dump`` writes does not use that list; loading in this process would trust
+    fewer types, never more, and this process loads nothing. If skops already is imported,
+    or imports it otherwise, it is imported as it is."""
+    import sys
+
+    if "skops.io" in sys.modules:
+        return
+    import sklearn.utils
+
+    everything = sklearn.utils.all_estimators
+    sklearn.utils.all_estimators = lambda *args, **kwargs: []
+    try:
+        import skops.io  # noqa: F401
+    finally:
+        sklearn.utils.all_estimators = everything
+
+
 class ForkedTraining:
     """The SVM of ``model_set`` trained in a child forked now (needs :func:`figurefiles.can_fork`).
 
@@ -77,6 +99,8 @@ class ForkedTraining:
         self.fitted: Any = None
         self.arrays: Any = None
         self.evaluation: Any = None
+        #: Called here once the training set is made, as this process begins to wait for the fit.
+        self.while_fitting: Callable[[], None] | None = None
 
         def fit() -> None:   # in the child, at once: import, fit, send the arrays, get the evaluation
             os.close(self._to_child)
@@ -89,7 +113,7 @@ class ForkedTraining:
             self.arrays = svm.posterior_model(self.fitted)
             _send(from_child, self.arrays)
             os.close(from_child)
-            import skops.io  # noqa: F401  # while this process evaluates the arrays
+            _import_skops_to_write()   # while this process evaluates the arrays
             self.evaluation = _receive(to_child)
             os.close(to_child)
 
@@ -125,7 +149,9 @@ class ForkedTraining:
         return arrays, evaluation
 
     def _fit_in_child(self, training: Any, seed: int) -> Any:
-        _send(self._to_child, (training, seed))
+        if self.while_fitting is not None:   # this process's part is done: a core for other work
+            self.while_fitting()
+        _send(self._to_child, (training, seed))   # (blocks until the child, done importing, reads it)
         return _receive(self._from_child)
 
     def save(self) -> None:

@@ -104,7 +104,8 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
     """Per fault × α_p: medians with 90 % intervals, never counts and means, from sweep.csv.
 
     The file is read in blocks and summarised one fault at a time (its rows are contiguous:
-    the engine joins chunks fault by fault), each α_p's rows gathered apart, then sorted by
+    the engine joins chunks fault by fault), each α_p's rows gathered apart (the runs of
+    equal fault and α_p sliced off, not grouped by pandas: a tenth of the time), then sorted by
     seed and summarised: all α_p together when the fault has at most ``block_rows`` rows,
     else one α_p at a time, so memory is bounded by one fault's numbers (not by the whole
     sweep) and one α_p's sorted copy.
@@ -130,12 +131,16 @@ def summarise_sweep(path: Path, faults: Sequence[str], block_rows: int = 200_000
 
     dtypes = {"scenario": str, "alpha_p": float, **{c: float for c in VALUES}}   # integer counts are exact
     for block in pd.read_csv(path, chunksize=block_rows, dtype=dtypes):
-        for (scenario, alpha), rows in block.groupby(["scenario", "alpha_p"], sort=False):
-            if current and current[0] != scenario:
+        scenarios, alphas = block["scenario"].to_numpy(), block["alpha_p"].to_numpy()
+        values = block[list(VALUES)].to_numpy()
+        # runs of rows of one fault × α_p (a chunk's rows are α_p-major), in file order
+        starts = np.flatnonzero(np.r_[True, (scenarios[1:] != scenarios[:-1]) | (alphas[1:] != alphas[:-1])])
+        for lo, hi in zip(starts, [*starts[1:], len(block)]):
+            if current and current[0] != scenarios[lo]:
                 flush()
-            current[:] = [scenario]
-            groups.setdefault(alpha, []).append(rows[list(VALUES)].to_numpy())
-        del block
+            current[:] = [scenarios[lo]]
+            groups.setdefault(float(alphas[lo]), []).append(values[lo:hi])
+        del block, values
     flush()
     summary = pd.concat(parts, ignore_index=True)
     order = {n: i for i, n in enumerate(faults)}
@@ -232,7 +237,9 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     matplotlib imported in the thread). An SVM that must be trained is trained by a
     process forked before anything else (:mod:`.svm_training`, where :func:`figurefiles.can_fork`):
     it imports scikit-learn while this one loads its loops, and writes the model file
-    while the chunks and the outputs run.
+    while the chunks and the outputs run; the outputs' process then imports only once
+    this one has sent the training set (three processes on two cores would slow the
+    training, which every chunk waits for).
     """
     from pumpdiag_cli.experiments.pipeline import single_model_set
 
@@ -250,12 +257,17 @@ def run_sweep(*, config: Config, out: Path, alphas: Sequence[float], seeds: int,
     if backends.resolve_jobs(jobs) > 1 and figurefiles.can_fork():
         outputs = figurefiles.ForkedJob(lambda: write_outputs(out, faults, seeds, figures, parallel=True),
                                output_files(out, figures), "the sweep's summary and figures", gated=True,
-                               prepare=_import_plots if figures else _import_tables)
+                               prepare=_import_plots if figures else _import_tables,
+                               prepare_gated=trainer is not None)   # the trainer and this process first
+        if trainer is not None:
+            trainer.while_fitting = outputs.prepare
     try:
         with backends.Backend(backend, jobs, scheduler, warm=(*WORKER_MODULES, (warm_up, (config,)))) as pool:   # a Dask scheduler is reached first
             if resume:
                 chunks.resume_settings(out, {})   # the folder must hold a readable plan
             svm = sweep_svm(config, ms, out, model, resume, log, trainer)   # checked (a --model file) before anything is written
+            if outputs is not None:
+                outputs.prepare()   # (if the trainer was not needed after all)
             tasks = chunks.seed_tasks(faults, seeds, config.sweep.chunk_seeds)
             log(f"sweep: {len(faults)} fault(s) × {seeds} seeds × {len(alphas)} α_p values")
             shared = (config, svm.posterior, tuple(alphas))

@@ -268,18 +268,20 @@ class ForkedJob:
     process's work, in parallel.
 
     The child starts as :func:`forked_child` says, runs ``prepare()`` (imports, say) at
-    once, and then ``job()``: at once, or with ``gated`` once :meth:`go` says so (a child
-    forked at the start of a run imports on a core the parent leaves idle, and makes the
-    run's last outputs when they can be made). The ``files`` it writes are claimed here
+    once (with ``prepare_gated``, once :meth:`prepare` says so: when a core is free), and
+    then ``job()``: at once, or with ``gated`` once :meth:`go` says so (a child forked at
+    the start of a run imports on a core the parent leaves idle, and makes the run's last
+    outputs when they can be made). The ``files`` it writes are claimed here
     before it may write them and adopted by :meth:`wait`, which raises a PumpdiagError
     with the child's message if it failed. A child whose parent dies, or that is
     cancelled, before its go exits without running ``job``. Needs :func:`can_fork`.
     """
 
     def __init__(self, job: Callable[[], Any], files: Iterable[Path], what: str,
-                 prepare: Callable[[], Any] | None = None, gated: bool = False):
+                 prepare: Callable[[], Any] | None = None, gated: bool = False, prepare_gated: bool = False):
         self.files, self.what = [Path(f) for f in files], what
         self._ended: tuple[int, str] | None = None   # (exit code, message) once reaped
+        self._prepare_held = prepare_gated and gated
         if not gated:
             for path in self.files:
                 claim(path)
@@ -299,6 +301,8 @@ class ForkedJob:
             os.close(self._go)
             os.close(self._errors)
             forked_child(parent)
+            if self._prepare_held and os.read(go_read, 1) != b"p":
+                os._exit(1)   # cancelled before it prepared
             if prepare is not None:
                 prepare()
             if not gated or os.read(go_read, 1) == b"g":
@@ -312,10 +316,18 @@ class ForkedJob:
         finally:
             os._exit(code)
 
+    def prepare(self) -> None:
+        """Let a child forked with ``prepare_gated`` run its ``prepare`` (once)."""
+        if self._prepare_held and self._go >= 0:
+            self._prepare_held = False
+            os.write(self._go, b"p")
+
     def go(self) -> None:
-        """Let a gated child run its job (its files are claimed first)."""
+        """Let a gated child run its job (its files are claimed first; it prepares first if
+        it has not yet)."""
         for path in self.files:
             claim(path)
+        self.prepare()
         os.write(self._go, b"g")
         os.close(self._go)
         self._go = -1
