@@ -88,7 +88,9 @@ def alpha_sweeps(root: Path, seeds: int, rounds: int = 3) -> bool:
     for label, rows in times.items():
         walls = ", ".join(f"{w:.2f}" for w, _, _ in rows)
         cpus = ", ".join(f"{c:.2f}" for _, c, _ in rows)
-        print(f"  {label:<17} wall {walls} s; CPU {cpus} s; load {min(x for *_, x in rows):.1f}–{max(x for *_, x in rows):.1f}")
+        floor = min(c for _, c, _ in rows) / min(2, os.cpu_count() or 1)
+        print(f"  {label:<17} wall {walls} s; CPU {cpus} s; load {min(x for *_, x in rows):.1f}–{max(x for *_, x in rows):.1f}; "
+              f"least CPU / 2 cores = {floor:.2f} s (no overlap can go below it)")
     for label, target in (("--jobs 2 trained", 3.0), ("--jobs 2 cached", 2.0)):
         best = min(w for w, _, _ in times[label])
         print(f"  target ≤ {target:g} s {label}: {'met' if best <= target else 'NOT met'} (best {best:.2f} s)")
