@@ -62,27 +62,6 @@ def _import_training() -> None:
     import sklearn.svm  # noqa: F401
 
 
-def _import_skops_to_write() -> None:
-    """skops, for this child that only writes a model file: imported without the list of
-    scikit-learn's estimators it trusts when it loads one (:func:`sklearn.utils.all_estimators`
-    imports every module of scikit-learn, 0.6 s of CPU, twice what the fit costs). What
-    ``skops.io.dump`` writes does not use that list; loading in this process would trust
-    fewer types, never more, and this process loads nothing. If skops already is imported,
-    or imports it otherwise, it is imported as it is."""
-    import sys
-
-    if "skops.io" in sys.modules:
-        return
-    import sklearn.utils
-
-    everything = sklearn.utils.all_estimators
-    sklearn.utils.all_estimators = lambda *args, **kwargs: []
-    try:
-        import skops.io  # noqa: F401
-    finally:
-        sklearn.utils.all_estimators = everything
-
-
 class ForkedTraining:
     """The SVM of ``model_set`` trained in a child forked now (needs :func:`figurefiles.can_fork`).
 
@@ -113,7 +92,7 @@ class ForkedTraining:
             self.arrays = svm.posterior_model(self.fitted)
             _send(from_child, self.arrays)
             os.close(from_child)
-            _import_skops_to_write()   # while this process evaluates the arrays
+            import skops.io  # noqa: F401  # while this process evaluates the arrays
             self.evaluation = _receive(to_child)
             os.close(to_child)
 
