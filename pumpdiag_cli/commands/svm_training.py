@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import pickle
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -77,6 +78,8 @@ class ForkedTraining:
         self.fitted: Any = None
         self.arrays: Any = None
         self.evaluation: Any = None
+        #: Called here once the training set is made, as this process begins to wait for the fit.
+        self.while_fitting: Callable[[], None] | None = None
 
         def fit() -> None:   # in the child, at once: import, fit, send the arrays, get the evaluation
             os.close(self._to_child)
@@ -125,7 +128,9 @@ class ForkedTraining:
         return arrays, evaluation
 
     def _fit_in_child(self, training: Any, seed: int) -> Any:
-        _send(self._to_child, (training, seed))
+        if self.while_fitting is not None:   # this process's part is done: a core for other work
+            self.while_fitting()
+        _send(self._to_child, (training, seed))   # (blocks until the child, done importing, reads it)
         return _receive(self._from_child)
 
     def save(self) -> None:
