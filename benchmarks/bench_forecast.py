@@ -25,6 +25,14 @@ profiles,detection,detection-plant,plant,jitter`` to run some parts). Prints, pe
 4. **Jittered time stamps**: S1 recorded at 0.1 s ± 30 % with half the sampling rate while
    the wear starts; the median RUL in seconds at half the ramp against the regular
    recording's, with the time column and without it.
+5. **Why one weighted set cannot meet all three profiles** (``--only weights``): the
+   evidence (log Bayes factor, lin − exp and lin − rw, median over seeds) the three models'
+   filters gather on the healthy steps and from onset to half the ramp; the most any
+   detector could gather there (the expected log-likelihood ratio of the noise-free
+   rate-3 exponential against its best straight line, and back, from the measurement
+   model's sensitivity to s and the 1 % noise); S4's mixture RUL error at 50 % with the
+   healthy steps' evidence left out and a prior log-odds b for the exponential model at
+   onset; and with today's weights after 30 and 400 healthy steps instead of 100.
 """
 
 from __future__ import annotations
@@ -186,15 +194,103 @@ def jitter(seeds: int) -> None:
           f"counted in steps {without:.3f} s ({without / ref - 1:+.1%})")
 
 
+def _logliks(config: Config, y: np.ndarray, base: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Each model's one-step log-likelihoods (models, rows, steps), as estimate_models weighs them."""
+    from pumpdiag_cli.prognosis.severity import estimate_severity
+
+    out = []
+    for name in config.prognosis.models:
+        if name == "exponential":
+            out.append(dg.exponential_run(config, y, base, delta)[2])
+        else:
+            tuning = dg.walk_tuning(config)[0] if name == "random_walk" else None
+            out.append(estimate_severity(config, y, base, delta, compiled=False, tuning=tuning).loglik)
+    return np.stack(out)
+
+
+def information_bound(config: Config, fault: str) -> tuple[float, float]:
+    """The expected log-likelihood ratio (nats) over the first half of the ramp of the
+    noise-free rate-3 exponential severity against its least-squares straight line (free
+    offset and slope), and of the straight line against its best rate-3 exponential (free
+    offset and scale), with s measured at the per-step information Σ_c (∂ln g_c/∂s)²/σ_c²
+    at the operating point: what any estimator could learn there, ½ Σ r²/σ_s²."""
+    from pumpdiag_cli.pump.faults import combined_theta
+    from pumpdiag_cli.pump.model import measure, operating_state
+
+    x = operating_state(config.pump)
+    d = combined_theta(config, (fault,))[None]
+    h = 1e-4
+    y0, y1 = measure(x, 0 * d, config.pump)[0], measure(x, h * d, config.pump)[0]
+    sigma = np.broadcast_to(np.asarray(config.noise.relative_sigma, dtype=float), (5,))
+    info = float(np.sum(((y1 - y0) / h / y0 / sigma) ** 2))
+    u = np.arange(config.schedule.ramp_steps // 2) / config.schedule.ramp_steps
+    curve, line = (np.exp(3 * u) - 1) / (np.exp(3) - 1), u
+    out = []
+    for truth, other in ((curve, u), (line, np.exp(3 * u) - 1)):
+        a = np.stack([np.ones_like(u), other], axis=1)
+        r = truth - a @ np.linalg.lstsq(a, truth, rcond=None)[0]
+        out.append(0.5 * info * float(np.sum(r * r)))
+    return out[0], out[1]
+
+
+def weights(seeds: int) -> None:
+    from pumpdiag_cli.prognosis.severity import severity_interval
+
+    print(f"\n## 5. Why one weighted set cannot meet all three profiles, {seeds} seeds, {MODELS}")
+    print("bound (nats, first half of the ramp): " + "; ".join(
+        "{} exp→line {:.2f}, line→exp {:.2f}".format(f, *information_bound(Config(), f)) for f in Config().faults))
+    priors = (0.0, 1.0, 2.0, 3.0, 4.0)
+    for name, sets in PROFILES.items():
+        for normal in (100, 30, 400):
+            config = load_config(None, [*sets, MODELS, f"schedule.normal_steps={normal}"])
+            onset, ramp = config.schedule.normal_steps, config.schedule.ramp_steps
+            k = onset + ramp // 2 - 1
+            for fault in config.faults if normal == 100 else ("S4",):
+                t = time.perf_counter()
+                scenario = single_fault(config, fault)
+                y, base, delta = rows_for_faults(config, simulate(config, scenario, range(seeds)), (fault,))
+                run = dg.estimate_models(config, y, base, delta)
+                truth = scenario.ramps(range(seeds))
+                steps = y.shape[1]
+                valid = np.broadcast_to(np.arange(steps) >= onset, (len(y), steps))
+
+                def rul50(runs) -> float:
+                    fc = dg.mixture_forecast(runs, 1.0, config.prognosis.interval, ramp)
+                    m = prognosis_metrics(config, severity_interval(run, config.prognosis.interval), fc, run.cov,
+                                          valid, truth, onset, ramp, 1.0)
+                    return float(np.nanmedian(m["rul_error_50"]))
+
+                today = rul50(run.models)
+                if normal != 100:
+                    print(f"{name:22s} {fault} {normal} healthy steps: today's weights {today:.3f} "
+                          f"(w at 50 % {'/'.join(f'{w:.2f}' for w in np.nanmedian(run.models.weights[:, k], axis=0))})")
+                    continue
+                ll = _logliks(config, y, base, delta)
+                pre, post = ll[:, :, :onset].sum(-1), ll[:, :, onset:k + 1].sum(-1)
+                cells = [f"{name:22s} {fault} evidence lin−exp healthy {np.median(pre[0] - pre[1]):+.2f}, "
+                         f"onset→50 % {np.median(post[0] - post[1]):+.2f} (sd {np.std(post[0] - post[1]):.2f}); "
+                         f"lin−rw {np.median(pre[0] - pre[2]):+.2f}, {np.median(post[0] - post[2]):+.2f}; "
+                         f"RUL error at 50 %: today {today:.3f}"]
+                masked = ll.copy()
+                masked[:, :, :onset] = 0.0
+                for b in priors:
+                    log_w = np.array([b if m == "exponential" else 0.0 for m in config.prognosis.models])
+                    log_w = np.tile(log_w - np.log(np.exp(log_w).sum()), (len(y), 1))
+                    w = dg.weights_from(masked, config.prognosis.model_switch, log_w)[0]
+                    cells.append(f"b {b:+.0f} {rul50(run.models._replace(weights=w)):.3f}")
+                print("; from onset with prior b: ".join(cells[:2]) + ", " + ", ".join(cells[2:])
+                      + f" ({time.perf_counter() - t:.0f} s)", flush=True)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=100)
-    parser.add_argument("--only", default="profiles,detection,detection-plant,plant,jitter")
+    parser.add_argument("--only", default="profiles,detection,detection-plant,plant,jitter,weights")
     parser.add_argument("--profile", default=None, choices=list(PROFILES), help="part 1: this profile only")
     args = parser.parse_args()
     print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, {args.seeds} seeds")
     parts = {"profiles": lambda n: profiles(n, args.profile), "detection": detection, "detection-plant": lambda n: detection(n, plant=True),
-             "plant": plant, "jitter": jitter}
+             "plant": plant, "jitter": jitter, "weights": weights}
     for name in args.only.split(","):
         t = time.perf_counter()
         parts[name](args.seeds)

@@ -374,3 +374,31 @@ def test_the_random_walks_first_passage_is_a_monte_carlo_of_the_same_gamma_proce
     assert float(never(np.float64(1e4))) == 0.0
     done = dg.walk_first_passage(np.float64(1.2), np.float64(0.005), np.diag([1e-6, 1e-10]), np.float64(1.0), cv)
     assert float(done(np.float64(0.0))) == pytest.approx(1.0)
+
+
+def test_the_exponential_models_rul_cdf_is_a_monte_carlo_of_its_posterior_with_lambda_barely_known():
+    """The exponential model's RUL CDF (the closed form in (ln(s + c₀), λ)) against 5000
+    draws of (s, λ) from its Gaussian posterior, each grown as (s + c₀) e^{λt} − c₀ to the
+    limit: with λ barely identified (sd 40 % of its mean) the forecast is the draws' wide
+    spread, not a confident point; P(never) is P(λ ≤ 0)."""
+    from scipy.special import ndtr
+
+    c0, limit = 0.05, 1.0
+    mean = np.array([0.3, 0.01])
+    sd = np.array([0.03, 0.004])
+    cov = np.outer(sd, sd) * np.array([[1.0, 0.3], [0.3, 1.0]])
+    runs = _one_model("exponential", *mean, cov, c0)
+    rng = np.random.default_rng(np.random.SeedSequence([25, 3]))
+    s, lam = rng.multivariate_normal(mean, cov, size=5000).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hit = np.where(lam > 0, np.log((limit + c0) / (s + c0)) / lam, np.inf)
+    for t in (40, 60, 90, 120, 180, 300, 600):
+        closed = float(dg.model_cdf(runs, np.full((1, 1), float(t)), np.ones((1, 1)))[0, 0, 0])
+        assert abs(closed - np.mean(hit <= t)) < 0.02, t
+    assert float(dg.model_cdf(runs, np.full((1, 1), 1e9), np.ones((1, 1)))[0, 0, 0]) == pytest.approx(
+        float(ndtr(mean[1] / sd[1])), abs=1e-6)
+    fc = dg.mixture_forecast(runs, limit, 0.90, 200)
+    lo, med = np.quantile(hit, [0.05, 0.5])
+    assert fc.median[0, 0] == pytest.approx(med, rel=0.03)
+    assert fc.lo[0, 0] == pytest.approx(lo, rel=0.05)
+    assert np.quantile(hit, 0.95) > 3 * med and fc.hi[0, 0] > 3 * fc.median[0, 0]   # the wide upper tail
