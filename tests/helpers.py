@@ -41,3 +41,38 @@ def assert_error(result, code: int, *needles: str, after_warnings: bool = False)
     for needle in needles:
         assert needle in stderr, f"{needle!r} not in {stderr!r}"
     return stderr
+
+
+def run_cli(args, stdin: str | None = None, cwd=None):
+    """The command line ``pumpdiag ARGS`` run in this process (no interpreter start, no
+    import or JIT-cache load per call): stdin from a real file (``monitor --source -``
+    selects on its descriptor), stdout and stderr captured. Returns a
+    ``subprocess.CompletedProcess`` (``returncode``, ``stdout``, ``stderr``) as
+    ``subprocess.run`` would; the tests whose point is the process itself (signals,
+    SIGKILL, the entry point) start one instead."""
+    import contextlib
+    import io
+    import subprocess
+    import sys
+    import tempfile
+
+    from pumpdiag_cli.cli.app import app
+
+    args = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with tempfile.TemporaryFile() as raw, contextlib.ExitStack() as stack:
+        raw.write((stdin or "").encode("utf-8"))
+        raw.seek(0)
+        if cwd is not None:
+            stack.enter_context(contextlib.chdir(cwd))
+        saved = sys.stdin, sys.stdout, sys.stderr
+        sys.stdin, sys.stdout, sys.stderr = io.TextIOWrapper(raw, encoding="utf-8"), out, err
+        try:
+            app(args, prog_name="pumpdiag")
+            code = 0
+        except SystemExit as exc:
+            code = 0 if exc.code is None else exc.code
+        finally:
+            sys.stdin.detach()
+            sys.stdin, sys.stdout, sys.stderr = saved
+    return subprocess.CompletedProcess(["pumpdiag", *args], code, out.getvalue(), err.getvalue())

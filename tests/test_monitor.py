@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import run_cli
 
 from pumpdiag_cli.config import load_config
 from pumpdiag_cli.monitor.alarm import initial_alarm, run_held
@@ -69,10 +70,14 @@ def _diagnose(work: Path, name: str, extra=(), tag: str = "") -> Path:
 
 
 def _monitor(work: Path, *args, stdin=None, env=None, extra=(), timeout=120):
-    return subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(extra), "--model",
-                           str(work / "svm" / "svm.skops"), "--method", "all", *args], input=stdin,
+    """``pumpdiag monitor`` with the test's sets and model: in this process (:func:`run_cli`),
+    or with ``env`` (``PUMPDIAG_MONITOR_KILL_AFTER``: it SIGKILLs itself) a process of its own."""
+    argv = ["monitor", *_sets(extra), "--model", str(work / "svm" / "svm.skops"), "--method", "all", *args]
+    if not env:
+        return run_cli(argv, stdin=stdin, cwd=work)
+    return subprocess.run([sys.executable, "-m", "pumpdiag_cli", *argv], input=stdin,
                           capture_output=True, text=True, timeout=timeout, cwd=work,
-                          env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+                          env={**os.environ, "PYTHONPATH": str(ROOT), **env})
 
 
 def _events(stdout: str) -> list[dict]:
@@ -189,10 +194,8 @@ def test_stdin_equals_diagnose_with_a_residual_window(work, tmp_path_factory):
     run_diagnose(config=config, out=root / "diagnose", model=root / "svm" / "svm.skops", measurements=source,
                  fmt="parquet", figures=False)
     history = root / "history.sqlite"
-    run = subprocess.run([*[sys.executable, "-m", "pumpdiag_cli", "monitor"], *[a for x in sets for a in ("--set", x)],
-                          "--model", str(root / "svm" / "svm.skops"), "--method", "all", "--source", "-",
-                          "--history", str(history)], input=source.read_text(), capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
+    run = run_cli(["monitor", *[a for x in sets for a in ("--set", x)], "--model", root / "svm" / "svm.skops",
+                   "--method", "all", "--source", "-", "--history", history], stdin=source.read_text())
     assert run.returncode == 0, run.stderr
     assert_same_as_diagnose(root / "diagnose", history, _events(run.stdout))
 
@@ -227,10 +230,8 @@ def test_method_option_streams_a_detector_and_a_restart_under_another_set_is_ref
     state = work / "state-cusum"
     shutil.rmtree(state, ignore_errors=True)
     text = (work / "fleet.csv").read_text()
-    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
-                          str(work / "svm" / "svm.skops"), "--method", "cusum", "--source", "-", "--state", str(state)],
-                         input=text, capture_output=True, text=True, timeout=120, cwd=work,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = run_cli(["monitor", *_sets(), "--model", work / "svm" / "svm.skops", "--method", "cusum", "--source", "-",
+                   "--state", state], stdin=text, cwd=work)
     assert run.returncode == 0, run.stderr
     events = [e for e in _events(run.stdout) if e["event"] in ALARMS]
     assert events and {e["method"] for e in events} == {"CUSUM"}
@@ -369,7 +370,7 @@ def test_follow_equals_diagnose_through_rotation(work, name):
     history.unlink(missing_ok=True)
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", str(live), "--follow",
-                             "--idle-exit", "3", "--history", str(history)], stdout=subprocess.PIPE,
+                             "--idle-exit", "2", "--history", str(history)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=work, env={**os.environ, "PYTHONPATH": str(ROOT)})
     _wait_for(proc, "watching")
     half = len(lines) // 2
@@ -379,7 +380,7 @@ def test_follow_equals_diagnose_through_rotation(work, name):
             fh.write("".join(lines[i:min(i + step, half)]))
             fh.flush()
             time.sleep(0.2)
-    time.sleep(1.0)
+    _poll(lambda: _records_in(history) == half - 1, "the first half taken in", proc)   # then rotated
     live.rename(work / f"live-{name}.csv.1")
     with open(live, "w") as fh:   # the new file starts with its own header
         fh.write(lines[0] + "".join(lines[half:]))
@@ -425,16 +426,17 @@ def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work, uninterrupte
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(proc, "watching")
-    time.sleep(3.0)
+    _poll(lambda: _read_available(proc, "stdout").count('"event": "stale"') == 5, "every pump reported stale", proc)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert "stopped by SIGTERM; checkpoint written" in _seen_stderr.get(proc.pid, "") + err
-    first = _events(out)
+    first = _events(_seen_stdout.pop(proc.pid) + out)
     assert {e["pump"] for e in first if e["event"] == "stale"} == {f"p{i}" for i in range(5)}
     with open(live, "a") as fh:
         fh.write("".join(lines[400:]))
-    again = subprocess.run([*args, "--idle-exit", "2"], capture_output=True, text=True, cwd=work, env=env, timeout=120)
+    again = subprocess.run([*args, "--idle-exit", "0.5"], capture_output=True, text=True, cwd=work, env=env,
+                           timeout=120)   # the file is whole already: the restart reads it to its end, then stops
     assert again.returncode == 0, again.stderr
     assert "resuming from" in again.stderr
     for table in ("events", "probabilities"):
@@ -498,8 +500,7 @@ def test_report_gives_each_pumps_state_now(work):
     history = work / "stdin-fleet.sqlite"
     if not history.exists():
         test_stdin_equals_diagnose(work, "fleet")
-    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", "--report", str(history), "--format",
-                          "json"], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = run_cli(["monitor", "--report", history, "--format", "json"])
     assert run.returncode == 0, run.stderr
     rows = {r["pump"]: r for r in json.loads(run.stdout)}
     assert sorted(rows) == [f"p{i}" for i in range(5)]
@@ -596,13 +597,10 @@ def test_quiet_prints_only_alarms_and_text_is_readable(work):
 
 
 def test_replay_plays_the_recording_back_line_for_line(work):
-    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "one.csv"), "--rate", "2000"],
-                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = run_cli(["replay", work / "one.csv", "--rate", "2000"])
     assert run.returncode == 0, run.stderr
     assert run.stdout == (work / "one.csv").read_text()
-    assert subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "nope.csv")],
-                          capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)}).returncode == 2
+    assert run_cli(["replay", work / "nope.csv"]).returncode == 2
 
 
 # ---------------------------------------------------------------- a real MQTT broker
@@ -655,12 +653,14 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker, name):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", broker,
-                             "--idle-exit", "3", "--history", str(history), "--client-id", f"pumpdiag-test-{name}"],
+                             "--history", str(history), "--client-id", f"pumpdiag-test-{name}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(proc, "mqtt: connected")
-    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / f"{name}.csv"), "--rate", "0",
-                          "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+    pub = run_cli(["replay", work / f"{name}.csv", "--rate", "0", "--to", broker])
     assert pub.returncode == 0, pub.stderr
+    rows = len((work / f"{name}.csv").read_text().splitlines()) - 1
+    _poll(lambda: _records_in(history) == rows, "every record taken in", proc)
+    proc.send_signal(signal.SIGTERM)            # stops between batches, its events written
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     events = _events(out)
@@ -683,14 +683,13 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
             "--method", "all", "--source", broker, "--state", str(state), "--client-id", "pumpdiag-down"]
 
     def publish(name):
-        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / name), "--rate", "0",
-                              "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+        pub = run_cli(["replay", work / name, "--rate", "0", "--to", broker])
         assert pub.returncode == 0, pub.stderr
 
     first = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(first, "mqtt: connected")
     publish("fleet_a.csv")
-    time.sleep(3.0)
+    _poll(lambda: _records_in(state / "history.sqlite") == half - 1, "the first half taken in", first)
     first.send_signal(signal.SIGTERM)
     out_a, err_a = first.communicate(timeout=60)
     assert first.returncode == 0, err_a
@@ -731,6 +730,15 @@ def _records_in(history: Path) -> int:
         return 0
 
 
+def _poll(condition, what: str, proc, seconds: float = 60) -> None:
+    """Wait (polling every 50 ms) until ``condition()`` holds; fail after ``seconds`` or if
+    ``proc`` ends first."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline and proc.poll() is None, f"{what}: {_seen_stderr.get(proc.pid)}"
+        time.sleep(0.05)
+
+
 def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(work, tmp_path):
     """QoS 1, a persistent session, and a broker (persistence on, saved every second) SIGKILLed
     mid-stream and restarted on the same port. What the protocol guarantees: a message the
@@ -765,8 +773,7 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
     assert uninterrupted.returncode == 0, uninterrupted.stderr
 
     def publish(name):
-        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(tmp_path / f"{name}.csv"),
-                              "--rate", "0", "--to", url], capture_output=True, text=True, env=env, timeout=120)
+        pub = run_cli(["replay", tmp_path / f"{name}.csv", "--rate", "0", "--to", url])
         assert pub.returncode == 0, pub.stderr
 
     def wait_until(condition, what, seconds=60):
@@ -778,7 +785,7 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
     broker = _start_broker(exe, conf, port)
     stdout = (tmp_path / "events.jsonl").open("w")     # a file: a full pipe would hold the monitor up
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
-                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", url, "--idle-exit", "8",
+                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", url,
                              "--history", str(history), "--client-id", "pumpdiag-reconnect"],
                             stdout=stdout, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     try:
@@ -794,6 +801,8 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
         _wait_for(proc, "reconnecting")
         broker = _start_broker(exe, conf, port)
         publish("part_c")                              # into the session, the monitor back or not
+        wait_until(lambda: _records_in(history) == len(lines) - 1, "every record taken in")
+        proc.send_signal(signal.SIGTERM)               # stops between batches, its events written
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -831,8 +840,7 @@ def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, unint
     killed = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work,
                               env={**env, "PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
     _wait_for(killed, "mqtt: connected")
-    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "fleet.csv"), "--rate", "0",
-                          "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+    pub = run_cli(["replay", work / "fleet.csv", "--rate", "0", "--to", broker])
     assert pub.returncode == 0, pub.stderr
     out_killed, _ = killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
@@ -851,6 +859,7 @@ def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, unint
 
 
 _seen_stderr: dict[int, str] = {}
+_seen_stdout: dict[int, str] = {}
 
 
 def _wait_for(proc, text: str, seconds: float = 60) -> None:
@@ -860,11 +869,12 @@ def _wait_for(proc, text: str, seconds: float = 60) -> None:
         time.sleep(0.1)
 
 
-def _read_available(proc) -> str:
-    """What the process has written on stderr so far (without blocking)."""
+def _read_available(proc, stream: str = "stderr") -> str:
+    """What the process has written on its stderr (or stdout) so far (without blocking)."""
     import fcntl
 
-    fd = proc.stderr.fileno()
+    seen = _seen_stderr if stream == "stderr" else _seen_stdout
+    fd = getattr(proc, stream).fileno()
     flags = fcntl.fcntl(fd, fcntl.F_GETFL)
     fcntl.fcntl(fd, fcntl.F_SETFL, flags | os.O_NONBLOCK)
     try:
@@ -873,8 +883,8 @@ def _read_available(proc) -> str:
         chunk = ""
     finally:
         fcntl.fcntl(fd, fcntl.F_SETFL, flags)
-    _seen_stderr[proc.pid] = _seen_stderr.get(proc.pid, "") + chunk
-    return _seen_stderr[proc.pid]
+    seen[proc.pid] = seen.get(proc.pid, "") + chunk
+    return seen[proc.pid]
 
 
 def test_a_batchs_events_are_one_write_even_with_pythonunbuffered(monkeypatch):
