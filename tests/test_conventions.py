@@ -273,3 +273,27 @@ def test_docs_paper_tables_csv_matches_the_tables_the_code_compares_with():
     assert {(r.scenario, r.fault, r.alpha_p): (r.eps_d, r.eps_i) for r in t4.itertuples()} == paper.TABLE4
     spec = (ROOT / "docs" / "SPEC.md").read_text()
     assert "seed/" not in spec and "10.3390/jmse10121968" in spec
+
+
+def test_a_test_session_removes_its_model_cache_at_its_end(tmp_path):
+    """tests/conftest.py gives each session a cache folder of its own, and removes it (with
+    what was trained into it) when the session ends; a folder the environment names is kept."""
+    shutil.copy(ROOT / "tests" / "conftest.py", tmp_path / "conftest.py")
+    (tmp_path / "test_inner.py").write_text(
+        "import os, pathlib\n"
+        "def test_it():\n"
+        "    folder = pathlib.Path(os.environ['PUMPDIAG_CACHE_DIR'])\n"
+        "    (folder / 'trained.skops').write_text('x')\n"
+        f"    pathlib.Path({str(tmp_path / 'seen.txt')!r}).write_text(str(folder))\n")
+    env = {k: v for k, v in os.environ.items() if k != "PUMPDIAG_CACHE_DIR"}
+    args = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_inner.py")]
+    done = subprocess.run(args, capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    made = Path((tmp_path / "seen.txt").read_text())
+    assert made.name.startswith("pumpdiag-test-cache-") and not made.exists()
+    kept = tmp_path / "users-cache"
+    kept.mkdir()
+    done = subprocess.run(args, capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                          env={**env, "PUMPDIAG_CACHE_DIR": str(kept)})
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (kept / "trained.skops").exists()

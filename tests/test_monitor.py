@@ -619,28 +619,68 @@ def _mosquitto() -> str:
     return exe
 
 
-def _start_broker(exe: str, conf: Path, port: int) -> subprocess.Popen:
-    proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    for _ in range(100):
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return proc
-        time.sleep(0.05)
-    proc.kill()
-    pytest.fail("mosquitto did not start")
+def _start_broker(exe: str, folder: Path, settings: str, port: int | None = None) -> tuple[subprocess.Popen, int]:
+    """Mosquitto with ``settings`` on 127.0.0.1, its config and log in ``folder``: the process
+    and its port, once its own log says it is running. Without ``port``, a free one is chosen
+    (and another if a concurrent session bound it first: the broker says "Address already
+    in use" and exits); a connect alone could reach that session's broker on the port."""
+    log = folder / "mosquitto.log"
+    for _ in range(20):
+        chosen = port or _free_port()
+        conf = folder / "mosquitto.conf"
+        conf.write_text(f"listener {chosen} 127.0.0.1\n{settings}log_dest stderr\nlog_type error\n"
+                        "log_type warning\nlog_type notice\nlog_type information\n")
+        with open(log, "w") as err:   # a file, not a pipe: a full pipe would hold the broker up
+            proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=err)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            text = log.read_text()
+            if " running" in text and proc.poll() is None:
+                return proc, chosen
+            if proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        proc.kill()
+        proc.wait(timeout=10)
+        text = log.read_text()
+        if port is not None or "Address already in use" not in text:
+            pytest.fail(f"mosquitto did not start on port {chosen}: {text}")
+    pytest.fail("mosquitto found no free port in 20 tries")
 
 
 @pytest.fixture
 def broker(tmp_path):
     """A Mosquitto process of its own on 127.0.0.1 (installed by .ci/run)."""
     exe = _mosquitto()
-    port = _free_port()
-    conf = tmp_path / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n")
-    proc = _start_broker(exe, conf, port)
+    proc, port = _start_broker(exe, tmp_path, "allow_anonymous true\npersistence false\nmax_queued_messages 0\n")
     yield f"mqtt://127.0.0.1:{port}"
     proc.terminate()
     proc.wait(timeout=10)
+
+
+def test_a_broker_whose_port_another_session_took_starts_on_another(tmp_path, monkeypatch):
+    """Two test sessions at once: the port chosen for this broker is bound by someone else
+    (a listener of another session) before Mosquitto starts. The broker is started on another
+    port, and it is ours that answers there, not the other session's listener."""
+    exe = _mosquitto()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        ports = iter([busy])
+        real = _free_port
+        monkeypatch.setattr(sys.modules[__name__], "_free_port", lambda: next(ports, None) or real())
+        proc, port = _start_broker(exe, tmp_path, "allow_anonymous true\npersistence false\n")
+        try:
+            assert port != busy and proc.poll() is None
+            import paho.mqtt.client as mqtt
+
+            client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+            assert client.connect("127.0.0.1", port) == 0
+            client.disconnect()
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
 
 
 @pytest.mark.parametrize("name", ["one", "fleet"])
@@ -759,14 +799,11 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
     cut_b, cut_c = len(lines) // 3, 2 * len(lines) // 3
     for name, part in (("part_a", lines[1:cut_b]), ("part_b", lines[cut_b:cut_c]), ("part_c", lines[cut_c:])):
         (tmp_path / f"{name}.csv").write_text(lines[0] + "".join(part))
-    port = _free_port()
-    url = f"mqtt://127.0.0.1:{port}"
-    conf = tmp_path / "mosquitto.conf"
     # `user`: Mosquitto started as root would switch to the user mosquitto, which cannot write
     # its state into this test's private folder (and would silently save nothing)
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\nuser {getpass.getuser()}\n"
-                    f"persistence true\npersistence_location {tmp_path}/\nautosave_interval 1\n"
-                    "max_inflight_messages 20\nmax_queued_messages 0\n")
+    settings = (f"allow_anonymous true\nuser {getpass.getuser()}\npersistence true\n"
+                f"persistence_location {tmp_path}/\nautosave_interval 1\nmax_inflight_messages 20\n"
+                "max_queued_messages 0\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     history = tmp_path / "history.sqlite"
     uninterrupted = _monitor(work, "--source", "-", stdin=(work / "fleet.csv").read_text())
@@ -782,7 +819,8 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
             assert time.monotonic() < deadline and proc.poll() is None, f"{what}: {_seen_stderr.get(proc.pid)}"
             time.sleep(0.05)
 
-    broker = _start_broker(exe, conf, port)
+    broker, port = _start_broker(exe, tmp_path, settings)
+    url = f"mqtt://127.0.0.1:{port}"
     stdout = (tmp_path / "events.jsonl").open("w")     # a file: a full pipe would hold the monitor up
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", url,
@@ -799,7 +837,7 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
         broker.wait(timeout=10)
         proc.send_signal(signal.SIGCONT)
         _wait_for(proc, "reconnecting")
-        broker = _start_broker(exe, conf, port)
+        broker, _ = _start_broker(exe, tmp_path, settings, port)   # the same port: the session's broker again
         publish("part_c")                              # into the session, the monitor back or not
         wait_until(lambda: _records_in(history) == len(lines) - 1, "every record taken in")
         proc.send_signal(signal.SIGTERM)               # stops between batches, its events written
