@@ -5,13 +5,12 @@ with a warm cache trains nothing; importing the package stays light."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
+from helpers import run_cli
 from typer.testing import CliRunner
 
 import pumpdiag_cli as pdg
@@ -131,9 +130,7 @@ def test_the_monitor_class_gives_the_commands_events(notebook, tmp_path):
     half = len(text) // 2
     events = monitor.feed(text[:half]) + monitor.feed("\n".join(text[half:]))
     assert set(monitor.pumps) == {"S2_0", "S2_1"} and any(e["event"] == "alarm_raised" for e in events)
-    cli = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", "--source", str(tmp_path / "stream.csv"),
-                          *SET, "-q"], capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "PYTHONPATH": str(Path(pdg.__file__).parents[1])})
+    cli = run_cli(["monitor", "--source", tmp_path / "stream.csv", *SET, "-q"])
     assert cli.returncode == 0, cli.stderr
     printed = [json.loads(line) for line in cli.stdout.splitlines()]
     alarms = ("alarm_raised", "held_changed", "alarm_cleared")

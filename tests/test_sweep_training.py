@@ -43,10 +43,26 @@ def posterior_arrays(folder):
     return svm.posterior_model(model)
 
 
+@pytest.fixture(scope="module")
+def here(tmp_path_factory):
+    """The reference: the sweep trained in this process (nothing forked, no cache), at
+    --jobs 1; a sweep's files are the same at any --jobs (test_plant), so both cases below
+    are held to this one."""
+    from pumpdiag_cli.io import figurefiles
+
+    here = tmp_path_factory.mktemp("here") / "here"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(figurefiles, "can_fork", lambda: False)
+        patch.setenv("PUMPDIAG_CACHE", "0")
+        result = runner.invoke(app, [*SWEEP, "--jobs", "1", "--out", str(here)])
+    assert result.exit_code == 0, result.output
+    return here
+
+
 @LINUX
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_a_sweep_that_trains_leaves_scikit_learn_to_its_trainer_and_writes_what_training_here_writes(
-        tmp_path, monkeypatch, jobs):
+        tmp_path, monkeypatch, jobs, here):
     cache = tmp_path / "cache"
     done = fresh_python(sweep_script(tmp_path / "forked", jobs), tmp_path, PUMPDIAG_CACHE_DIR=str(cache))
     assert done.returncode == 0, done.stderr
@@ -54,21 +70,13 @@ def test_a_sweep_that_trains_leaves_scikit_learn_to_its_trainer_and_writes_what_
     assert "training the SVM" in done.stderr
     forked = tmp_path / "forked"
     assert {"svm.skops", "svm_report.md"} <= set(manifest_paths(forked))   # the trainer's files are the run's
-
-    from pumpdiag_cli.io import figurefiles  # the reference: trained in this process, nothing forked
-
-    monkeypatch.setattr(figurefiles, "can_fork", lambda: False)
-    monkeypatch.setenv("PUMPDIAG_CACHE", "0")
-    here = tmp_path / "here"
-    result = runner.invoke(app, [*SWEEP, "--jobs", str(jobs), "--out", str(here)])
-    assert result.exit_code == 0, result.output
     for name in ("sweep.csv", "sweep_summary.csv", "svm_report.md"):
         assert (forked / name).read_bytes() == (here / name).read_bytes(), name
     a, b = posterior_arrays(forked), posterior_arrays(here)   # svm.skops names objects by id: compare what it holds
     for field in a._fields:
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
 
-    monkeypatch.undo()   # the trainer kept its model in the cache: the next sweep trains nothing
+    # the trainer kept its model in the cache: the next sweep trains nothing
     monkeypatch.setenv("PUMPDIAG_CACHE_DIR", str(cache))
     again = runner.invoke(app, [*SWEEP, "--out", str(tmp_path / "again"), "-v"])
     assert again.exit_code == 0 and "from the cache" in again.output, again.output
