@@ -183,7 +183,7 @@ def test_sweep_is_identical_on_a_dask_cluster(serial, tmp_path):
 
 def test_alpha_one_rows_are_the_mm_rows_of_diagnose(serial, tmp_path):
     out, _ = serial
-    result = runner.invoke(app, ["diagnose", *FAST, "--set", "monte_carlo.seeds=6",
+    result = runner.invoke(app, ["diagnose", *FAST, "--set", "monte_carlo.seeds=6", "--no-figures",
                                  "--model", str(out / "svm.skops"), "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     mm = pd.read_csv(tmp_path / "metrics.csv").query("method == 'MM'")
