@@ -435,8 +435,8 @@ def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work, uninterrupte
     assert {e["pump"] for e in first if e["event"] == "stale"} == {f"p{i}" for i in range(5)}
     with open(live, "a") as fh:
         fh.write("".join(lines[400:]))
-    again = subprocess.run([*args, "--idle-exit", "0.5"], capture_output=True, text=True, cwd=work, env=env,
-                           timeout=120)   # the file is whole already: the restart reads it to its end, then stops
+    # the file is whole already: the restart (in this process) reads it to its end, then stops
+    again = run_cli([*args[3:], "--idle-exit", "0.5"], cwd=work)
     assert again.returncode == 0, again.stderr
     assert "resuming from" in again.stderr
     for table in ("events", "probabilities"):
@@ -734,8 +734,7 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
     out_a, err_a = first.communicate(timeout=60)
     assert first.returncode == 0, err_a
     publish("fleet_b.csv")                      # while no monitor is connected
-    second = subprocess.run([*args, "--idle-exit", "3"], capture_output=True, text=True, cwd=work, env=env,
-                            timeout=120)
+    second = run_cli([*args[3:], "--idle-exit", "3"], cwd=work)   # the restart, in this process
     assert second.returncode == 0, second.stderr
     assert "resuming from" in second.stderr
     assert_same_as_diagnose(reference, state / "history.sqlite", _events(out_a) + _events(second.stdout))
@@ -882,8 +881,7 @@ def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, unint
     assert pub.returncode == 0, pub.stderr
     out_killed, _ = killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
-    resumed = subprocess.run([*args, "--idle-exit", "3"], capture_output=True, text=True, cwd=work, env=env,
-                             timeout=120)
+    resumed = run_cli([*args[3:], "--idle-exit", "3"], cwd=work)   # the restart, in this process
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from" in resumed.stderr and "(session resumed)" in resumed.stderr, resumed.stderr
     events = _events(out_killed) + _events(resumed.stdout)
