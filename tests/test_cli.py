@@ -169,7 +169,9 @@ def test_reproduce_writes_the_report_and_leaves_a_git_tree_clean(tmp_path, monke
     for cmd in (["init", "-q"], ["add", "-A"], ["-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-qm", "x"]):
         subprocess.run([git, *cmd], cwd=tmp_path, check=True, capture_output=True)
     monkeypatch.chdir(tmp_path)
-    result = invoke("reproduce", *FAST, "--set", "sweep.seeds=4", "--set", "sweep.chunk_seeds=2")
+    # small sections (what is checked is that each is there and listed, not its statistics)
+    result = invoke("reproduce", *FAST, "--set", "sweep.seeds=4", "--set", "sweep.chunk_seeds=2", "--set",
+                    "compare.seeds=4", "--set", "compare.healthy_steps=400", "--set", "calibration.healthy_steps=300")
     assert result.exit_code == 0, result.output
     folder = tmp_path / result.stdout.splitlines()[-1]
     assert result.stdout.splitlines()[0].startswith("Detection: ")        # the bottom line, then the folder
