@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import run_cli
 
 from pumpdiag_cli.config import load_config
 from pumpdiag_cli.monitor.alarm import initial_alarm, run_held
@@ -69,10 +70,14 @@ def _diagnose(work: Path, name: str, extra=(), tag: str = "") -> Path:
 
 
 def _monitor(work: Path, *args, stdin=None, env=None, extra=(), timeout=120):
-    return subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(extra), "--model",
-                           str(work / "svm" / "svm.skops"), "--method", "all", *args], input=stdin,
+    """``pumpdiag monitor`` with the test's sets and model: in this process (:func:`run_cli`),
+    or with ``env`` (``PUMPDIAG_MONITOR_KILL_AFTER``: it SIGKILLs itself) a process of its own."""
+    argv = ["monitor", *_sets(extra), "--model", str(work / "svm" / "svm.skops"), "--method", "all", *args]
+    if not env:
+        return run_cli(argv, stdin=stdin, cwd=work)
+    return subprocess.run([sys.executable, "-m", "pumpdiag_cli", *argv], input=stdin,
                           capture_output=True, text=True, timeout=timeout, cwd=work,
-                          env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+                          env={**os.environ, "PYTHONPATH": str(ROOT), **env})
 
 
 def _events(stdout: str) -> list[dict]:
@@ -189,10 +194,8 @@ def test_stdin_equals_diagnose_with_a_residual_window(work, tmp_path_factory):
     run_diagnose(config=config, out=root / "diagnose", model=root / "svm" / "svm.skops", measurements=source,
                  fmt="parquet", figures=False)
     history = root / "history.sqlite"
-    run = subprocess.run([*[sys.executable, "-m", "pumpdiag_cli", "monitor"], *[a for x in sets for a in ("--set", x)],
-                          "--model", str(root / "svm" / "svm.skops"), "--method", "all", "--source", "-",
-                          "--history", str(history)], input=source.read_text(), capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
+    run = run_cli(["monitor", *[a for x in sets for a in ("--set", x)], "--model", root / "svm" / "svm.skops",
+                   "--method", "all", "--source", "-", "--history", history], stdin=source.read_text())
     assert run.returncode == 0, run.stderr
     assert_same_as_diagnose(root / "diagnose", history, _events(run.stdout))
 
@@ -227,10 +230,8 @@ def test_method_option_streams_a_detector_and_a_restart_under_another_set_is_ref
     state = work / "state-cusum"
     shutil.rmtree(state, ignore_errors=True)
     text = (work / "fleet.csv").read_text()
-    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
-                          str(work / "svm" / "svm.skops"), "--method", "cusum", "--source", "-", "--state", str(state)],
-                         input=text, capture_output=True, text=True, timeout=120, cwd=work,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = run_cli(["monitor", *_sets(), "--model", work / "svm" / "svm.skops", "--method", "cusum", "--source", "-",
+                   "--state", state], stdin=text, cwd=work)
     assert run.returncode == 0, run.stderr
     events = [e for e in _events(run.stdout) if e["event"] in ALARMS]
     assert events and {e["method"] for e in events} == {"CUSUM"}
@@ -369,7 +370,7 @@ def test_follow_equals_diagnose_through_rotation(work, name):
     history.unlink(missing_ok=True)
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", str(live), "--follow",
-                             "--idle-exit", "3", "--history", str(history)], stdout=subprocess.PIPE,
+                             "--idle-exit", "2", "--history", str(history)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=work, env={**os.environ, "PYTHONPATH": str(ROOT)})
     _wait_for(proc, "watching")
     half = len(lines) // 2
@@ -379,7 +380,7 @@ def test_follow_equals_diagnose_through_rotation(work, name):
             fh.write("".join(lines[i:min(i + step, half)]))
             fh.flush()
             time.sleep(0.2)
-    time.sleep(1.0)
+    _poll(lambda: _records_in(history) == half - 1, "the first half taken in", proc)   # then rotated
     live.rename(work / f"live-{name}.csv.1")
     with open(live, "w") as fh:   # the new file starts with its own header
         fh.write(lines[0] + "".join(lines[half:]))
@@ -425,16 +426,17 @@ def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work, uninterrupte
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(proc, "watching")
-    time.sleep(3.0)
+    _poll(lambda: _read_available(proc, "stdout").count('"event": "stale"') == 5, "every pump reported stale", proc)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert "stopped by SIGTERM; checkpoint written" in _seen_stderr.get(proc.pid, "") + err
-    first = _events(out)
+    first = _events(_seen_stdout.pop(proc.pid) + out)
     assert {e["pump"] for e in first if e["event"] == "stale"} == {f"p{i}" for i in range(5)}
     with open(live, "a") as fh:
         fh.write("".join(lines[400:]))
-    again = subprocess.run([*args, "--idle-exit", "2"], capture_output=True, text=True, cwd=work, env=env, timeout=120)
+    # the file is whole already: the restart (in this process) reads it to its end, then stops
+    again = run_cli([*args[3:], "--idle-exit", "0.5"], cwd=work)
     assert again.returncode == 0, again.stderr
     assert "resuming from" in again.stderr
     for table in ("events", "probabilities"):
@@ -498,8 +500,7 @@ def test_report_gives_each_pumps_state_now(work):
     history = work / "stdin-fleet.sqlite"
     if not history.exists():
         test_stdin_equals_diagnose(work, "fleet")
-    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "monitor", "--report", str(history), "--format",
-                          "json"], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = run_cli(["monitor", "--report", history, "--format", "json"])
     assert run.returncode == 0, run.stderr
     rows = {r["pump"]: r for r in json.loads(run.stdout)}
     assert sorted(rows) == [f"p{i}" for i in range(5)]
@@ -596,13 +597,10 @@ def test_quiet_prints_only_alarms_and_text_is_readable(work):
 
 
 def test_replay_plays_the_recording_back_line_for_line(work):
-    run = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "one.csv"), "--rate", "2000"],
-                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = run_cli(["replay", work / "one.csv", "--rate", "2000"])
     assert run.returncode == 0, run.stderr
     assert run.stdout == (work / "one.csv").read_text()
-    assert subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "nope.csv")],
-                          capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)}).returncode == 2
+    assert run_cli(["replay", work / "nope.csv"]).returncode == 2
 
 
 # ---------------------------------------------------------------- a real MQTT broker
@@ -621,28 +619,68 @@ def _mosquitto() -> str:
     return exe
 
 
-def _start_broker(exe: str, conf: Path, port: int) -> subprocess.Popen:
-    proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    for _ in range(100):
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return proc
-        time.sleep(0.05)
-    proc.kill()
-    pytest.fail("mosquitto did not start")
+def _start_broker(exe: str, folder: Path, settings: str, port: int | None = None) -> tuple[subprocess.Popen, int]:
+    """Mosquitto with ``settings`` on 127.0.0.1, its config and log in ``folder``: the process
+    and its port, once its own log says it is running. Without ``port``, a free one is chosen
+    (and another if a concurrent session bound it first: the broker says "Address already
+    in use" and exits); a connect alone could reach that session's broker on the port."""
+    log = folder / "mosquitto.log"
+    for _ in range(20):
+        chosen = port or _free_port()
+        conf = folder / "mosquitto.conf"
+        conf.write_text(f"listener {chosen} 127.0.0.1\n{settings}log_dest stderr\nlog_type error\n"
+                        "log_type warning\nlog_type notice\nlog_type information\n")
+        with open(log, "w") as err:   # a file, not a pipe: a full pipe would hold the broker up
+            proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=err)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            text = log.read_text()
+            if " running" in text and proc.poll() is None:
+                return proc, chosen
+            if proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        proc.kill()
+        proc.wait(timeout=10)
+        text = log.read_text()
+        if port is not None or "Address already in use" not in text:
+            pytest.fail(f"mosquitto did not start on port {chosen}: {text}")
+    pytest.fail("mosquitto found no free port in 20 tries")
 
 
 @pytest.fixture
 def broker(tmp_path):
     """A Mosquitto process of its own on 127.0.0.1 (installed by .ci/run)."""
     exe = _mosquitto()
-    port = _free_port()
-    conf = tmp_path / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\n")
-    proc = _start_broker(exe, conf, port)
+    proc, port = _start_broker(exe, tmp_path, "allow_anonymous true\npersistence false\nmax_queued_messages 0\n")
     yield f"mqtt://127.0.0.1:{port}"
     proc.terminate()
     proc.wait(timeout=10)
+
+
+def test_a_broker_whose_port_another_session_took_starts_on_another(tmp_path, monkeypatch):
+    """Two test sessions at once: the port chosen for this broker is bound by someone else
+    (a listener of another session) before Mosquitto starts. The broker is started on another
+    port, and it is ours that answers there, not the other session's listener."""
+    exe = _mosquitto()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        ports = iter([busy])
+        real = _free_port
+        monkeypatch.setattr(sys.modules[__name__], "_free_port", lambda: next(ports, None) or real())
+        proc, port = _start_broker(exe, tmp_path, "allow_anonymous true\npersistence false\n")
+        try:
+            assert port != busy and proc.poll() is None
+            import paho.mqtt.client as mqtt
+
+            client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+            assert client.connect("127.0.0.1", port) == 0
+            client.disconnect()
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
 
 
 @pytest.mark.parametrize("name", ["one", "fleet"])
@@ -655,12 +693,14 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker, name):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", broker,
-                             "--idle-exit", "3", "--history", str(history), "--client-id", f"pumpdiag-test-{name}"],
+                             "--history", str(history), "--client-id", f"pumpdiag-test-{name}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(proc, "mqtt: connected")
-    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / f"{name}.csv"), "--rate", "0",
-                          "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+    pub = run_cli(["replay", work / f"{name}.csv", "--rate", "0", "--to", broker])
     assert pub.returncode == 0, pub.stderr
+    rows = len((work / f"{name}.csv").read_text().splitlines()) - 1
+    _poll(lambda: _records_in(history) == rows, "every record taken in", proc)
+    proc.send_signal(signal.SIGTERM)            # stops between batches, its events written
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     events = _events(out)
@@ -683,20 +723,18 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
             "--method", "all", "--source", broker, "--state", str(state), "--client-id", "pumpdiag-down"]
 
     def publish(name):
-        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / name), "--rate", "0",
-                              "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+        pub = run_cli(["replay", work / name, "--rate", "0", "--to", broker])
         assert pub.returncode == 0, pub.stderr
 
     first = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     _wait_for(first, "mqtt: connected")
     publish("fleet_a.csv")
-    time.sleep(3.0)
+    _poll(lambda: _records_in(state / "history.sqlite") == half - 1, "the first half taken in", first)
     first.send_signal(signal.SIGTERM)
     out_a, err_a = first.communicate(timeout=60)
     assert first.returncode == 0, err_a
     publish("fleet_b.csv")                      # while no monitor is connected
-    second = subprocess.run([*args, "--idle-exit", "3"], capture_output=True, text=True, cwd=work, env=env,
-                            timeout=120)
+    second = run_cli([*args[3:], "--idle-exit", "3"], cwd=work)   # the restart, in this process
     assert second.returncode == 0, second.stderr
     assert "resuming from" in second.stderr
     assert_same_as_diagnose(reference, state / "history.sqlite", _events(out_a) + _events(second.stdout))
@@ -731,6 +769,15 @@ def _records_in(history: Path) -> int:
         return 0
 
 
+def _poll(condition, what: str, proc, seconds: float = 60) -> None:
+    """Wait (polling every 50 ms) until ``condition()`` holds; fail after ``seconds`` or if
+    ``proc`` ends first."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline and proc.poll() is None, f"{what}: {_seen_stderr.get(proc.pid)}"
+        time.sleep(0.05)
+
+
 def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(work, tmp_path):
     """QoS 1, a persistent session, and a broker (persistence on, saved every second) SIGKILLed
     mid-stream and restarted on the same port. What the protocol guarantees: a message the
@@ -751,22 +798,18 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
     cut_b, cut_c = len(lines) // 3, 2 * len(lines) // 3
     for name, part in (("part_a", lines[1:cut_b]), ("part_b", lines[cut_b:cut_c]), ("part_c", lines[cut_c:])):
         (tmp_path / f"{name}.csv").write_text(lines[0] + "".join(part))
-    port = _free_port()
-    url = f"mqtt://127.0.0.1:{port}"
-    conf = tmp_path / "mosquitto.conf"
     # `user`: Mosquitto started as root would switch to the user mosquitto, which cannot write
     # its state into this test's private folder (and would silently save nothing)
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\nuser {getpass.getuser()}\n"
-                    f"persistence true\npersistence_location {tmp_path}/\nautosave_interval 1\n"
-                    "max_inflight_messages 20\nmax_queued_messages 0\n")
+    settings = (f"allow_anonymous true\nuser {getpass.getuser()}\npersistence true\n"
+                f"persistence_location {tmp_path}/\nautosave_interval 1\nmax_inflight_messages 20\n"
+                "max_queued_messages 0\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     history = tmp_path / "history.sqlite"
     uninterrupted = _monitor(work, "--source", "-", stdin=(work / "fleet.csv").read_text())
     assert uninterrupted.returncode == 0, uninterrupted.stderr
 
     def publish(name):
-        pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(tmp_path / f"{name}.csv"),
-                              "--rate", "0", "--to", url], capture_output=True, text=True, env=env, timeout=120)
+        pub = run_cli(["replay", tmp_path / f"{name}.csv", "--rate", "0", "--to", url])
         assert pub.returncode == 0, pub.stderr
 
     def wait_until(condition, what, seconds=60):
@@ -775,10 +818,11 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
             assert time.monotonic() < deadline and proc.poll() is None, f"{what}: {_seen_stderr.get(proc.pid)}"
             time.sleep(0.05)
 
-    broker = _start_broker(exe, conf, port)
+    broker, port = _start_broker(exe, tmp_path, settings)
+    url = f"mqtt://127.0.0.1:{port}"
     stdout = (tmp_path / "events.jsonl").open("w")     # a file: a full pipe would hold the monitor up
     proc = subprocess.Popen([sys.executable, "-m", "pumpdiag_cli", "monitor", *_sets(), "--model",
-                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", url, "--idle-exit", "8",
+                             str(work / "svm" / "svm.skops"), "--method", "all", "--source", url,
                              "--history", str(history), "--client-id", "pumpdiag-reconnect"],
                             stdout=stdout, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     try:
@@ -792,8 +836,10 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
         broker.wait(timeout=10)
         proc.send_signal(signal.SIGCONT)
         _wait_for(proc, "reconnecting")
-        broker = _start_broker(exe, conf, port)
+        broker, _ = _start_broker(exe, tmp_path, settings, port)   # the same port: the session's broker again
         publish("part_c")                              # into the session, the monitor back or not
+        wait_until(lambda: _records_in(history) == len(lines) - 1, "every record taken in")
+        proc.send_signal(signal.SIGTERM)               # stops between batches, its events written
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -831,13 +877,11 @@ def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, unint
     killed = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work,
                               env={**env, "PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
     _wait_for(killed, "mqtt: connected")
-    pub = subprocess.run([sys.executable, "-m", "pumpdiag_cli", "replay", str(work / "fleet.csv"), "--rate", "0",
-                          "--to", broker], capture_output=True, text=True, env=env, timeout=120)
+    pub = run_cli(["replay", work / "fleet.csv", "--rate", "0", "--to", broker])
     assert pub.returncode == 0, pub.stderr
     out_killed, _ = killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
-    resumed = subprocess.run([*args, "--idle-exit", "3"], capture_output=True, text=True, cwd=work, env=env,
-                             timeout=120)
+    resumed = run_cli([*args[3:], "--idle-exit", "3"], cwd=work)   # the restart, in this process
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from" in resumed.stderr and "(session resumed)" in resumed.stderr, resumed.stderr
     events = _events(out_killed) + _events(resumed.stdout)
@@ -851,6 +895,7 @@ def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, unint
 
 
 _seen_stderr: dict[int, str] = {}
+_seen_stdout: dict[int, str] = {}
 
 
 def _wait_for(proc, text: str, seconds: float = 60) -> None:
@@ -860,11 +905,12 @@ def _wait_for(proc, text: str, seconds: float = 60) -> None:
         time.sleep(0.1)
 
 
-def _read_available(proc) -> str:
-    """What the process has written on stderr so far (without blocking)."""
+def _read_available(proc, stream: str = "stderr") -> str:
+    """What the process has written on its stderr (or stdout) so far (without blocking)."""
     import fcntl
 
-    fd = proc.stderr.fileno()
+    seen = _seen_stderr if stream == "stderr" else _seen_stdout
+    fd = getattr(proc, stream).fileno()
     flags = fcntl.fcntl(fd, fcntl.F_GETFL)
     fcntl.fcntl(fd, fcntl.F_SETFL, flags | os.O_NONBLOCK)
     try:
@@ -873,8 +919,8 @@ def _read_available(proc) -> str:
         chunk = ""
     finally:
         fcntl.fcntl(fd, fcntl.F_SETFL, flags)
-    _seen_stderr[proc.pid] = _seen_stderr.get(proc.pid, "") + chunk
-    return _seen_stderr[proc.pid]
+    seen[proc.pid] = seen.get(proc.pid, "") + chunk
+    return seen[proc.pid]
 
 
 def test_a_batchs_events_are_one_write_even_with_pythonunbuffered(monkeypatch):
