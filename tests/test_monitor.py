@@ -433,6 +433,8 @@ def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work, uninterrupte
     assert "stopped by SIGTERM; checkpoint written" in _seen_stderr.get(proc.pid, "") + err
     first = _events(_seen_stdout.pop(proc.pid) + out)
     assert {e["pump"] for e in first if e["event"] == "stale"} == {f"p{i}" for i in range(5)}
+    stored = _table(state / "history.sqlite", "events")   # the history holds each pump's, as stdout
+    assert sorted(stored.loc[stored["event"] == "stale", "pump"]) == [f"p{i}" for i in range(5)]
     with open(live, "a") as fh:
         fh.write("".join(lines[400:]))
     # the file is whole already: the restart (in this process) reads it to its end, then stops

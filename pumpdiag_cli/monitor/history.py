@@ -2,7 +2,8 @@
 with ``monitor.history_probabilities``, every sample's probabilities; ``pumps`` holds each
 pump's state now (what ``pumpdiag monitor --report`` prints).
 
-Rows are keyed by the record they came from (``events.key`` = seq:event:method), and written
+Rows are keyed by the record they came from (``events.key`` = seq:event:pump:method; a
+record's ``stale`` events name several pumps), and written
 with INSERT OR IGNORE / upserts in one transaction per batch, so the samples a restart reads
 again (those after the last checkpoint) leave the database as one uninterrupted run would.
 """
@@ -15,7 +16,7 @@ from pathlib import Path
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS events (
-    key TEXT PRIMARY KEY,          -- seq:event:method, unique per event
+    key TEXT PRIMARY KEY,          -- seq:event:pump:method, unique per event
     seq INTEGER NOT NULL,          -- the record (line or message) it came from, from 0
     event TEXT NOT NULL,
     pump TEXT,                     -- NULL for a line that named no pump
@@ -72,7 +73,7 @@ class History:
         with self.db:
             self.db.executemany(
                 "INSERT OR IGNORE INTO events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(f"{e['seq']}:{e['event']}:{e.get('method', '')}{e.get('alpha_p', '')}", e["seq"], e["event"],
+                [(f"{e['seq']}:{e['event']}:{e['pump'] or ''}:{e.get('method', '')}{e.get('alpha_p', '')}", e["seq"], e["event"],
                   e["pump"], e["step"], None if e["time"] is None else str(e["time"]), e.get("method"),
                   e.get("alpha_p"), e.get("state"), e.get("previous"), e.get("p"),
                   json.dumps(e, ensure_ascii=False)) for e in events])
