@@ -5,6 +5,7 @@ arrays out.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -18,6 +19,7 @@ from pumpdiag_cli.diagnosis.metrics import OnlineMetrics, epsilon, isolation_ste
 from pumpdiag_cli.diagnosis.probability import fused_recursion, initial_prior, iterate_recursion, mm_recursion
 from pumpdiag_cli.experiments.simulate import generator, sigma_array
 from pumpdiag_cli.filters.bank import filter_tuning
+from pumpdiag_cli.filters.bank_kernels import OutputBuffers
 from pumpdiag_cli.filters.fastbank import FastBankRun, Restart, run_fast_bank
 from pumpdiag_cli.filters.switching import posterior_at, run_restarted
 from pumpdiag_cli.pump.faults import NORMAL, combined_theta
@@ -63,9 +65,26 @@ def model_sets_needed(config: Config) -> list[ModelSet]:
     return sets + [updated_model_set(config, f) for f in firsts]
 
 
-def filter_model_set(config: Config, y: np.ndarray, model_set: ModelSet, keep_all: bool = False) -> FastBankRun:
-    """The fast filter bank of ``model_set`` over measurements ``y`` (seeds, steps, 5)."""
-    return run_fast_bank(y, measurement_model(model_set.thetas, config.pump), filter_tuning(config), keep_all)
+def filter_model_set(config: Config, y: np.ndarray, model_set: ModelSet, keep_all: bool = False,
+                     out: OutputBuffers | None = None) -> FastBankRun:
+    """The fast filter bank of ``model_set`` over measurements ``y`` (seeds, steps, 5);
+    ``out``: the caller's reused output memory (:class:`bank_kernels.OutputBuffers`)."""
+    return run_fast_bank(y, measurement_model(model_set.thetas, config.pump), filter_tuning(config), keep_all,
+                         out=out)
+
+
+_CHUNK_SCRATCH = threading.local()
+
+
+def chunk_buffers() -> OutputBuffers:
+    """This thread's bank output memory for :func:`sweep_chunk_columns`: a sweep's worker
+    filters chunk after chunk of the same size and reduces each chunk's bank outputs to its
+    metrics before the next, so the outputs' fresh pages are touched once per worker, not
+    once per chunk. Scratch memory only: no result depends on it, and none aliases it."""
+    buffers = getattr(_CHUNK_SCRATCH, "bank", None)
+    if buffers is None:
+        buffers = _CHUNK_SCRATCH.bank = OutputBuffers()
+    return buffers
 
 
 def svm_features(config: Config, residual: np.ndarray) -> np.ndarray:
@@ -314,7 +333,9 @@ def sweep_chunk_columns(config: Config, svm_model: Pipeline, scenario_name: str,
     scenario = scenario_by_name(config, scenario_name)
     model_set = single_model_set(config)
     y = simulate(config, scenario, seed_indices)
-    bank = filter_model_set(config, y, model_set)
+    # the bank's outputs live in this thread's reused buffers: reduced to p_svm and the
+    # metrics below, then dropped (nothing returned is a view of them)
+    bank = filter_model_set(config, y, model_set, out=chunk_buffers())
     p_svm = posterior(svm_model, svm_features(config, bank.residual_normal), model_set.size)
     alphas = np.asarray(alphas, dtype=float)
     fault = scenario.faults[0]

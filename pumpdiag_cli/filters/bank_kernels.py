@@ -6,6 +6,7 @@ per seed × step × model. The same results to rounding (tests hold them equal t
 from __future__ import annotations
 
 import math
+import mmap
 
 import numpy as np
 
@@ -224,19 +225,81 @@ def shared_means_numpy(y, H, b, gains, whiten, logdet, row, x, loglik, res0, whi
     x[...] = np.moveaxis(xt, -1, 0)
 
 
-def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, compiled: bool | None = None):
+# ------------------------------------------------------------------ the outputs' memory
+
+#: A huge page (x86-64's transparent huge pages; the size the block below is rounded to).
+HUGE_PAGE = 1 << 21
+#: Outputs of at least this many bytes in all get one block of whole huge pages
+#: (:func:`output_block`); smaller ones come from numpy's allocator.
+BLOCK_MIN_BYTES = 4 << 20
+
+
+def output_block(n: int) -> np.ndarray:
+    """Fresh memory for ``n`` float64 (uninitialised), for the outputs of one call.
+
+    At :data:`BLOCK_MIN_BYTES` and more, one private anonymous mapping whose start is
+    aligned to :data:`HUGE_PAGE`, advised for transparent huge pages: its first touch then
+    costs one page fault per 2 MB and the kernel's zeroing of the pages, whatever the
+    process allocated before. (numpy's own ``np.empty`` madvises too, but its block comes
+    from glibc, which serves a 16 MB array from its heap once its mmap threshold has risen:
+    there a call finds its pages already faulted in or, after the heap was trimmed, faults
+    them in again, partly in 4 kB pages at ~5× the cost per byte, depending on what the
+    process did before.) Freed when the last array made from it is. Elsewhere (no
+    ``MADV_HUGEPAGE``), or for smaller outputs, ``np.empty``.
+    """
+    nbytes = int(n) * 8
+    if nbytes < BLOCK_MIN_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
+        return np.empty(n)
+    size = -(-nbytes // HUGE_PAGE) * HUGE_PAGE
+    block = mmap.mmap(-1, size + HUGE_PAGE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    block.madvise(mmap.MADV_HUGEPAGE)
+    start = np.frombuffer(block, dtype=np.uint8, count=1).ctypes.data
+    return np.frombuffer(block, dtype=np.float64, count=n, offset=-start % HUGE_PAGE)
+
+
+class OutputBuffers:
+    """Output memory that a caller reuses across calls of the shared bank, so that only the
+    first call pays the fresh pages' first touch (:func:`output_block`).
+
+    Each call given these buffers writes its outputs over the previous call's: the caller
+    must be done with every array of one result (and keep none of them, nor a view of
+    one) before the next call. One holder per thread. A call that needs more room than the
+    buffers hold replaces them with a larger block.
+    """
+
+    def __init__(self) -> None:
+        self._flat: np.ndarray | None = None
+
+    def take(self, n: int) -> np.ndarray:
+        """``n`` float64 of the buffers (contents: whatever the last call left)."""
+        if self._flat is None or self._flat.size < n:
+            self._flat = None   # the old block is freed before the new one is touched
+            self._flat = output_block(n)
+        return self._flat[:n]
+
+    def holds(self, array: np.ndarray) -> bool:
+        """Whether ``array`` shares memory with the buffers."""
+        return self._flat is not None and np.shares_memory(array, self._flat)
+
+
+def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, compiled: bool | None = None,
+                 out: OutputBuffers | None = None):
     """Run the shared bank's mean loop; returns (loglik, res0, white0 or None, finite),
     updates ``x``. ``finite``: every log-likelihood is finite.
 
     ``compiled`` (default: :func:`pumpdiag_cli.compiled.enabled`) picks the numba loop or the
     numpy reference; an H and b not of the pump's form (:func:`pump_form`) always take the
-    reference.
+    reference. The outputs are views of one block of memory: fresh (:func:`output_block`),
+    or ``out``'s, which this call overwrites (see :class:`OutputBuffers`).
     """
     n_seeds, steps, n_y = y.shape
     n_models = H.shape[0]
-    loglik = np.empty((n_seeds, steps, n_models))
-    res0 = np.empty((n_seeds, steps, n_y))
-    white0 = np.empty((n_seeds, steps, n_y)) if innovations else np.empty((0, 0, 0))
+    n_ll, n_res = n_seeds * steps * n_models, n_seeds * steps * n_y
+    n_white = n_res if innovations else 0
+    flat = (out.take if out is not None else output_block)(n_ll + n_res + n_white)
+    loglik = flat[:n_ll].reshape((n_seeds, steps, n_models))
+    res0 = flat[n_ll:n_ll + n_res].reshape((n_seeds, steps, n_y))
+    white0 = flat[n_ll + n_res:].reshape((n_seeds, steps, n_y)) if innovations else np.empty((0, 0, 0))
     args = (np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(H), np.ascontiguousarray(b),
             gains, whiten, logdet, np.ascontiguousarray(row, dtype=np.int64), x, loglik, res0, white0, innovations)
     if (compiled_loops.enabled() if compiled is None else compiled) and pump_form(H, b):

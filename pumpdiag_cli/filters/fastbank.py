@@ -126,6 +126,7 @@ def run_fast_bank(
     innovations: bool = False,
     state: BankState | None = None,
     dt: np.ndarray | None = None,
+    out: bank_kernels.OutputBuffers | None = None,
 ) -> FastBankRun:
     """Filter ``y`` (seeds, steps, 5) with every model of ``models`` (arrays of shape (models,)).
 
@@ -151,6 +152,12 @@ def run_fast_bank(
     step k predicts P̂ = P + Δt_k Q. Rows whose every Δt is within
     :data:`timestep.BANK_JITTER` of 1 run exactly as without ``dt`` (a logger's jitter
     moves the probabilities by less than it costs); the others take the general path.
+
+    ``out`` (:class:`bank_kernels.OutputBuffers`, the caller's): the shared path writes its
+    outputs into that memory, over the previous call's, instead of fresh memory, so that a
+    caller filtering batch after batch of the same size (a sweep's chunks) pays the fresh
+    pages' first touch once; the caller keeps nothing of one result when it makes the next
+    call. The general path ignores it.
     """
     irregular = irregular_rows(dt, BANK_JITTER)
     dt = np.asarray(dt, dtype=float) if irregular is not None and irregular.any() else None
@@ -166,7 +173,7 @@ def run_fast_bank(
         shared = not (keep_all or track is not None or restart is not None
                       or (state is not None and not _same_for_every_seed(state.P)))
     if shared:
-        run, finite = _run_shared(np.asarray(y, dtype=float), models, tuning, innovations, state)
+        run, finite = _run_shared(np.asarray(y, dtype=float), models, tuning, innovations, state, out)
         if not finite and chosen and np.isnan(y).any():
             # missing channels make the covariances differ between seeds: the general path.
             # Looked for only now: a NaN shows as a NaN log-likelihood, so complete data
@@ -453,7 +460,8 @@ def _shared_start(models, tuning, state) -> tuple[Covariances, int, np.ndarray]:
 
 
 def _run_shared(y: np.ndarray, models: MeasurementModel, tuning: Tuning, innovations: bool = False,
-                state: BankState | None = None) -> tuple[FastBankRun, bool]:
+                state: BankState | None = None,
+                out: bank_kernels.OutputBuffers | None = None) -> tuple[FastBankRun, bool]:
     """The same filters when every seed of a model shares its covariances; with whether
     every log-likelihood is finite.
 
@@ -476,7 +484,8 @@ def _run_shared(y: np.ndarray, models: MeasurementModel, tuning: Tuning, innovat
 
     if x is None:
         x = np.broadcast_to(tuning.x0, (n_seeds, n_models, N_X)).copy()
-    loglik, res0, white0, finite = bank_kernels.shared_means(y, H, b, gains, whiten, logdet, row, x, innovations)
+    loglik, res0, white0, finite = bank_kernels.shared_means(y, H, b, gains, whiten, logdet, row, x, innovations,
+                                                               out=out)
     sd0 = np.broadcast_to(sd[row, 0][None], (n_seeds, steps, N_Y)) if innovations else None
     done = (state.steps if state is not None else 0) + steps
     P_end = cov.posterior(first + steps - 1) if steps else (tuning.P0 if state is None else state.P)
