@@ -12,7 +12,8 @@ What is measured, and why:
    pipeline pays: the steady-state covariances cached by an earlier call, the compiled loop
    loaded, its outputs allocated and first touched in the call; timed by
    ``bench_bank_floor.whole_and_loop``, so it is that script's "whole call", and printed with
-   its "loop only") on the compiled path (numba) and on the
+   its "reused outputs" (the call as a sweep's chunks make it, into the buffers of the chunk
+   before) and "loop only") on the compiled path (numba) and on the
    numpy path, side by side with a plain numpy batched UKF (the reference
    :func:`ukf.ukf_step` over the whole (seeds, models) batch, fewer steps at large B) and,
    with ``--before TREE``, the same call of an older checkout's bank (its whole package, so with its own
@@ -360,11 +361,12 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
         per = lambda seconds, s=steps: seconds / (n_seeds * n_models * s)  # noqa: E731
         if compiled_loops.enabled() and CLOCK["now"] is time.process_time:
             # the same measurement as bench_bank_floor.py's (same inputs, clock, repeats):
-            # whole call (covariances cached, code loaded, outputs allocated) and loop only
-            compiled, loop_only = bench_bank_floor.whole_and_loop(n_seeds, max(repeats, BANK_REPEATS))
+            # whole call (covariances cached, code loaded, outputs allocated), into reused
+            # outputs, and loop only
+            compiled, reused, loop_only = bench_bank_floor.whole_and_loop(n_seeds, max(repeats, BANK_REPEATS))
         else:
             compiled = per(best_time(lambda: run_fast_bank(y, models, setup.tuning), repeats)[0])
-            loop_only = None
+            reused = loop_only = None
         os.environ["PUMPDIAG_NUMBA"] = "0"
         try:
             numpy_path = per(best_time(lambda: run_fast_bank(y, models, setup.tuning), repeats)[0])
@@ -383,6 +385,7 @@ def bench_shared_sizes(setup: Setup, filters: tuple, repeats: int, before_tree: 
         line("  shared bank, compiled (numba)", f"{compiled * 1e9:8.1f} ns" + (
             f"  (target <= {target:g} ns: {verdict(compiled * 1e9 <= target)})" if target else ""))
         if loop_only is not None:
+            line("  the same call into reused outputs (as a sweep's chunks)", f"{reused * 1e9:8.1f} ns")
             line("  of which the compiled loop alone (preallocated outputs)", f"{loop_only * 1e9:8.1f} ns")
         line("  shared bank, numpy path", f"{numpy_path * 1e9:8.1f} ns  ({numpy_path / compiled:.1f}x the compiled)")
         line(f"  numpy batched UKF (ukf_step over the batch, {ukf_steps} steps)",

@@ -5,11 +5,16 @@ takes that call apart, on the same inputs (the default config's single-fault mod
 models, scenario S1, 400 steps, B = 100 / 5,000 / 100,000 filters = 20 / 1,000 / 20,000
 seeds × 5 models), and times, per filter step (seed × step × model):
 
-* ``whole call``: ``run_fast_bank(y, models, tuning)`` as the pipeline calls it, with the
-  steady-state covariances already cached in the process (as in every call after a
-  process's first) and the compiled code loaded; its output arrays allocated (and first
-  touched) by the call. ``bench.py --bank-only`` reports this figure, measured by the same
-  function (:func:`whole_and_loop`);
+* ``whole call``: ``run_fast_bank(y, models, tuning)`` as a single diagnosis calls it, with
+  the steady-state covariances already cached in the process (as in every call after a
+  process's first) and the compiled code loaded; its outputs allocated in fresh memory and
+  first touched by the call (page faults and the kernel's zeroing of every page: one
+  block of 2 MB huge pages from 4 MB of outputs on, see ``bank_kernels.output_block``).
+  ``bench.py --bank-only`` reports this figure, measured by the same function
+  (:func:`whole_and_loop`);
+* ``whole call, reused outputs``: the same call with ``out=`` buffers reused from the call
+  before (``bank_kernels.OutputBuffers``), as a sweep's worker calls it chunk after chunk:
+  covariances cached, code loaded, no fresh pages;
 * ``first call``: the same in a fresh process, so with the covariance recursion computed,
   numba imported and the compiled loop loaded from its disk cache (a one-off per process,
   printed in ms, not per step);
@@ -40,6 +45,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -193,15 +199,26 @@ def best(fn, repeats: int) -> float:
     return min(times)
 
 
-def whole_and_loop(n_seeds: int, repeats: int) -> tuple[float, float]:
-    """Seconds per filter step of the whole call and of the loop alone, best of ``repeats``
-    (alternating, CPU time), on the inputs of :func:`inputs`: what ``bench.py --bank-only``
-    reports too, so the two benchmarks time the same thing by construction.
+class Timing(NamedTuple):
+    """Seconds per filter step (seed × step × model), best of the repeats."""
+
+    whole: float    # run_fast_bank, outputs in fresh memory
+    reused: float   # run_fast_bank(out=) into buffers reused from the call before
+    loop: float     # the compiled loop alone, on preallocated outputs
+
+
+def whole_and_loop(n_seeds: int, repeats: int) -> Timing:
+    """Seconds per filter step of the whole call (fresh outputs, and reused outputs) and of
+    the loop alone, best of ``repeats`` (the three alternating, CPU time), on the inputs of
+    :func:`inputs`: what ``bench.py --bank-only`` reports too, so the two benchmarks time
+    the same thing by construction.
 
     Whole call: ``run_fast_bank(y, models, tuning)`` with the steady-state covariances
     cached and the compiled loop loaded (both by a call before the timing); its outputs
-    allocated and first touched in the call. Loop only: the compiled loop on preallocated,
-    already touched outputs, the means reset before each call.
+    allocated and first touched in the call (the previous call's freed before the timed
+    one starts). Reused: the same call with ``out=`` buffers the call before wrote (what a
+    sweep's chunks do). Loop only: the compiled loop on preallocated, already touched
+    outputs, the means reset before each call.
     """
     from pumpdiag_cli import compiled as compiled_loops
     from pumpdiag_cli.filters import bank_kernels
@@ -217,17 +234,23 @@ def whole_and_loop(n_seeds: int, repeats: int) -> tuple[float, float]:
     def numba_loop():
         x[...] = x0
         kernel(*loop, x, ll, e, white, False)
+    buffers = bank_kernels.OutputBuffers()
     run_fast_bank(y, models, tuning)
+    run_fast_bank(y, models, tuning, out=buffers)
     numba_loop()
-    whole = loop_only = float("inf")
+    whole = reused = loop_only = float("inf")
     for _ in range(repeats):
         start = time.process_time()
-        run_fast_bank(y, models, tuning)
+        run = run_fast_bank(y, models, tuning)
         whole = min(whole, time.process_time() - start)
+        del run                      # freed outside the timing, as a caller that drops it
+        start = time.process_time()
+        run_fast_bank(y, models, tuning, out=buffers)
+        reused = min(reused, time.process_time() - start)
         start = time.process_time()
         numba_loop()
         loop_only = min(loop_only, time.process_time() - start)
-    return whole / filter_steps, loop_only / filter_steps
+    return Timing(whole / filter_steps, reused / filter_steps, loop_only / filter_steps)
 
 
 def first_call_ms() -> float:
@@ -285,8 +308,10 @@ def main(argv: list[str] | None = None) -> int:
             ref_ll, ref_e = np.empty((n_seeds, steps, n_models)), np.empty((n_seeds, steps, 5))
             bank_kernels.shared_means_numpy(*loop, ref_x, ref_ll, ref_e, np.empty((0, 0, 0)), False)
             run_fast_bank(y, models, tuning)   # the covariances cached, the loop loaded
-            rows = {"whole call (covariances cached, outputs allocated)":
-                    (lambda: run_fast_bank(y, models, tuning), None)}
+            buffers = bank_kernels.OutputBuffers()
+            rows = {"whole call (covariances cached, fresh outputs)": (lambda: run_fast_bank(y, models, tuning), None),
+                    "whole call, reused outputs (as a sweep's chunks)":
+                    (lambda b=buffers: run_fast_bank(y, models, tuning, out=b), buffers)}
             ll, e, x = np.empty_like(ref_ll), np.empty_like(ref_e), x0.copy()
             white = np.empty((0, 0, 0))
 
@@ -307,12 +332,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nB = {B:,} ({n_seeds:,} seeds x {n_models} models x {steps} steps)")
             repeats = args.repeats if B < 50_000 else max(3, args.repeats // 2)
             # the whole call and the loop alone: bench.py's own measurement (alternating)
-            shared_timing = dict(zip(list(rows)[:2], whole_and_loop(n_seeds, repeats), strict=True))
+            shared_timing = dict(zip(list(rows)[:3], whole_and_loop(n_seeds, repeats), strict=True))
             for label, (fn, outs) in rows.items():
                 fn()
                 seconds = shared_timing[label] * filter_steps if label in shared_timing else best(fn, repeats)
-                if outs is None:
-                    run = run_fast_bank(y, models, tuning)
+                if outs is None or isinstance(outs, bank_kernels.OutputBuffers):
+                    run = run_fast_bank(y, models, tuning, out=outs)
                     outs = (run.loglik, run.residual_normal, run.state.x)
                 # the tests' measure (tests/test_kernels.py): largest difference / largest value
                 worst = max(float(np.max(np.abs(a - r)) / max(float(np.max(np.abs(r))), 1.0))

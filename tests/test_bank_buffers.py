@@ -105,3 +105,25 @@ def test_chunk_buffers_are_one_holder_per_thread():
     thread.start()
     thread.join()
     assert pipeline.chunk_buffers() is mine and other[0] is not mine
+
+
+def test_compares_chunks_in_reused_buffers_are_the_chunks_in_fresh_memory(monkeypatch):
+    """A healthy chunk filters block after block into the same memory and carries the
+    filters, recursions and detectors across blocks: nothing carried may be a view of it."""
+    from pumpdiag_cli.config import load_config
+    from pumpdiag_cli.experiments import comparison
+
+    config = load_config(None, ["compare.methods=[MM, SVM, IMM, chi2, CUSUM, GLR-mean, GLR-ramp]",
+                                "compare.healthy_steps=700", "compare.block_steps=200",
+                                "compare.probability_thresholds={MM: [0.959, 0.9599], SVM: [0.5], IMM: [0.999]}"])
+    svm, _ = default_svm()
+    calls = []
+    real = comparison.run_fast_bank
+    monkeypatch.setattr(comparison, "run_fast_bank", lambda *a, **k: calls.append(k.get("out")) or real(*a, **k))
+    reused = (comparison.healthy_chunk(config, svm, range(12)), comparison.scenario_chunk(config, svm, "S2", range(12)))
+    assert len(calls) == 5 and all(out is pipeline.chunk_buffers() for out in calls)   # 4 blocks, 1 scenario
+    monkeypatch.setattr(comparison, "chunk_buffers", lambda: None)
+    fresh = (comparison.healthy_chunk(config, svm, range(12)), comparison.scenario_chunk(config, svm, "S2", range(12)))
+    assert calls[5:] == [None] * 5 and reused[0]["alarms"].sum() > 0
+    for got, ref in zip(reused, fresh, strict=True):
+        assert got.equals(ref)

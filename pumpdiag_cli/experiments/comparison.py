@@ -30,7 +30,7 @@ import pandas as pd
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis import detectors as det
 from pumpdiag_cli.diagnosis.svm import posterior
-from pumpdiag_cli.experiments.pipeline import single_model_set
+from pumpdiag_cli.experiments.pipeline import chunk_buffers, single_model_set
 from pumpdiag_cli.experiments.simulate import generator, scenario_by_name, simulate
 from pumpdiag_cli.filters.bank import filter_tuning
 from pumpdiag_cli.filters.fastbank import run_fast_bank
@@ -181,7 +181,10 @@ def scenario_chunk(config: Config, svm_model: Any, name: str, seeds: Sequence[in
     scenario = scenario_by_name(config, name)
     ms = single_model_set(config)
     y = simulate(config, scenario, seeds)
-    bank = run_fast_bank(y, measurement_model(ms.thetas, config.pump), filter_tuning(config), innovations=True)
+    # the bank's outputs in this thread's reused buffers: reduced to the methods' alarms and
+    # delays below, then dropped (no returned value, nor ``carry``, is a view of them)
+    bank = run_fast_bank(y, measurement_model(ms.thetas, config.pump), filter_tuning(config), innovations=True,
+                         out=chunk_buffers())
     p_svm = posterior(svm_model, bank.residual_normal, ms.size)
     white, normalised = _bank_inputs(plan, bank)
     onset = scenario.onsets[0]
@@ -232,7 +235,9 @@ def healthy_chunk(config: Config, svm_model: Any, seeds: Sequence[int]) -> pd.Da
         n = min(block, c.healthy_steps - start)
         eps = np.stack([g.standard_normal((n, 5)) for g in streams])
         y = clean * (1.0 + sigma * eps)
-        bank = run_fast_bank(y, models, tuning, innovations=True, state=state)
+        # each block's outputs over the last block's, in this thread's reused buffers: what is
+        # carried to the next block (state, carry, counts) is computed from them, never a view
+        bank = run_fast_bank(y, models, tuning, innovations=True, state=state, out=chunk_buffers())
         state = bank.state
         p_svm = posterior(svm_model, bank.residual_normal, ms.size) if needs_svm else \
             np.full(bank.loglik.shape, 1.0 / ms.size)
