@@ -207,6 +207,17 @@ class Timing(NamedTuple):
     loop: float     # the compiled loop alone, on preallocated outputs
 
 
+def release_freed_memory() -> None:
+    """glibc's ``malloc_trim(0)``: the heap's free memory back to the kernel, so that the
+    next call's outputs are fresh pages, as in a fresh process (below 32 MiB glibc serves
+    them from its heap and may hand back the pages the call before freed, already faulted
+    in: a figure that then depends on what the process allocated before). Elsewhere a no-op."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def whole_and_loop(n_seeds: int, repeats: int) -> Timing:
     """Seconds per filter step of the whole call (fresh outputs, and reused outputs) and of
     the loop alone, best of ``repeats`` (the three alternating, CPU time), on the inputs of
@@ -215,8 +226,9 @@ def whole_and_loop(n_seeds: int, repeats: int) -> Timing:
 
     Whole call: ``run_fast_bank(y, models, tuning)`` with the steady-state covariances
     cached and the compiled loop loaded (both by a call before the timing); its outputs
-    allocated and first touched in the call (the previous call's freed before the timed
-    one starts). Reused: the same call with ``out=`` buffers the call before wrote (what a
+    allocated and first touched in the call (the previous call's freed, and the freed heap
+    memory returned to the kernel by :func:`release_freed_memory`, before the timed one
+    starts: fresh pages, whatever the process did before). Reused: the same call with ``out=`` buffers the call before wrote (what a
     sweep's chunks do). Loop only: the compiled loop on preallocated, already touched
     outputs, the means reset before each call.
     """
@@ -240,6 +252,7 @@ def whole_and_loop(n_seeds: int, repeats: int) -> Timing:
     numba_loop()
     whole = reused = loop_only = float("inf")
     for _ in range(repeats):
+        release_freed_memory()
         start = time.process_time()
         run = run_fast_bank(y, models, tuning)
         whole = min(whole, time.process_time() - start)

@@ -230,22 +230,22 @@ def shared_means_numpy(y, H, b, gains, whiten, logdet, row, x, loglik, res0, whi
 #: A huge page (x86-64's transparent huge pages; the size the block below is rounded to).
 HUGE_PAGE = 1 << 21
 #: Outputs of at least this many bytes in all get one block of whole huge pages
-#: (:func:`output_block`); smaller ones come from numpy's allocator.
-BLOCK_MIN_BYTES = 4 << 20
+#: (:func:`output_block`); smaller ones one block of numpy's allocator. glibc's largest
+#: mmap threshold (32 MiB on 64-bit): below it glibc may serve the block from its heap and
+#: recycle the pages a call before freed, which costs no first touch at all.
+BLOCK_MIN_BYTES = 32 << 20
 
 
 def output_block(n: int) -> np.ndarray:
     """Fresh memory for ``n`` float64 (uninitialised), for the outputs of one call.
 
     At :data:`BLOCK_MIN_BYTES` and more, one private anonymous mapping whose start is
-    aligned to :data:`HUGE_PAGE`, advised for transparent huge pages: its first touch then
-    costs one page fault per 2 MB and the kernel's zeroing of the pages, whatever the
-    process allocated before. (numpy's own ``np.empty`` madvises too, but its block comes
-    from glibc, which serves a 16 MB array from its heap once its mmap threshold has risen:
-    there a call finds its pages already faulted in or, after the heap was trimmed, faults
-    them in again, partly in 4 kB pages at ~5× the cost per byte, depending on what the
-    process did before.) Freed when the last array made from it is. Elsewhere (no
-    ``MADV_HUGEPAGE``), or for smaller outputs, ``np.empty``.
+    aligned to :data:`HUGE_PAGE`, advised for transparent huge pages: every page of it a
+    huge page, so its first touch costs one page fault per 2 MB and the kernel's zeroing
+    (numpy's ``np.empty`` gets an mmap from glibc there too and madvises it, but unaligned,
+    so its first and last 2 MB fault in 4 kB pages: 4.6× the faults at B = 100,000, at ~5×
+    the cost per byte of a huge page's). Freed when the last array made from it is.
+    Elsewhere (no ``MADV_HUGEPAGE``), or for smaller outputs, ``np.empty``.
     """
     nbytes = int(n) * 8
     if nbytes < BLOCK_MIN_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
