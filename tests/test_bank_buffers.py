@@ -58,8 +58,7 @@ def test_a_call_with_the_same_buffers_overwrites_the_last_calls_outputs():
 
 
 @pytest.mark.skipif(not hasattr(mmap, "MADV_HUGEPAGE"), reason="no transparent huge pages here")
-def test_large_outputs_are_one_block_starting_on_a_huge_page(monkeypatch):
-    monkeypatch.setattr(bank_kernels, "BLOCK_MIN_BYTES", 4 << 20)   # 32 MiB by default: a test-sized batch
+def test_large_outputs_are_one_block_starting_on_a_huge_page():
     block = output_block(bank_kernels.BLOCK_MIN_BYTES // 8 + 3)
     assert block.ctypes.data % HUGE_PAGE == 0 and block.flags.writeable and block.dtype == np.float64
     block[:] = 1.5                                        # every page writable, to the last

@@ -230,10 +230,9 @@ def shared_means_numpy(y, H, b, gains, whiten, logdet, row, x, loglik, res0, whi
 #: A huge page (x86-64's transparent huge pages; the size the block below is rounded to).
 HUGE_PAGE = 1 << 21
 #: Outputs of at least this many bytes in all get one block of whole huge pages
-#: (:func:`output_block`); smaller ones one block of numpy's allocator. glibc's largest
-#: mmap threshold (32 MiB on 64-bit): below it glibc may serve the block from its heap and
-#: recycle the pages a call before freed, which costs no first touch at all.
-BLOCK_MIN_BYTES = 32 << 20
+#: (:func:`output_block`); smaller ones one block of numpy's allocator (numpy's own
+#: huge-page advice starts here too).
+BLOCK_MIN_BYTES = 4 << 20
 
 
 def output_block(n: int) -> np.ndarray:
@@ -241,11 +240,19 @@ def output_block(n: int) -> np.ndarray:
 
     At :data:`BLOCK_MIN_BYTES` and more, one private anonymous mapping whose start is
     aligned to :data:`HUGE_PAGE`, advised for transparent huge pages: every page of it a
-    huge page, so its first touch costs one page fault per 2 MB and the kernel's zeroing
-    (numpy's ``np.empty`` gets an mmap from glibc there too and madvises it, but unaligned,
-    so its first and last 2 MB fault in 4 kB pages: 4.6× the faults at B = 100,000, at ~5×
-    the cost per byte of a huge page's). Freed when the last array made from it is.
+    huge page, so its first touch costs one page fault per 2 MB and the kernel's zeroing,
+    whatever the process allocated before. Freed when the last array made from it is.
     Elsewhere (no ``MADV_HUGEPAGE``), or for smaller outputs, ``np.empty``.
+
+    Why not ``np.empty``: below 32 MiB glibc serves it from its heap once its mmap
+    threshold has risen, in pages that are either recycled from the call before (no first
+    touch at all) or, after the heap was trimmed, faulted in again, partly in 4 kB pages
+    at ~5× the cost per byte of a huge page's; which of the two depends on what the process
+    did before (measured at B = 5,000: 0 to 1,137 faults a call, 5.1 to 7.6 ns a filter
+    step; this block: 16 faults, 6.4 ns). Above 32 MiB glibc maps fresh memory each time,
+    unaligned, so its first and last 2 MB fault in 4 kB pages (1,419 faults a call at
+    B = 100,000; this block: 306). A caller that makes call after call of one size passes
+    :class:`OutputBuffers` instead and touches fresh pages once.
     """
     nbytes = int(n) * 8
     if nbytes < BLOCK_MIN_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
