@@ -27,7 +27,7 @@ def _assert_close(a, b, tol=1e-12):
     assert np.max(np.abs(a - b)) <= tol * max(np.max(np.abs(b)), 1.0)
 
 
-@pytest.mark.parametrize("n_seeds, steps, n_models", [(37, 400, 5), (5, 123, 1)],
+@pytest.mark.parametrize("n_seeds, steps, n_models", [(150, 400, 5), (5, 123, 1)],
                          ids=["two full lane blocks and a rest", "fewer seeds than lanes, a partial tile, one model"])
 def test_compiled_bank_loop_equals_the_numpy_loop(n_seeds, steps, n_models):
     ms = single_model_set(CONFIG)

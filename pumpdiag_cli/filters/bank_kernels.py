@@ -23,13 +23,17 @@ LOG_2PI = math.log(2.0 * math.pi)
 #: over them, so each arithmetic operation covers this many filters). A compile-time
 #: constant: the lane loop always runs over all of them (a last, partial block of seeds
 #: computes on padding lanes whose results are not kept), so it compiles to whole vectors
-#: with no remainder loop.
-LANES = 16
+#: with no remainder loop. 64 since the outputs are streamed and H has the pump's form: a
+#: step's gain and whitening entries, broadcast from scalars, then serve 64 filters instead
+#: of 16 (loop only, B = 5,000, side by side, load 3.4–4.4: 3.9–4.7 ns against 4.5–6.0 with
+#: 16 lanes; 32 lanes 5.1–5.6, 128 lanes 5.1–5.8). It costs a batch of few seeds its padding
+#: lanes: B = 100 (20 seeds) 11.2 ns against 8.0.
+LANES = 64
 
 
-#: Steps per tile of the compiled loop: the lane buffers hold this many steps, so that
-#: together they stay in the L1 cache (~40 kB).
-TILE = 16
+#: Steps per tile of the compiled loop: the lane buffers hold this many steps (8 with 64
+#: lanes: 4.7 ns against 5.6 with 16 steps and 6.4 with 4, B = 5,000, same runs).
+TILE = 8
 
 
 def pump_form(H: np.ndarray, b: np.ndarray) -> bool:
