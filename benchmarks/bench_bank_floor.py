@@ -18,8 +18,9 @@ seeds × 5 models), and times, per filter step (seed × step × model):
 * ``first call``: the same in a fresh process, so with the covariance recursion computed,
   numba imported and the compiled loop loaded from its disk cache (a one-off per process,
   printed in ms, not per step);
-* ``loop only``: the compiled loop (:func:`bank_kernels._shared_means`) on preallocated
-  outputs: no covariance recursion, no allocation, no Python around it;
+* ``loop only``: the compiled loop (:func:`bank_kernels._shared_means`) on preallocated,
+  already touched outputs (one block, as the call's: :func:`outputs`): no covariance
+  recursion, no allocation, no Python around it;
 * ``C floor``: the same maths as a plain C loop (one seed at a time, steps, models; no
   blocking), compiled with ``cc -O3 -march=native -ffp-contract=off`` (no fused
   multiply-add, so that the arithmetic is numba's, operation by operation) and called
@@ -190,6 +191,19 @@ def inputs(n_seeds: int):
     return models, tuning, loop, x0
 
 
+def outputs(n_seeds: int, steps: int, n_models: int) -> tuple[np.ndarray, np.ndarray]:
+    """Preallocated (loglik, res0) for the loop-only and C rows: two views of one block of
+    ``bank_kernels.output_block``, as the whole call's outputs are (from 4 MB, whole huge
+    pages: with 4 kB pages the 64 lanes' output rows, a seed's row apart, touch 128 pages a
+    tile, and the loop pays TLB misses the whole call does not)."""
+    from pumpdiag_cli.filters import bank_kernels
+
+    n_ll, n_res = n_seeds * steps * n_models, n_seeds * steps * 5
+    flat = bank_kernels.output_block(n_ll + n_res)
+    flat[:] = 0.0                                  # touched: no first touch in the timings
+    return flat[:n_ll].reshape((n_seeds, steps, n_models)), flat[n_ll:].reshape((n_seeds, steps, 5))
+
+
 def best(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -240,7 +254,7 @@ def whole_and_loop(n_seeds: int, repeats: int) -> Timing:
     y = loop[0]
     filter_steps = n_seeds * y.shape[1] * loop[1].shape[0]
     kernel = compiled_loops.jit(bank_kernels._shared_means)
-    ll, e, x = np.empty((n_seeds, y.shape[1], loop[1].shape[0])), np.empty(y.shape), x0.copy()
+    (ll, e), x = outputs(n_seeds, y.shape[1], loop[1].shape[0]), x0.copy()
     white = np.empty((0, 0, 0))
 
     def numba_loop():
@@ -325,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = {"whole call (covariances cached, fresh outputs)": (lambda: run_fast_bank(y, models, tuning), None),
                     "whole call, reused outputs (as a sweep's chunks)":
                     (lambda b=buffers: run_fast_bank(y, models, tuning, out=b), buffers)}
-            ll, e, x = np.empty_like(ref_ll), np.empty_like(ref_e), x0.copy()
+            (ll, e), x = outputs(n_seeds, steps, n_models), x0.copy()
             white = np.empty((0, 0, 0))
 
             def numba_loop(ll=ll, e=e, x=x):
@@ -333,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
                 kernel(*loop, x, ll, e, white, False)
             rows["loop only (compiled, preallocated outputs)"] = (numba_loop, (ll, e, x))
             for name in ("plain", "lanes"):
-                cl, ce, cx = np.empty_like(ref_ll), np.empty_like(ref_e), x0.copy()
+                (cl, ce), cx = outputs(n_seeds, steps, n_models), x0.copy()
                 fn = getattr(lib, name)
                 ptrs = [a.ctypes.data for a in loop]
 
