@@ -253,7 +253,7 @@ def whole_and_loop(n_seeds: int, repeats: int) -> Timing:
     models, tuning, loop, x0 = inputs(n_seeds)
     y = loop[0]
     filter_steps = n_seeds * y.shape[1] * loop[1].shape[0]
-    kernel = compiled_loops.jit(bank_kernels._shared_means)
+    kernel = compiled_loops.jit(bank_kernels.means_loop(n_seeds))
     (ll, e), x = outputs(n_seeds, y.shape[1], loop[1].shape[0]), x0.copy()
     white = np.empty((0, 0, 0))
 
@@ -316,7 +316,6 @@ def main(argv: list[str] | None = None) -> int:
     if not compiled_loops.enabled():
         print("numba is not available (or PUMPDIAG_NUMBA=0): the compiled loop cannot be timed")
         return 1
-    kernel = compiled_loops.jit(bank_kernels._shared_means)
     const = 5 * bank_kernels.LOG_2PI
     ok = True
     print(f"load average {os.getloadavg()[0]:.2f} / {os.getloadavg()[1]:.2f} / {os.getloadavg()[2]:.2f}, "
@@ -342,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
             (ll, e), x = outputs(n_seeds, steps, n_models), x0.copy()
             white = np.empty((0, 0, 0))
 
-            def numba_loop(ll=ll, e=e, x=x):
+            def numba_loop(ll=ll, e=e, x=x, kernel=compiled_loops.jit(bank_kernels.means_loop(n_seeds))):
                 x[...] = x0
                 kernel(*loop, x, ll, e, white, False)
             rows["loop only (compiled, preallocated outputs)"] = (numba_loop, (ll, e, x))

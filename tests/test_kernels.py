@@ -27,8 +27,9 @@ def _assert_close(a, b, tol=1e-12):
     assert np.max(np.abs(a - b)) <= tol * max(np.max(np.abs(b)), 1.0)
 
 
-@pytest.mark.parametrize("n_seeds, steps, n_models", [(150, 400, 5), (5, 123, 1)],
-                         ids=["two full lane blocks and a rest", "fewer seeds than lanes, a partial tile, one model"])
+@pytest.mark.parametrize("n_seeds, steps, n_models", [(150, 400, 5), (37, 400, 5), (5, 123, 1)],
+                         ids=["64 lanes: two full lane blocks and a rest", "16 lanes: two full lane blocks and a rest",
+                              "fewer seeds than lanes, a partial tile, one model"])
 def test_compiled_bank_loop_equals_the_numpy_loop(n_seeds, steps, n_models):
     ms = single_model_set(CONFIG)
     models = measurement_model(ms.thetas[:n_models], CONFIG.pump)
@@ -45,6 +46,28 @@ def test_compiled_bank_loop_equals_the_numpy_loop(n_seeds, steps, n_models):
         outs[compiled] = (*arrays, x)
     for got, ref in zip(outs[True], outs[False]):
         _assert_close(got, ref)
+
+
+def test_the_wide_and_the_narrow_loop_give_the_same_bits():
+    """Batches of many seeds run 64 lanes in tiles of 8 steps, smaller ones 16 in tiles of 16
+    (bank_kernels.means_loop): the arithmetic of each filter is the same, so the bits are."""
+    assert bank_kernels.means_loop(bank_kernels.WIDE_MIN_SEEDS) is not bank_kernels.means_loop(5)
+    ms = single_model_set(CONFIG)
+    models = measurement_model(ms.thetas, CONFIG.pump)
+    tuning = filter_tuning(CONFIG)
+    y = simulate(CONFIG, single_fault(CONFIG, "S3"), range(150))[:, :397].copy()
+    H, b = affine_form(models)
+    row, rec = covariances(models, tuning).rows(0, y.shape[1])
+    outs = []
+    for loop in (bank_kernels._shared_means, bank_kernels._shared_means_narrow):
+        x = np.broadcast_to(tuning.x0, (150, 5, 3)).copy()
+        ll, e, w = np.empty((150, 397, 5)), np.empty((150, 397, 5)), np.empty((150, 397, 5))
+        total = compiled_loops.jit(loop)(y, H, b, rec["K"], rec["whiten"], rec["logdet"], row, x, ll, e, w, True)
+        outs.append((ll, e, w, x, total))
+    for got, ref in zip(outs[0][:4], outs[1][:4]):
+        assert np.array_equal(got, ref)
+    # the sum (the callers' finiteness check) is added up lane by lane: equal to rounding
+    assert outs[0][4] == pytest.approx(outs[1][4], rel=1e-12) == pytest.approx(float(outs[0][0].sum()), rel=1e-12)
 
 
 def test_bank_loop_reads_every_entry_of_an_h_not_of_the_pumps_form():

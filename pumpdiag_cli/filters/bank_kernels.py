@@ -27,8 +27,12 @@ LOG_2PI = math.log(2.0 * math.pi)
 #: step's gain and whitening entries, broadcast from scalars, then serve 64 filters instead
 #: of 16 (loop only, B = 5,000, side by side, load 3.4–4.4: 3.9–4.7 ns against 4.5–6.0 with
 #: 16 lanes; 32 lanes 5.1–5.6, 128 lanes 5.1–5.8). It costs a batch of few seeds its padding
-#: lanes: B = 100 (20 seeds) 11.2 ns against 8.0.
+#: lanes: B = 100 (20 seeds) 11.2 ns against 8.0, one seed 174 against 60 ns, so batches of
+#: fewer than :data:`WIDE_MIN_SEEDS` seeds (a recording, a monitored pump) run
+#: :data:`NARROW_LANES`.
 LANES = 64
+NARROW_LANES, NARROW_TILE = 16, 16
+WIDE_MIN_SEEDS = 128
 
 
 #: Steps per tile of the compiled loop: the lane buffers hold this many steps (8 with 64
@@ -54,161 +58,178 @@ def pump_form(H: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.all((H == pattern) | free) and np.all(b[:, [0, 1, 2, 4]] == 0.0))
 
 
-def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, keep_white):
-    """Filter every seed's means through the steps of ``y`` (seeds, steps, 5), in place.
+def _make_shared_means(lanes: int, tile: int):
+    """The shared bank's compiled loop for blocks of ``lanes`` seeds and tiles of ``tile``
+    steps (compile-time constants of the closure; numba caches each width apart)."""
 
-    ``x`` (seeds, models, 3) is updated; ``gains`` (rows, models, 3, 5), ``whiten`` (rows,
-    models, 5, 5) lower triangular, ``logdet`` (rows, models) are indexed by ``row[k]``.
-    Returns the sum of all log-likelihoods written, which is finite unless one of them is
-    not (or the sum overflows): the caller's check for non-finite results, with no second
-    pass over the outputs.
+    def _shared_means(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, keep_white):
+        """Filter every seed's means through the steps of ``y`` (seeds, steps, 5), in place.
 
-    Seeds go in blocks of :data:`LANES` and steps in tiles of :data:`TILE`, copied to
-    (step, channel, lane) buffers, so that the innermost loop, over the lanes, is
-    contiguous and vectorises. Within a tile the models are the outer loop and the steps
-    the inner one, so that a model's H and b are loaded once per tile and only the gain
-    and whitening of each step per step. The matrix entries are hoisted into scalars out
-    of the lane loop, and it is written in place rather than as a helper: a call with array
-    arguments costs reference counting on every step. Model 0's lane loop, which also keeps
-    its residual and whitened innovation, is written apart from the others' (the same
-    arithmetic), so that no lane loop holds a branch. The arithmetic of each filter is
-    the same, operation by operation, whatever the blocking (no reassociation, no fused
-    multiply-add), so the results do not depend on it.
+        ``x`` (seeds, models, 3) is updated; ``gains`` (rows, models, 3, 5), ``whiten`` (rows,
+        models, 5, 5) lower triangular, ``logdet`` (rows, models) are indexed by ``row[k]``.
+        Returns the sum of all log-likelihoods written, which is finite unless one of them is
+        not (or the sum overflows): the caller's check for non-finite results, with no second
+        pass over the outputs.
 
-    H must have the pump's form (:func:`pump_form`): only its two gains and b₃ are read.
-    The outputs are written with non-temporal stores (:func:`compiled.stream_store`), each
-    lane's steps of a tile as one contiguous run: they are not read again in the loop, and
-    streaming them saves reading each output line into the cache before it is written
-    (measured: 6.6 → 4.9 ns per filter step at B = 5,000, loop only).
-    """
-    n_seeds, steps, n_y = y.shape
-    n_models = H.shape[0]
-    const = n_y * LOG_2PI
-    L = LANES
-    T = TILE
-    Y = np.zeros((T, 5, L))
-    X = np.zeros((n_models, 3, L))
-    LL = np.zeros((T, n_models, L))
-    E0 = np.zeros((T, 5, L))
-    W0 = np.zeros((T, 5, L))
-    LL_rows = LL.reshape((T * n_models, L))   # row t·models + m: step t, model m
-    E0_rows = E0.reshape((T * 5, L))
-    W0_rows = W0.reshape((T * 5, L))
-    flat_loglik = loglik.reshape(loglik.size)
-    flat_res0 = res0.reshape(res0.size)
-    flat_white0 = white0.reshape(white0.size)
-    acc = np.zeros(L)
-    total = 0.0
-    for s0 in range(0, n_seeds, L):
-        nl = min(L, n_seeds - s0)
-        for l in range(nl, L):   # padding lanes of a last, partial block: harmless zeros
-            for t in range(T):
-                for c in range(5):
-                    Y[t, c, l] = 0.0
-            for m in range(n_models):
-                for a in range(3):
-                    X[m, a, l] = 0.0
-        for l in range(nl):
-            for m in range(n_models):
-                for a in range(3):
-                    X[m, a, l] = x[s0 + l, m, a]
-        for k0 in range(0, steps, T):
-            nt = min(T, steps - k0)
-            for l in range(nl):
-                for t in range(nt):
+        Seeds go in blocks of :data:`LANES` and steps in tiles of :data:`TILE`, copied to
+        (step, channel, lane) buffers, so that the innermost loop, over the lanes, is
+        contiguous and vectorises. Within a tile the models are the outer loop and the steps
+        the inner one, so that a model's H and b are loaded once per tile and only the gain
+        and whitening of each step per step. The matrix entries are hoisted into scalars out
+        of the lane loop, and it is written in place rather than as a helper: a call with array
+        arguments costs reference counting on every step. Model 0's lane loop, which also keeps
+        its residual and whitened innovation, is written apart from the others' (the same
+        arithmetic), so that no lane loop holds a branch. The arithmetic of each filter is
+        the same, operation by operation, whatever the blocking (no reassociation, no fused
+        multiply-add), so the results do not depend on it.
+
+        H must have the pump's form (:func:`pump_form`): only its two gains and b₃ are read.
+        The outputs are written with non-temporal stores (:func:`compiled.stream_store`), each
+        lane's steps of a tile as one contiguous run: they are not read again in the loop, and
+        streaming them saves reading each output line into the cache before it is written
+        (measured: 6.6 → 4.9 ns per filter step at B = 5,000, loop only).
+        """
+        n_seeds, steps, n_y = y.shape
+        n_models = H.shape[0]
+        const = n_y * LOG_2PI
+        L = lanes
+        T = tile
+        Y = np.zeros((T, 5, L))
+        X = np.zeros((n_models, 3, L))
+        LL = np.zeros((T, n_models, L))
+        E0 = np.zeros((T, 5, L))
+        W0 = np.zeros((T, 5, L))
+        LL_rows = LL.reshape((T * n_models, L))   # row t·models + m: step t, model m
+        E0_rows = E0.reshape((T * 5, L))
+        W0_rows = W0.reshape((T * 5, L))
+        flat_loglik = loglik.reshape(loglik.size)
+        flat_res0 = res0.reshape(res0.size)
+        flat_white0 = white0.reshape(white0.size)
+        acc = np.zeros(L)
+        total = 0.0
+        for s0 in range(0, n_seeds, L):
+            nl = min(L, n_seeds - s0)
+            for l in range(nl, L):   # padding lanes of a last, partial block: harmless zeros
+                for t in range(T):
                     for c in range(5):
-                        Y[t, c, l] = y[s0 + l, k0 + t, c]
-            for m in range(n_models):
-                h31, h40, b3 = H[m, 3, 1], H[m, 4, 0], b[m, 3]   # the pump's H: see PUMP_FORM
-                for t in range(nt):
-                    r = row[k0 + t]
-                    ld = logdet[r, m] + const
-                    k00, k01, k02 = gains[r, m, 0, 0], gains[r, m, 0, 1], gains[r, m, 0, 2]
-                    k03, k04 = gains[r, m, 0, 3], gains[r, m, 0, 4]
-                    k10, k11, k12 = gains[r, m, 1, 0], gains[r, m, 1, 1], gains[r, m, 1, 2]
-                    k13, k14 = gains[r, m, 1, 3], gains[r, m, 1, 4]
-                    k20, k21, k22 = gains[r, m, 2, 0], gains[r, m, 2, 1], gains[r, m, 2, 2]
-                    k23, k24 = gains[r, m, 2, 3], gains[r, m, 2, 4]
-                    v00 = whiten[r, m, 0, 0]
-                    v10, v11 = whiten[r, m, 1, 0], whiten[r, m, 1, 1]
-                    v20, v21, v22 = whiten[r, m, 2, 0], whiten[r, m, 2, 1], whiten[r, m, 2, 2]
-                    v30, v31, v32, v33 = whiten[r, m, 3, 0], whiten[r, m, 3, 1], whiten[r, m, 3, 2], whiten[r, m, 3, 3]
-                    v40, v41, v42 = whiten[r, m, 4, 0], whiten[r, m, 4, 1], whiten[r, m, 4, 2]
-                    v43, v44 = whiten[r, m, 4, 3], whiten[r, m, 4, 4]
-                    if m == 0:   # model 0: its residual and whitened innovation kept too
-                        for l in range(L):
-                            x0 = X[0, 0, l]
-                            x1 = X[0, 1, l]
-                            x2 = X[0, 2, l]
-                            e0 = Y[t, 0, l] - x0
-                            e1 = Y[t, 1, l] - x1
-                            e2 = Y[t, 2, l] - x2
-                            e3 = Y[t, 3, l] - ((h31 * x1 + x2) + b3)
-                            e4 = Y[t, 4, l] - h40 * x0
-                            X[0, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
-                            X[0, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
-                            X[0, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
-                            w0 = v00 * e0
-                            w1 = v10 * e0 + v11 * e1
-                            w2 = v20 * e0 + v21 * e1 + v22 * e2
-                            w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
-                            w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
-                            f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
-                            LL[t, 0, l] = f
-                            acc[l] += f
-                            E0[t, 0, l] = e0
-                            E0[t, 1, l] = e1
-                            E0[t, 2, l] = e2
-                            E0[t, 3, l] = e3
-                            E0[t, 4, l] = e4
-                            W0[t, 0, l] = w0
-                            W0[t, 1, l] = w1
-                            W0[t, 2, l] = w2
-                            W0[t, 3, l] = w3
-                            W0[t, 4, l] = w4
-                    else:        # the same arithmetic, nothing else kept
-                        for l in range(L):
-                            x0 = X[m, 0, l]
-                            x1 = X[m, 1, l]
-                            x2 = X[m, 2, l]
-                            e0 = Y[t, 0, l] - x0
-                            e1 = Y[t, 1, l] - x1
-                            e2 = Y[t, 2, l] - x2
-                            e3 = Y[t, 3, l] - ((h31 * x1 + x2) + b3)
-                            e4 = Y[t, 4, l] - h40 * x0
-                            X[m, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
-                            X[m, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
-                            X[m, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
-                            w0 = v00 * e0
-                            w1 = v10 * e0 + v11 * e1
-                            w2 = v20 * e0 + v21 * e1 + v22 * e2
-                            w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
-                            w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
-                            f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
-                            LL[t, m, l] = f
-                            acc[l] += f
-            # each lane's rows of the outputs, one contiguous run each (unsigned offsets: no
-            # negative-index wraparound to compute)
+                        Y[t, c, l] = 0.0
+                for m in range(n_models):
+                    for a in range(3):
+                        X[m, a, l] = 0.0
             for l in range(nl):
-                lane = np.uint64(l)
-                q = np.uint64(((s0 + l) * steps + k0) * n_models)
-                for j in range(nt * n_models):
-                    stream_store(flat_loglik, q + np.uint64(j), LL_rows[np.uint64(j), lane])
-                q = np.uint64(((s0 + l) * steps + k0) * 5)
-                for j in range(nt * 5):
-                    stream_store(flat_res0, q + np.uint64(j), E0_rows[np.uint64(j), lane])
-                if keep_white:
+                for m in range(n_models):
+                    for a in range(3):
+                        X[m, a, l] = x[s0 + l, m, a]
+            for k0 in range(0, steps, T):
+                nt = min(T, steps - k0)
+                for l in range(nl):
+                    for t in range(nt):
+                        for c in range(5):
+                            Y[t, c, l] = y[s0 + l, k0 + t, c]
+                for m in range(n_models):
+                    h31, h40, b3 = H[m, 3, 1], H[m, 4, 0], b[m, 3]   # the pump's H: see PUMP_FORM
+                    for t in range(nt):
+                        r = row[k0 + t]
+                        ld = logdet[r, m] + const
+                        k00, k01, k02 = gains[r, m, 0, 0], gains[r, m, 0, 1], gains[r, m, 0, 2]
+                        k03, k04 = gains[r, m, 0, 3], gains[r, m, 0, 4]
+                        k10, k11, k12 = gains[r, m, 1, 0], gains[r, m, 1, 1], gains[r, m, 1, 2]
+                        k13, k14 = gains[r, m, 1, 3], gains[r, m, 1, 4]
+                        k20, k21, k22 = gains[r, m, 2, 0], gains[r, m, 2, 1], gains[r, m, 2, 2]
+                        k23, k24 = gains[r, m, 2, 3], gains[r, m, 2, 4]
+                        v00 = whiten[r, m, 0, 0]
+                        v10, v11 = whiten[r, m, 1, 0], whiten[r, m, 1, 1]
+                        v20, v21, v22 = whiten[r, m, 2, 0], whiten[r, m, 2, 1], whiten[r, m, 2, 2]
+                        v30, v31, v32, v33 = whiten[r, m, 3, 0], whiten[r, m, 3, 1], whiten[r, m, 3, 2], whiten[r, m, 3, 3]
+                        v40, v41, v42 = whiten[r, m, 4, 0], whiten[r, m, 4, 1], whiten[r, m, 4, 2]
+                        v43, v44 = whiten[r, m, 4, 3], whiten[r, m, 4, 4]
+                        if m == 0:   # model 0: its residual and whitened innovation kept too
+                            for l in range(L):
+                                x0 = X[0, 0, l]
+                                x1 = X[0, 1, l]
+                                x2 = X[0, 2, l]
+                                e0 = Y[t, 0, l] - x0
+                                e1 = Y[t, 1, l] - x1
+                                e2 = Y[t, 2, l] - x2
+                                e3 = Y[t, 3, l] - ((h31 * x1 + x2) + b3)
+                                e4 = Y[t, 4, l] - h40 * x0
+                                X[0, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
+                                X[0, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
+                                X[0, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
+                                w0 = v00 * e0
+                                w1 = v10 * e0 + v11 * e1
+                                w2 = v20 * e0 + v21 * e1 + v22 * e2
+                                w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
+                                w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
+                                f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
+                                LL[t, 0, l] = f
+                                acc[l] += f
+                                E0[t, 0, l] = e0
+                                E0[t, 1, l] = e1
+                                E0[t, 2, l] = e2
+                                E0[t, 3, l] = e3
+                                E0[t, 4, l] = e4
+                                W0[t, 0, l] = w0
+                                W0[t, 1, l] = w1
+                                W0[t, 2, l] = w2
+                                W0[t, 3, l] = w3
+                                W0[t, 4, l] = w4
+                        else:        # the same arithmetic, nothing else kept
+                            for l in range(L):
+                                x0 = X[m, 0, l]
+                                x1 = X[m, 1, l]
+                                x2 = X[m, 2, l]
+                                e0 = Y[t, 0, l] - x0
+                                e1 = Y[t, 1, l] - x1
+                                e2 = Y[t, 2, l] - x2
+                                e3 = Y[t, 3, l] - ((h31 * x1 + x2) + b3)
+                                e4 = Y[t, 4, l] - h40 * x0
+                                X[m, 0, l] = x0 + (k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3 + k04 * e4)
+                                X[m, 1, l] = x1 + (k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3 + k14 * e4)
+                                X[m, 2, l] = x2 + (k20 * e0 + k21 * e1 + k22 * e2 + k23 * e3 + k24 * e4)
+                                w0 = v00 * e0
+                                w1 = v10 * e0 + v11 * e1
+                                w2 = v20 * e0 + v21 * e1 + v22 * e2
+                                w3 = v30 * e0 + v31 * e1 + v32 * e2 + v33 * e3
+                                w4 = v40 * e0 + v41 * e1 + v42 * e2 + v43 * e3 + v44 * e4
+                                f = -0.5 * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4 + ld)
+                                LL[t, m, l] = f
+                                acc[l] += f
+                # each lane's rows of the outputs, one contiguous run each (unsigned offsets: no
+                # negative-index wraparound to compute)
+                for l in range(nl):
+                    lane = np.uint64(l)
+                    q = np.uint64(((s0 + l) * steps + k0) * n_models)
+                    for j in range(nt * n_models):
+                        stream_store(flat_loglik, q + np.uint64(j), LL_rows[np.uint64(j), lane])
+                    q = np.uint64(((s0 + l) * steps + k0) * 5)
                     for j in range(nt * 5):
-                        stream_store(flat_white0, q + np.uint64(j), W0_rows[np.uint64(j), lane])
-        for l in range(nl):
-            for m in range(n_models):
-                for a in range(3):
-                    x[s0 + l, m, a] = X[m, a, l]
-            total += acc[l]
-        for l in range(L):
-            acc[l] = 0.0
-    store_fence()
-    return total
+                        stream_store(flat_res0, q + np.uint64(j), E0_rows[np.uint64(j), lane])
+                    if keep_white:
+                        for j in range(nt * 5):
+                            stream_store(flat_white0, q + np.uint64(j), W0_rows[np.uint64(j), lane])
+            for l in range(nl):
+                for m in range(n_models):
+                    for a in range(3):
+                        x[s0 + l, m, a] = X[m, a, l]
+                total += acc[l]
+            for l in range(L):
+                acc[l] = 0.0
+        store_fence()
+        return total
+
+    return _shared_means
+
+
+#: The loop for batches of at least :data:`WIDE_MIN_SEEDS` seeds (:data:`LANES` lanes) and
+#: for smaller ones (:data:`NARROW_LANES`), as plain Python (``compiled.jit`` compiles them).
+_shared_means = _make_shared_means(LANES, TILE)
+_shared_means_narrow = _make_shared_means(NARROW_LANES, NARROW_TILE)
+
+
+def means_loop(n_seeds: int):
+    """The plain-Python loop :func:`shared_means` runs for a batch of ``n_seeds`` seeds."""
+    return _shared_means if n_seeds >= WIDE_MIN_SEEDS else _shared_means_narrow
 
 
 def shared_means_numpy(y, H, b, gains, whiten, logdet, row, x, loglik, res0, white0, keep_white):
@@ -315,7 +336,7 @@ def shared_means(y, H, b, gains, whiten, logdet, row, x, innovations: bool, comp
             gains, whiten, logdet, np.ascontiguousarray(row, dtype=np.int64), x, loglik, res0, white0, innovations)
     if (compiled_loops.enabled() if compiled is None else compiled) and pump_form(H, b):
         # the loop's sum is finite iff every term is, unless it overflowed: then look
-        finite = math.isfinite(compiled_loops.jit(_shared_means)(*args)) or bool(np.isfinite(loglik).all())
+        finite = math.isfinite(compiled_loops.jit(means_loop(n_seeds))(*args)) or bool(np.isfinite(loglik).all())
     else:
         shared_means_numpy(*args)
         finite = bool(np.isfinite(loglik).all())

@@ -142,7 +142,8 @@ class SharedPath:
             return
         from pumpdiag_cli.diagnosis import recursion_kernels, svm_kernels
 
-        self.means = compiled.jit(bank_kernels._shared_means)
+        # the bank's loop for a batch of n pumps (bank_kernels.means_loop: 16 or 64 lanes)
+        self.means = lambda n: compiled.jit(bank_kernels.means_loop(n))
         self.recursion = compiled.jit(recursion_kernels._recursion)
         self.post = compiled.jit(_post)
         self.distances, self.proba = svm_kernels.compiled_loops()
@@ -195,7 +196,7 @@ def diagnose_shared(path: SharedPath, core, fleet, sel, y: np.ndarray, k0: np.nd
     residual = np.empty((G, n, 5))
     innovations = methods.needs_innovations(core)
     white = np.empty((G, n, 5)) if innovations else path.no_white
-    total = path.means(y, core.H, core.b, rec["K"], rec["whiten"], rec["logdet"], row, x, loglik, residual,
+    total = path.means(len(y))(y, core.H, core.b, rec["K"], rec["whiten"], rec["logdet"], row, x, loglik, residual,
                        white, innovations)
     if not (math.isfinite(total) or bool(np.isfinite(loglik).all())):
         raise NumericalError("the filter bank produced non-finite log-likelihoods; check the filter tuning "
