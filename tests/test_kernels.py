@@ -67,7 +67,8 @@ def test_the_wide_and_the_narrow_loop_give_the_same_bits():
     for got, ref in zip(outs[0][:4], outs[1][:4]):
         assert np.array_equal(got, ref)
     # the sum (the callers' finiteness check) is added up lane by lane: equal to rounding
-    assert outs[0][4] == pytest.approx(outs[1][4], rel=1e-12) == pytest.approx(float(outs[0][0].sum()), rel=1e-12)
+    assert outs[0][4] == pytest.approx(outs[1][4], rel=1e-12)
+    assert outs[0][4] == pytest.approx(float(outs[0][0].sum()), rel=1e-12)
 
 
 def test_bank_loop_reads_every_entry_of_an_h_not_of_the_pumps_form():
