@@ -208,7 +208,7 @@ def mqtt_latency(model: Path, sets: list[str], one: Path, samples: int, rate: fl
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         buffer = ""
-        while "mqtt: connected" not in buffer:
+        while "mqtt: subscribed" not in buffer:
             buffer += proc.stderr.readline()
         client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
         client.connect("127.0.0.1", port)

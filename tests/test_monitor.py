@@ -697,7 +697,7 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker, name):
                              str(work / "svm" / "svm.skops"), "--method", "all", "--source", broker,
                              "--history", str(history), "--client-id", f"pumpdiag-test-{name}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
-    _wait_for(proc, "mqtt: connected")
+    _wait_for(proc, "mqtt: subscribed")
     pub = run_cli(["replay", work / f"{name}.csv", "--rate", "0", "--to", broker])
     assert pub.returncode == 0, pub.stderr
     rows = len((work / f"{name}.csv").read_text().splitlines()) - 1
@@ -729,7 +729,7 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
         assert pub.returncode == 0, pub.stderr
 
     first = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
-    _wait_for(first, "mqtt: connected")
+    _wait_for(first, "mqtt: subscribed")
     publish("fleet_a.csv")
     _poll(lambda: _records_in(state / "history.sqlite") == half - 1, "the first half taken in", first)
     first.send_signal(signal.SIGTERM)
@@ -828,7 +828,7 @@ def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(wor
                              "--history", str(history), "--client-id", "pumpdiag-reconnect"],
                             stdout=stdout, stderr=subprocess.PIPE, text=True, cwd=work, env=env)
     try:
-        _wait_for(proc, "mqtt: connected")
+        _wait_for(proc, "mqtt: subscribed")
         publish("part_a")
         wait_until(lambda: _records_in(history) == cut_b - 1, "part A taken in")
         proc.send_signal(signal.SIGSTOP)
@@ -878,7 +878,7 @@ def test_broker_monitor_sigkilled_with_state_resumes_exactly(work, broker, unint
             "--method", "all", "--source", broker, "--state", str(state), "--client-id", f"pumpdiag-kill-{kill_after}"]
     killed = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=work,
                               env={**env, "PUMPDIAG_MONITOR_KILL_AFTER": str(kill_after)})
-    _wait_for(killed, "mqtt: connected")
+    _wait_for(killed, "mqtt: subscribed")
     pub = run_cli(["replay", work / "fleet.csv", "--rate", "0", "--to", broker])
     assert pub.returncode == 0, pub.stderr
     out_killed, _ = killed.communicate(timeout=120)

@@ -203,8 +203,15 @@ def mqtt_source(url: str, topic: str, client_id: str, idle_exit: float = 0.0, st
     def on_message(c, userdata, message):
         inbox.put((message.topic, message.payload, message.mid, message.qos, bool(message.dup), connection[0]))
 
+    def on_subscribe(c, userdata, mid, reasons, properties):
+        # from here on the broker keeps what is published for this session: a publisher
+        # started before this line may have sent messages no subscription took
+        failed = [r for r in reasons if r.is_failure]
+        log(f"mqtt: subscribed to {topic}" + (f" (refused: {failed[0]})" if failed else ""))
+
     client.on_connect = on_connect
     client.on_message = on_message
+    client.on_subscribe = on_subscribe
     client.on_disconnect = lambda c, u, flags, reason, properties: log(f"mqtt: disconnected ({reason}); reconnecting")
     client.connect_async(host, port, keepalive=30, clean_start=False, properties=connect)
     client.loop_start()
