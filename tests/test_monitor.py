@@ -384,7 +384,7 @@ def test_follow_equals_diagnose_through_rotation(work, name):
     live.rename(work / f"live-{name}.csv.1")
     with open(live, "w") as fh:   # the new file starts with its own header
         fh.write(lines[0] + "".join(lines[half:]))
-    out, err = proc.communicate(timeout=120)
+    out, err = _communicate(proc, 120)
     assert proc.returncode == 0, err
     assert_same_as_diagnose(reference, history, _events(out))
 
@@ -428,10 +428,10 @@ def test_sigterm_checkpoints_and_a_restart_goes_on_from_there(work, uninterrupte
     _wait_for(proc, "watching")
     _poll(lambda: _read_available(proc, "stdout").count('"event": "stale"') == 5, "every pump reported stale", proc)
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
+    out, err = _communicate(proc, 60)
     assert proc.returncode == 0, err
-    assert "stopped by SIGTERM; checkpoint written" in _seen_stderr.get(proc.pid, "") + err
-    first = _events(_seen_stdout.pop(proc.pid) + out)
+    assert "stopped by SIGTERM; checkpoint written" in err
+    first = _events(out)
     assert {e["pump"] for e in first if e["event"] == "stale"} == {f"p{i}" for i in range(5)}
     stored = _table(state / "history.sqlite", "events")   # the history holds each pump's, as stdout
     assert sorted(stored.loc[stored["event"] == "stale", "pump"]) == [f"p{i}" for i in range(5)]
@@ -482,6 +482,38 @@ def test_resume_after_sigkill_gives_the_uninterrupted_events_and_history(work, u
     assert len(severity) > 20 and {e["reason"] for e in severity} == {"report", "limit_reached"}
     for table in ("events", "probabilities", "pumps"):
         pd.testing.assert_frame_equal(_table(state / "history.sqlite", table), _table(whole / "history.sqlite", table))
+
+
+def test_a_pump_held_for_its_unit_check_at_a_sigkill_gets_its_events_after_the_restart(work):
+    """A new pump's first 30 samples wait for the unit check, so its first events carry the
+    seq of records read before later pumps' events were printed. p0 runs alone for 40
+    records, then p1 joins; the monitor is SIGKILLed (records 60–79 read after the
+    checkpoint at 60) while p1 still waits. The restart must print p1's early events, which
+    no run printed, though their seq is below the last stored one (before: every event up to
+    the history's last seq was taken as printed, and they were lost)."""
+    frame = pd.read_csv(work / "fleet.csv")
+    p0, p1 = frame[frame["run"] == "p0"], frame[frame["run"] == "p1"]
+    rows = [p0.iloc[:40]]
+    for k in range(40, len(p0)):
+        rows += [p0.iloc[k:k + 1], p1.iloc[k - 40:k - 39]]
+    text = pd.concat(rows).to_csv(index=False, float_format="%.17g")
+    extra = ["monitor.batch_records=20"]
+    state, whole = work / "late-killed", work / "late-whole"
+    for folder in (state, whole):
+        shutil.rmtree(folder, ignore_errors=True)
+    done = _monitor(work, "--source", "-", "--state", str(whole), stdin=text, extra=extra)
+    assert done.returncode == 0, done.stderr
+    expected = _events(done.stdout)
+    held = [e for e in expected if e["pump"] == "p1" and 41 < e["seq"] < 80 and e["event"] != "pump_joined"]
+    assert held, "p1 has no event while it waits: the case is not made"
+    killed = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=extra,
+                      env={"PUMPDIAG_MONITOR_KILL_AFTER": "70"})
+    assert killed.returncode == -signal.SIGKILL
+    assert not [e for e in _events(killed.stdout) if e in held]   # p1 still waited at the kill
+    resumed = _monitor(work, "--source", "-", "--state", str(state), stdin=text, extra=extra)
+    assert resumed.returncode == 0 and "resuming from" in resumed.stderr, resumed.stderr
+    got = _events(killed.stdout) + _events(resumed.stdout)
+    assert sorted(got, key=lambda e: e["seq"]) == sorted(expected, key=lambda e: e["seq"])
 
 
 def test_state_of_another_config_is_refused_naming_what_differs(work):
@@ -703,7 +735,7 @@ def test_broker_recording_gives_diagnoses_alarms(work, broker, name):
     rows = len((work / f"{name}.csv").read_text().splitlines()) - 1
     _poll(lambda: _records_in(history) == rows, "every record taken in", proc)
     proc.send_signal(signal.SIGTERM)            # stops between batches, its events written
-    out, err = proc.communicate(timeout=120)
+    out, err = _communicate(proc, 120)
     assert proc.returncode == 0, err
     events = _events(out)
     assert any(e["event"] == "alarm_raised" for e in events)
@@ -733,7 +765,7 @@ def test_broker_keeps_what_is_published_while_the_monitor_is_down(work, broker):
     publish("fleet_a.csv")
     _poll(lambda: _records_in(state / "history.sqlite") == half - 1, "the first half taken in", first)
     first.send_signal(signal.SIGTERM)
-    out_a, err_a = first.communicate(timeout=60)
+    out_a, err_a = _communicate(first, 60)
     assert first.returncode == 0, err_a
     publish("fleet_b.csv")                      # while no monitor is connected
     second = run_cli([*args[3:], "--idle-exit", "3"], cwd=work)   # the restart, in this process
@@ -773,11 +805,20 @@ def _records_in(history: Path) -> int:
 
 def _poll(condition, what: str, proc, seconds: float = 60) -> None:
     """Wait (polling every 50 ms) until ``condition()`` holds; fail after ``seconds`` or if
-    ``proc`` ends first."""
+    ``proc`` ends first. ``proc``'s pipes are drained meanwhile (a full pipe would hold the
+    monitor up: 5 pumps' events are ~50 kB); :func:`_communicate` gives all it wrote."""
     deadline = time.monotonic() + seconds
     while not condition():
         assert time.monotonic() < deadline and proc.poll() is None, f"{what}: {_seen_stderr.get(proc.pid)}"
+        _read_available(proc, "stdout")
+        _read_available(proc, "stderr")
         time.sleep(0.05)
+
+
+def _communicate(proc, timeout: float) -> tuple[str, str]:
+    """``proc.communicate``, with what :func:`_poll` and :func:`_wait_for` read before."""
+    out, err = proc.communicate(timeout=timeout)
+    return _seen_stdout.pop(proc.pid, "") + out, _seen_stderr.pop(proc.pid, "") + err
 
 
 def test_broker_that_goes_away_is_reconnected_and_nothing_is_lost_or_doubled(work, tmp_path):

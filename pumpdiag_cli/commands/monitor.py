@@ -22,7 +22,7 @@ from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.monitor import candidates, severity, sources, state
 from pumpdiag_cli.monitor import events as ev
 from pumpdiag_cli.monitor import methods as streamed
-from pumpdiag_cli.monitor.history import History, report
+from pumpdiag_cli.monitor.history import History, event_key, report
 from pumpdiag_cli.monitor.parse import Parser
 from pumpdiag_cli.monitor.stream import ACTIVE, PENDING, Core, Fleet, advance
 from pumpdiag_cli.report.verdict_text import fit_text
@@ -216,9 +216,10 @@ def run_monitor(*, config: Config, source: str, model: Path | None = None, follo
                         last_seen[slot] = now
                         if slot in stale:
                             stale.discard(slot)
+                    printed = _printed_before(store, out.events, printed_upto)
                     if store is not None:
                         store.write(out.events, out.probabilities, _pump_rows(core, fleet, touched))
-                    if _print(out.events, printed_upto, fmt, alarms_only, emit):
+                    if _print(out.events, printed, fmt, alarms_only, emit):
                         flush()
                     if hold:
                         since = since if held else now
@@ -302,11 +303,20 @@ def _open(source, follow, position, idle_exit, stop, topic, client_id, log, limi
 _ENCODE = json.JSONEncoder(ensure_ascii=False).encode
 
 
-def _print(events: list[dict], printed_upto: int, fmt: str, alarms_only: bool, emit) -> int:
-    """Emit the events to print; how many."""
+def _printed_before(store, events: list[dict], printed_upto: int) -> set[str]:
+    """The keys of the events a run before this restart printed (and stored): of those whose
+    record is no later than the history's last, the ones the history holds. Not all of
+    them: a new pump's samples wait for the unit check, so its first events come out with
+    the seq of records the run before had read, when that run may have stopped first."""
+    older = [e for e in events if e["seq"] <= printed_upto]
+    return store.stored(older) if older and store is not None else set()
+
+
+def _print(events: list[dict], printed: set[str], fmt: str, alarms_only: bool, emit) -> int:
+    """Emit the events to print (not those ``printed`` before the restart); how many."""
     n = 0
     for e in events:
-        if e["seq"] <= printed_upto or (alarms_only and e["event"] not in ev.ALARM_EVENTS):
+        if (printed and event_key(e) in printed) or (alarms_only and e["event"] not in ev.ALARM_EVENTS):
             continue   # printed before the restart (its record re-read after the last checkpoint)
         emit(_ENCODE(e) if fmt == "json" else text_line(e))
         n += 1
@@ -325,7 +335,7 @@ def _stale(fleet, last_seen, stale, after, fmt, alarms_only, emit, flush, store)
     if found:
         if store is not None:
             store.write(found, [], [])
-        if _print(found, -1, fmt, alarms_only, emit):
+        if _print(found, set(), fmt, alarms_only, emit):
             flush()
 
 

@@ -68,12 +68,22 @@ class History:
         row = self.db.execute("SELECT MAX(seq) FROM events").fetchone()
         return -1 if row[0] is None else int(row[0])
 
+    def stored(self, events: list[dict]) -> set[str]:
+        """The keys of ``events`` that the history holds already."""
+        keys = [event_key(e) for e in events]
+        found: set[str] = set()
+        for i in range(0, len(keys), 500):   # SQLite's bound on a statement's parameters
+            part = keys[i:i + 500]
+            found.update(k for (k,) in self.db.execute(
+                f"SELECT key FROM events WHERE key IN ({', '.join('?' * len(part))})", part))
+        return found
+
     def write(self, events: list[dict], probabilities: list[tuple], pumps: list[tuple]) -> None:
         """One batch, in one transaction."""
         with self.db:
             self.db.executemany(
                 "INSERT OR IGNORE INTO events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(f"{e['seq']}:{e['event']}:{e['pump'] or ''}:{e.get('method', '')}{e.get('alpha_p', '')}", e["seq"], e["event"],
+                [(event_key(e), e["seq"], e["event"],
                   e["pump"], e["step"], None if e["time"] is None else str(e["time"]), e.get("method"),
                   e.get("alpha_p"), e.get("state"), e.get("previous"), e.get("p"),
                   json.dumps(e, ensure_ascii=False)) for e in events])
@@ -89,6 +99,12 @@ class History:
 
     def close(self) -> None:
         self.db.close()
+
+
+def event_key(e: dict) -> str:
+    """An event's key in the history: the same event of a record re-read after a restart
+    has the same key."""
+    return f"{e['seq']}:{e['event']}:{e['pump'] or ''}:{e.get('method', '')}{e.get('alpha_p', '')}"
 
 
 def report(path: Path) -> list[dict]:
