@@ -76,3 +76,20 @@ def run_cli(args, stdin: str | None = None, cwd=None):
             sys.stdin.detach()
             sys.stdin, sys.stdout, sys.stderr = saved
     return subprocess.CompletedProcess(["pumpdiag", *args], code, out.getvalue(), err.getvalue())
+
+
+def pump_as_linear(config, thetas):
+    """H and b of Eq. 21, which is affine in (N, M, p_i) for a fixed θ."""
+    import numpy as np
+
+    from pumpdiag_cli.pump.model import measurement_model
+
+    mm = measurement_model(thetas, config.pump)
+    H = np.zeros((len(thetas), 5, 3))
+    H[:, 0, 0] = H[:, 1, 1] = H[:, 2, 2] = 1.0
+    H[:, 3, 1] = mm.pressure_gain
+    H[:, 3, 2] = 1.0
+    H[:, 4, 0] = mm.flow_gain
+    b = np.zeros((len(thetas), 5))
+    b[:, 3] = mm.pressure_offset
+    return H, b

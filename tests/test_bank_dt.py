@@ -4,6 +4,7 @@ sampling, or no time column, runs exactly today's filters."""
 
 import numpy as np
 import pytest
+from helpers import pump_as_linear
 from scipy.stats import multivariate_normal
 
 from pumpdiag_cli.config import Config
@@ -14,19 +15,6 @@ from pumpdiag_cli.filters.fastbank import BankState, Restart, run_fast_bank
 from pumpdiag_cli.filters.switching import posterior_at, run_restarted
 from pumpdiag_cli.filters.timestep import BANK_JITTER, REGULAR_DT, irregular_rows, relative_dt
 from pumpdiag_cli.pump.model import measurement_model
-
-
-def _pump_as_linear(config, thetas):
-    """H and b of Eq. 21, which is affine in (N, M, p_i) for a fixed θ."""
-    mm = measurement_model(thetas, config.pump)
-    H = np.zeros((len(thetas), 5, 3))
-    H[:, 0, 0] = H[:, 1, 1] = H[:, 2, 2] = 1.0
-    H[:, 3, 1] = mm.pressure_gain
-    H[:, 3, 2] = 1.0
-    H[:, 4, 0] = mm.flow_gain
-    b = np.zeros((len(thetas), 5))
-    b[:, 3] = mm.pressure_offset
-    return H, b
 
 
 def _kalman(x, P, ys, dts, H, b, Q, R):
@@ -58,7 +46,7 @@ def test_both_banks_with_a_time_column_equal_the_kalman_filter_with_dt_q():
     tuning = filter_tuning(config)
     fast = run_fast_bank(y, measurement_model(ms.thetas, config.pump), tuning, dt=dt)
     ref = run_bank(config, y, ms.thetas, dt=dt)
-    H, b = _pump_as_linear(config, ms.thetas)
+    H, b = pump_as_linear(config, ms.thetas)
     for seed in range(2):
         for i in range(ms.size):
             kf = _kalman(tuning.x0, tuning.P0, y[seed], dt[seed], H[i], b[i], tuning.Q, tuning.R)

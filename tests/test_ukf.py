@@ -4,6 +4,7 @@ the Kalman filter to rounding."""
 
 import numpy as np
 import pytest
+from helpers import pump_as_linear
 from scipy.stats import multivariate_normal
 
 from pumpdiag_cli.config import Config
@@ -92,19 +93,6 @@ def test_sigma_points_reproduce_mean_and_covariance(alpha, beta, kappa):
     np.testing.assert_allclose(mean, x, atol=1e-12)
     np.testing.assert_allclose(cov, P, rtol=1e-12)
     assert np.isclose(w.wm.sum(), 1.0)
-
-
-def pump_as_linear(config, thetas):
-    """H and b of Eq. 21, which is affine in (N, M, p_i) for a fixed θ."""
-    mm = measurement_model(thetas, config.pump)
-    H = np.zeros((len(thetas), 5, 3))
-    H[:, 0, 0] = H[:, 1, 1] = H[:, 2, 2] = 1.0
-    H[:, 3, 1] = mm.pressure_gain
-    H[:, 3, 2] = 1.0
-    H[:, 4, 0] = mm.flow_gain
-    b = np.zeros((len(thetas), 5))
-    b[:, 3] = mm.pressure_offset
-    return H, b
 
 
 def test_bank_on_the_pump_equals_kalman_filter():
