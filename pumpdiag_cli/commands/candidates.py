@@ -29,7 +29,7 @@ import pandas as pd
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.diagnosis.probability import assess
-from pumpdiag_cli.prognosis.candidate_mix import candidate_mixture
+from pumpdiag_cli.prognosis.candidate_mix import candidate_mixture, combined_weights, unconfirmed
 from pumpdiag_cli.prognosis.rul import RUL_FRACTIONS, Forecast, forecast, true_rul_rows
 from pumpdiag_cli.prognosis.severity import severity_interval
 from pumpdiag_cli.report.held_severity import MIXTURE
@@ -101,11 +101,8 @@ def candidates(config: Config, run, rows: np.ndarray, n_faults: int, limits: np.
         own = model_weights(np.moveaxis(gather(run.loglik), 1, 0), config.prognosis.model_switch)   # (seeds, steps, f)
         own = own[:, None]                                                      # (seeds, 1, steps, faults)
         if isolated is not None and config.prognosis.confirm_weight > 0:
-            iso = np.take_along_axis(np.broadcast_to(own, (*isolated.shape, n_faults)),
-                                     np.maximum(isolated, 0)[..., None], axis=-1)[..., 0]
-            window = window | ((isolated >= 0) & (iso < config.prognosis.confirm_weight))
-        if how != "diagnosis":
-            weight = np.where(np.isnan(weight), np.nan, own if how == "severity" else np.nan_to_num(weight) * own)
+            window = window | unconfirmed(own, isolated, config.prognosis.confirm_weight)
+        weight = combined_weights(weight, own, how)
     weight = np.where(window[..., None], weight, np.nan)
     si, mi, k = np.nonzero(window)
     both = candidate_mixture(est["s"][si, :, k], est["rate"][si, :, k], cov[si, :, k], est["s_lo"][si, :, k],

@@ -22,7 +22,7 @@ import numpy as np
 
 from pumpdiag_cli.monitor.events import event, method_fields
 from pumpdiag_cli.monitor.severity import _finite, mean_dt
-from pumpdiag_cli.prognosis.candidate_mix import candidate_mixture
+from pumpdiag_cli.prognosis.candidate_mix import candidate_mixture, combined_weights, unconfirmed
 from pumpdiag_cli.prognosis.degradation import weights_from
 from pumpdiag_cli.prognosis.rul import forecast
 from pumpdiag_cli.prognosis.severity import severity_interval
@@ -82,9 +82,7 @@ def advance(core, fleet, slots, sel, run, index: np.ndarray, win: Windows, p: np
                                                  fleet.cand_logw[sel])
         own = own[:, None]                                                          # (G, 1, n, F)
         if prog.confirm_weight > 0:   # an isolation the candidates' filters contradict: the window goes on
-            iso = np.take_along_axis(np.broadcast_to(own, (G, Me, n, F)), np.maximum(win.isolated, 0)[..., None],
-                                     axis=-1)[..., 0]
-            window = window | ((win.isolated >= 0) & (iso < prog.confirm_weight))
+            window = window | unconfirmed(own, win.isolated, prog.confirm_weight)
     methods = core.event_methods
     before = np.concatenate([fleet.cand_open[sel][:, methods, None], window[..., :-1]], axis=-1)
     opened = window & ~before
@@ -100,10 +98,8 @@ def advance(core, fleet, slots, sel, run, index: np.ndarray, win: Windows, p: np
     with np.errstate(invalid="ignore", divide="ignore"):
         weight = probs / probs.sum(axis=-1, keepdims=True)
     weight = np.where(np.isfinite(weight), weight, np.nan)
-    if own is not None and prog.candidate_weights != "diagnosis":
-        mine = own[g, 0, i]
-        weight = np.where(np.isnan(weight), np.nan,
-                          mine if prog.candidate_weights == "severity" else np.nan_to_num(weight) * mine)
+    if own is not None:
+        weight = combined_weights(weight, own[g, 0, i], prog.candidate_weights)
     est = {k: gather(v)[g, :, i] for k, v in severity_interval(run, sc.level).items()}      # (E, F)
     cov = gather(run.cov)[g, :, i]
     own_fc = forecast(est["s"], est["rate"], cov, np.asarray(sc.limits, dtype=float)[None], sc.level)

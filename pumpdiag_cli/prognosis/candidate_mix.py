@@ -49,3 +49,21 @@ def candidate_mixture(m_s: np.ndarray, rate: np.ndarray, cov: np.ndarray, s_lo: 
     med = np.where((w >= MIN_WEIGHT) & finite, median, np.inf)
     earliest = med.min(axis=1) if len(m_s) else med.reshape(0)
     return Mixture(np.where(finite, w, np.nan), mix, earliest)
+
+
+def unconfirmed(own: np.ndarray, isolated: np.ndarray, confirm_weight: float) -> np.ndarray:
+    """Where an isolation stands that the candidates' own filters contradict: the isolated
+    fault's weight in ``own`` (…, faults; broadcast to ``isolated``'s shape) below
+    ``confirm_weight`` (``prognosis.confirm_weight``). ``isolated``: the fault, −1 none."""
+    iso = np.take_along_axis(np.broadcast_to(own, (*isolated.shape, own.shape[-1])),
+                             np.maximum(isolated, 0)[..., None], axis=-1)[..., 0]
+    return (isolated >= 0) & (iso < confirm_weight)
+
+
+def combined_weights(diagnosis: np.ndarray, own: np.ndarray, how: str) -> np.ndarray:
+    """The candidates' weights before renormalising, as ``prognosis.candidate_weights`` says
+    (``how``): the diagnosis's probabilities (NaN: no candidate), each candidate filter's
+    own weight ``own``, or their product."""
+    if how == "diagnosis":
+        return diagnosis
+    return np.where(np.isnan(diagnosis), np.nan, own if how == "severity" else np.nan_to_num(diagnosis) * own)
