@@ -197,8 +197,10 @@ def _same_for_every_seed(P: np.ndarray) -> bool:
 def _merge_rows(regular: FastBankRun, irregular: FastBankRun, rows: np.ndarray) -> FastBankRun:
     """One run of the rows of two (their outputs and end states; ``rows`` marks the second's)."""
     def merge(a, b):
-        if a is None or isinstance(a, int):
-            return a if a is None else a + b
+        if a is None:
+            return None
+        if isinstance(a, int):   # counts (jitter, missing steps): the two runs' sum
+            return a + b
         out = np.empty((len(rows), *np.shape(b)[1:]), dtype=np.result_type(a, b))
         out[~rows], out[rows] = a, b
         return out

@@ -22,7 +22,7 @@ import numpy as np
 from pumpdiag_cli.filters import bank_kernels
 from pumpdiag_cli.filters.bank import Tuning
 from pumpdiag_cli.filters.fastbank import N_X, N_Y, BankState, FastBankRun, Restart, run_fast_bank
-from pumpdiag_cli.filters.timestep import BANK_JITTER, irregular_rows
+from pumpdiag_cli.filters.timestep import bank_takes_dt
 from pumpdiag_cli.filters.ukf import ukf_step
 from pumpdiag_cli.pump.model import MeasurementModel, affine_form, measure_components
 
@@ -41,8 +41,7 @@ def posterior_at(y: np.ndarray, models: MeasurementModel, tuning: Tuning, steps:
     ends = np.asarray(steps, dtype=int)
     if np.any(np.diff(ends) <= 0):
         raise ValueError("posterior_at needs increasing, distinct steps")
-    irregular = irregular_rows(dt, BANK_JITTER)
-    if np.isnan(y).any() or (irregular is not None and irregular.any()):
+    if np.isnan(y).any() or bank_takes_dt(dt):
         run = run_fast_bank(y, models, tuning, track=model, dt=dt)
         return run.x[:, ends], run.P[:, ends]
     xs, Ps = [], []
@@ -104,8 +103,7 @@ def run_restarted(y: np.ndarray, models: MeasurementModel, tuning: Tuning, resta
     rows_of = [np.flatnonzero(after == s) for s in shifts]
     P_start = np.asarray(restart.P, dtype=float)
     same = all(np.all(P_start[rows] == P_start[rows[:1]]) for rows in rows_of)
-    irregular = irregular_rows(dt, BANK_JITTER)
-    if not same or np.isnan(y).any() or (irregular is not None and irregular.any()):
+    if not same or np.isnan(y).any() or bank_takes_dt(dt):
         return run_fast_bank(y, models, tuning, restart=restart, dt=dt)
 
     base = run_fast_bank(y, models, tuning)               # the shared pass from x₀, P₀

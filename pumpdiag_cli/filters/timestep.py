@@ -41,3 +41,9 @@ def irregular_rows(dt: np.ndarray | None, tolerance: float = REGULAR_DT) -> np.n
     if dt is None:
         return None
     return (np.abs(np.asarray(dt, dtype=float) - 1.0) > tolerance).any(axis=-1)
+
+
+def bank_takes_dt(dt: np.ndarray | None) -> bool:
+    """Whether the diagnosis bank runs ``dt`` for any row (a step beyond :data:`BANK_JITTER`)."""
+    irregular = irregular_rows(dt, BANK_JITTER)
+    return irregular is not None and bool(irregular.any())

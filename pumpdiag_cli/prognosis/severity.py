@@ -42,7 +42,7 @@ import numpy as np
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.filters.bank import filter_tuning
-from pumpdiag_cli.filters.timestep import REGULAR_DT
+from pumpdiag_cli.filters.timestep import irregular_rows
 from pumpdiag_cli.filters.ukf import JITTER, LOG_2PI, UnscentedWeights, unscented_weights
 from pumpdiag_cli.prognosis.severity_state import N_AUG, SeverityRun
 from pumpdiag_cli.pump.model import measurement_model
@@ -300,7 +300,7 @@ def estimate_severity(config: Config, y: np.ndarray, base_theta: np.ndarray, del
 
         return estimate_reference(config, tuning, y_obs, present_all, base_theta, delta_theta, start,
                                    out_s, out_rate, out_cov, out_modes)
-    if dt is not None and np.allclose(np.asarray(dt)[:, 1:], 1.0, rtol=0.0, atol=REGULAR_DT):
+    if dt is not None and not irregular_rows(dt).any():
         dt = None          # regular sampling: the step filter, unchanged
     if compiled is None:
         from pumpdiag_cli import compiled
