@@ -62,14 +62,16 @@ def profile_values(profile, ramp_steps: int, rng: np.random.Generator | None = N
     raise ValueError(f"unknown profile {kind!r}")
 
 
-def single_fault_ramp(schedule: ScheduleConfig, rng: np.random.Generator | None = None) -> np.ndarray:
-    """The fault severity r(k) of the single-fault schedule, shape (steps,).
+def single_fault_ramp(schedule: ScheduleConfig) -> np.ndarray:
+    """The fault severity r(k) of the single-fault schedule, shape (steps,), for a profile
+    that is the same for every seed (a random walk draws one per seed:
+    :class:`pumpdiag_cli.experiments.simulate.Walks`).
 
     0 over the normal steps, then the profile over the ramp (linear: the first step already
     carries 1/T of the fault and the last all of it), then the ramp's last value over the
     fault steps.
     """
-    return held_ramp(schedule, profile_values(schedule.profile, schedule.ramp_steps, rng))
+    return held_ramp(schedule, profile_values(schedule.profile, schedule.ramp_steps))
 
 
 def held_ramp(schedule: ScheduleConfig, values: np.ndarray, before: int | None = None) -> np.ndarray:
@@ -82,16 +84,15 @@ def held_ramp(schedule: ScheduleConfig, values: np.ndarray, before: int | None =
                            np.broadcast_to(values[..., -1:], (*lead, schedule.fault_steps))], axis=-1)
 
 
-def two_fault_ramps(schedule: ScheduleConfig, rngs: tuple[np.random.Generator | None, np.random.Generator | None]
-                    = (None, None)) -> tuple[np.ndarray, np.ndarray]:
-    """Severities (r₁(k), r₂(k)) of the two-fault schedule normal/ramp/hold/ramp/both (SPEC §2).
+def two_fault_ramps(schedule: ScheduleConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Severities (r₁(k), r₂(k)) of the two-fault schedule normal/ramp/hold/ramp/both (SPEC §2),
+    for a profile that is the same for every seed (as :func:`single_fault_ramp`).
 
     With the paper's 100/200/100 this is 100/200/100/200/100 = 700 steps; the second ramp
     starts where the single-fault schedule would have ended. Both ramps follow the profile.
     """
-    t = schedule.ramp_steps
-    return two_fault_schedule(schedule, profile_values(schedule.profile, t, rngs[0]),
-                              profile_values(schedule.profile, t, rngs[1]))
+    ramp = profile_values(schedule.profile, schedule.ramp_steps)
+    return two_fault_schedule(schedule, ramp, ramp)
 
 
 def two_fault_schedule(schedule: ScheduleConfig, first: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
