@@ -308,8 +308,10 @@ def _printed_before(store, events: list[dict], printed_upto: int) -> set[str]:
     record is no later than the history's last, the ones the history holds. Not all of
     them: a new pump's samples wait for the unit check, so its first events come out with
     the seq of records the run before had read, when that run may have stopped first."""
+    if store is None or printed_upto < 0:   # nothing printed before (the usual case)
+        return set()
     older = [e for e in events if e["seq"] <= printed_upto]
-    return store.stored(older) if older and store is not None else set()
+    return store.stored(older) if older else set()
 
 
 def _print(events: list[dict], printed: set[str], fmt: str, alarms_only: bool, emit) -> int:
