@@ -16,7 +16,6 @@ from pumpdiag_cli.compiled import store_fence, stream_store
 LOG_2PI = math.log(2.0 * math.pi)
 
 
-
 # ------------------------------------------------------------------ the shared bank
 
 #: Seeds filtered side by side in the compiled loop (SIMD lanes: the innermost loop runs
@@ -127,7 +126,7 @@ def _make_shared_means(lanes: int, tile: int):
                         for c in range(5):
                             Y[t, c, l] = y[s0 + l, k0 + t, c]
                 for m in range(n_models):
-                    h31, h40, b3 = H[m, 3, 1], H[m, 4, 0], b[m, 3]   # the pump's H: see PUMP_FORM
+                    h31, h40, b3 = H[m, 3, 1], H[m, 4, 0], b[m, 3]   # the pump's H: see pump_form
                     for t in range(nt):
                         r = row[k0 + t]
                         ld = logdet[r, m] + const
