@@ -13,6 +13,15 @@ the same once with ``--calibrate`` at ``--jobs 2``.
     python benchmarks/bench_sweep.py --seeds 100      # a smoke test
     python benchmarks/bench_sweep.py --skip-param     # sweep-alpha only
     python benchmarks/bench_sweep.py --skip-alpha     # the general sweep only
+    python benchmarks/bench_sweep.py --floor          # what sweep-alpha cannot do without, part by part
+
+``--floor`` measures each part a ``sweep-alpha --seeds N --jobs 2`` run must do, alone, in
+fresh processes: the parent's start (interpreter, CLI, config, numba and its loops loaded,
+the covariance recursion), the imports of the outputs process (matplotlib, pandas) and of
+the trainer (scikit-learn, skops), the fit, every chunk's numbers and file, and the summary
+and figures. A forked process inherits what its parent imported, so each import is counted
+once. Their CPU seconds summed, divided by the 2 cores, is the wall time no overlap can
+beat (the sum is a lower bound: it leaves out the run's own orchestration).
 
 Target (issue 8): 4 faults × 1,000 seeds × 7 values ≤ 60 s with --jobs 2 on a quiet 2-core
 machine, byte-identical at --jobs 1, --jobs 2 and on Dask. The machine is shared: read the
@@ -98,6 +107,68 @@ def alpha_sweeps(root: Path, seeds: int, rounds: int = 3) -> bool:
     return len(digests) == 1
 
 
+#: The parts of a sweep-alpha run (issue 27 item 7), each run alone by :func:`floor`: code
+#: that prints the CPU seconds of its part (its own process's, from the start of the
+#: interpreter for the parent; after a common base import for the rest).
+_BASE = ("import resource, time, sys\n"
+         "def cpu():\n    r = resource.getrusage(resource.RUSAGE_SELF)\n    return r.ru_utime + r.ru_stime\n"
+         "from pumpdiag_cli.cli import app\nfrom pumpdiag_cli.commands import sweep_alpha, svm_training\n"
+         "from pumpdiag_cli.config import validate\nconfig = validate({}, 'the built-in defaults')\n")
+_PARTS = {
+    "parent: interpreter, CLI, config, numba's loops, covariances": (
+        "from pumpdiag_cli.experiments import pipeline\nimport numba\npipeline.warm_up(config)\nprint(cpu())\n"),
+    "outputs process: matplotlib and pandas imports": (
+        "start = cpu()\nsweep_alpha._import_plots()\nsweep_alpha._import_tables()\nprint(cpu() - start)\n"),
+    "trainer: scikit-learn and skops imports": (
+        "start = cpu()\nsvm_training._import_training()\nimport skops.io\nprint(cpu() - start)\n"),
+    "training: its data through the filters, the fit, the held-out evaluation": (
+        "from pumpdiag_cli.experiments import pipeline\nsvm_training._import_training()\npipeline.warm_up(config)\n"
+        "start = cpu()\npipeline.train_svm(config, pipeline.single_model_set(config))\nprint(cpu() - start)\n"),
+    "chunks: every chunk's numbers and its file": (
+        "import tempfile\nfrom pumpdiag_cli.experiments import pipeline\nfrom pumpdiag_cli.io import model_cache\n"
+        "from pumpdiag_cli.sweeps import backends, engine\npipeline.warm_up(config)\nms = pipeline.single_model_set(config)\n"
+        "svm = model_cache.find(config, {ms.key: list(ms.states)}).models[ms.key]\n"
+        "alphas = tuple(sweep_alpha.parse_alphas(None, config))\nfaults = list(config.faults)\n"
+        "tasks = engine.seed_tasks(faults, SEEDS, config.sweep.chunk_seeds)\nfolder = tempfile.mkdtemp()\n"
+        "start = cpu()\nfor i, t in enumerate(tasks):\n"
+        "    backends.run_task(sweep_alpha.alpha_worker, (config, svm, alphas), t, i, folder)\n"
+        "print(cpu() - start)\n"),
+    "outputs: the summary of sweep.csv, its files and the two figures": (
+        "import pathlib, shutil, tempfile\nsweep_alpha._import_plots()\nsweep_alpha._import_tables()\n"
+        "out = pathlib.Path(tempfile.mkdtemp())\nshutil.copy(SWEEP_CSV, out / 'sweep.csv')\n"
+        "start = cpu()\nsweep_alpha.write_outputs(out, list(config.faults), SEEDS, True)\nprint(cpu() - start)\n"),
+}
+#: The parts a run with the SVM in the cache leaves out.
+_TRAINING = ("trainer: scikit-learn and skops imports",
+             "training: its data through the filters, the fit, the held-out evaluation")
+
+
+def floor(root: Path, seeds: int, repeats: int = 3) -> None:
+    """Each part of :data:`_PARTS` alone, least CPU of ``repeats`` fresh processes; their
+    sums for a cached and a trained run, over 2 cores, against the targets."""
+
+    cache = root / "floor-cache"
+    run_alpha(root / "floor-run", seeds, cache, 2)   # a cache entry for the chunks, and a sweep.csv to summarise
+    env = {**os.environ, "PUMPDIAG_CACHE_DIR": str(cache)}
+    print(f"sweep-alpha --seeds {seeds} --jobs 2, part by part (least CPU seconds of {repeats} fresh processes each):")
+    least: dict[str, float] = {}
+    for label, code in _PARTS.items():
+        source = _BASE + f"SEEDS = {seeds}\nSWEEP_CSV = {str(root / 'floor-run' / 'sweep.csv')!r}\n" + code
+        values = []
+        for _ in range(repeats):
+            done = subprocess.run([sys.executable, "-c", source], capture_output=True, text=True, env=env)
+            if done.returncode != 0:
+                sys.exit(f"part {label!r} failed:\n{done.stderr}")
+            values.append(float(done.stdout.strip().splitlines()[-1]))
+        least[label] = min(values)
+        print(f"  {least[label]:5.2f} s  {label}   (load {os.getloadavg()[0]:.1f})")
+    cores = min(2, os.cpu_count() or 1)
+    for kind, parts, target in (("cached", [k for k in least if k not in _TRAINING], 2.0), ("trained", list(least), 3.0)):
+        total = sum(least[k] for k in parts)
+        print(f"  {kind}: {total:.2f} s of CPU at least; / {cores} cores = {total / cores:.2f} s, "
+              f"against the target of {target:g} s: {'within reach' if total / cores <= target else 'out of reach'}")
+
+
 def digest(folder: Path) -> str:
     return hashlib.sha256((folder / "sweep.csv").read_bytes()).hexdigest()[:16]
 
@@ -109,11 +180,15 @@ def main() -> None:
     parser.add_argument("--skip-calibrate", action="store_true")
     parser.add_argument("--skip-alpha", action="store_true", help="skip the sweep-alpha timings")
     parser.add_argument("--skip-param", action="store_true", help="skip the general sweep (sweep --param)")
+    parser.add_argument("--floor", action="store_true", help="only the parts of sweep-alpha, each alone (its floor)")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
     print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
           f"load average {os.getloadavg()[0]:.1f} (a busy machine stretches the wall times; CPU seconds less so)")
     try:
+        if args.floor:
+            floor(root, args.seeds)
+            return
         if not args.skip_alpha and not alpha_sweeps(root, args.seeds):
             sys.exit(1)
         if args.skip_param:
