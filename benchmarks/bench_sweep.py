@@ -146,7 +146,6 @@ _TRAINING = ("trainer: scikit-learn and skops imports",
 def floor(root: Path, seeds: int, repeats: int = 3) -> None:
     """Each part of :data:`_PARTS` alone, least CPU of ``repeats`` fresh processes; their
     sums for a cached and a trained run, over 2 cores, against the targets."""
-
     cache = root / "floor-cache"
     run_alpha(root / "floor-run", seeds, cache, 2)   # a cache entry for the chunks, and a sweep.csv to summarise
     env = {**os.environ, "PUMPDIAG_CACHE_DIR": str(cache)}
