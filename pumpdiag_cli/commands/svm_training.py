@@ -19,38 +19,16 @@ The fit and the files are those of training here (:func:`pipeline.train_svm` and
 from __future__ import annotations
 
 import os
-import pickle
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.errors import PumpdiagError
-from pumpdiag_cli.io import figurefiles, model_cache
+from pumpdiag_cli.io import figurefiles, model_cache, pipes
 
 if TYPE_CHECKING:
     from pumpdiag_cli.experiments.pipeline import ModelSet
-
-
-def _send(fd: int, value: Any) -> None:
-    data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
-    view = memoryview(len(data).to_bytes(8, "little") + data)
-    while view:
-        view = view[os.write(fd, view):]
-
-
-def _receive(fd: int) -> Any:
-    def exactly(n: int) -> bytes:
-        parts, got = [], 0
-        while got < n:
-            part = os.read(fd, min(n - got, 1 << 20))
-            if not part:
-                raise EOFError
-            parts.append(part)
-            got += len(part)
-        return b"".join(parts)
-
-    return pickle.loads(exactly(int.from_bytes(exactly(8), "little")))
 
 
 def _import_training() -> None:
@@ -87,13 +65,13 @@ class ForkedTraining:
             _import_training()
             from pumpdiag_cli.diagnosis import svm
 
-            training, seed = _receive(to_child)
+            training, seed = pipes.receive(to_child)
             self.fitted = svm.fit_svm(config, training, random_state=seed)
             self.arrays = svm.posterior_model(self.fitted)
-            _send(from_child, self.arrays)
+            pipes.send(from_child, self.arrays)
             os.close(from_child)
             import skops.io  # noqa: F401  # while this process evaluates the arrays
-            self.evaluation = _receive(to_child)
+            self.evaluation = pipes.receive(to_child)
             os.close(to_child)
 
         self.job = figurefiles.ForkedJob(self._write, [self.out / name for name in model_cache.FILES],
@@ -118,7 +96,7 @@ class ForkedTraining:
 
         try:
             arrays, evaluation = pipeline.train_svm(self.config, self.model_set, fit=self._fit_in_child)
-            _send(self._to_child, evaluation)
+            pipes.send(self._to_child, evaluation)
         except (EOFError, BrokenPipeError):
             self.job.wait()   # the child's own error
             raise PumpdiagError("training the SVM failed: its process ended") from None
@@ -130,8 +108,8 @@ class ForkedTraining:
     def _fit_in_child(self, training: Any, seed: int) -> Any:
         if self.while_fitting is not None:   # this process's part is done: a core for other work
             self.while_fitting()
-        _send(self._to_child, (training, seed))   # (blocks until the child, done importing, reads it)
-        return _receive(self._from_child)
+        pipes.send(self._to_child, (training, seed))   # (blocks until the child, done importing, reads it)
+        return pipes.receive(self._from_child)
 
     def save(self) -> None:
         self.job.go()
