@@ -72,7 +72,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         tmp_path = Path(tmp)
         os.close(fd)
-        os.chmod(tmp_path, 0o666 & ~_umask())
+        os.chmod(tmp_path, 0o666 & ~filecheck.umask())
         yield tmp_path
         with open(tmp_path, "rb") as fh:
             os.fsync(fh.fileno())
@@ -88,17 +88,6 @@ def atomic_path(path: Path) -> Iterator[Path]:
     finally:
         if tmp_path is not None and tmp_path.exists():
             tmp_path.unlink()
-
-
-_UMASK_LOCK = threading.Lock()
-
-
-def _umask() -> int:
-    """The process umask (os.umask can only be read by setting it, so under a lock)."""
-    with _UMASK_LOCK:
-        mask = os.umask(0o022)
-        os.umask(mask)
-    return mask
 
 
 def write_text(path: Path, text: str) -> Path:
@@ -207,13 +196,25 @@ def forked_child(parent: int | None = None) -> None:
         run.child = True
 
 
+def child_runs() -> list[tuple[Path, Path, str]]:
+    """The runs begun here, for a figure process forked before them (:func:`as_child_runs`)."""
+    return [(run.folder, run.shown, run.real) for run in _RUNS if run.begun]
+
+
+def as_child_runs(runs: list[tuple[Path, Path, str]]) -> None:
+    """In that process: the runs, kept as :func:`forked_child` keeps its parent's (each file
+    written checked against its folder and listed in ``INCOMPLETE`` at once)."""
+    _RUNS[:] = [_Run(Path(folder), Path(shown), "figure", False, False) for folder, shown, _ in runs]
+    for run, (*_, real) in zip(_RUNS, runs):
+        run.real, run.begun, run.child = real, True, True
+
+
 def _die_with_parent() -> None:
     """Linux's PR_SET_PDEATHSIG: SIGKILL this process when its parent dies."""
     import ctypes
-    import ctypes.util
 
     with contextlib.suppress(OSError, AttributeError, TypeError):
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc = ctypes.CDLL(None, use_errno=True)   # the loaded libc (find_library would run ldconfig)
         libc.prctl(1, 9, 0, 0, 0)   # PR_SET_PDEATHSIG, SIGKILL
     if _PARENT and os.getppid() != _PARENT[0]:
         os._exit(1)   # the parent died before the signal was set up
