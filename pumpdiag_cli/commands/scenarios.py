@@ -19,7 +19,7 @@ from pumpdiag_cli.diagnosis import verdict
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, shown_methods, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, scenario_by_name, simulate
 from pumpdiag_cli.io import figurefiles, runfolder
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 
 #: At most this many probability figures for a measurement file (one per run).
 MAX_RUN_FIGURES = 20
@@ -72,6 +72,8 @@ def figure5(config: Config, scenario: Scenario, diagnosis: Diagnosis, seed: int,
     spans = ramp_spans(scenario) if scenario.faults != ("S0",) else []
     title = f"{FIGURE_TITLES[kind]} ({scenario.name}), seed {seed} of {len(diagnosis.p_mm)}: {place}"
     shown = panels(diagnosis, index)
+    from pumpdiag_cli.report import plots  # matplotlib: imported by a run that draws, not by one without figures
+
     # built and drawn in a forked process where it can (figurefiles.draw_figures), not here
     figurefiles.draw_figures(out, [(lambda: plots.probability_figure(shown, diagnosis.states, config.diagnosis.threshold,
                                                                      title, spans, names=fault_names(config),
