@@ -85,33 +85,125 @@ def test_default_figures_are_the_overview_and_the_first_and_worst_runs_drawn_in_
 
 def test_severity_figures_start_before_severity_csv_is_written_without_waiting_for_the_run_figures(
         files, tmp_path, monkeypatch):
-    from pumpdiag_cli.io import tablefiles
+    from pumpdiag_cli.io import figureservers, tablefiles
 
-    events = []   # in the order this process did them
-    fork, finish, blocks = figurefiles.ForkedJob.__init__, figurefiles.FigureWriters._finish, tablefiles.write_table_blocks
+    events = []   # in the order this process did them: a figure started (sent to the figure server, or
+    # forked), waited for, and the severity rows written
+    send, fork = figureservers.FigureServer.send, figurefiles.ForkedJob.__init__
+    finish, drain, blocks = figurefiles.FigureWriters._finish, figureservers.FigureServer.wait, tablefiles.write_table_blocks
+
+    def sent(self, figures, paths, what):
+        events.append(("start", what))
+        return send(self, figures, paths, what)
 
     def forked(self, job, paths, what, *args, **kwargs):
-        events.append(("fork", what))
+        events.append(("start", what))
         fork(self, job, paths, what, *args, **kwargs)
 
     def waited(self, job):
         events.append(("wait", job.what))
         return finish(self, job)
 
+    def drained(self):
+        events.append(("wait", "the figure server"))
+        return drain(self)
+
     def written(folder, name, *args, **kwargs):
         result = blocks(folder, name, *args, **kwargs)
         events.append(("written", name))
         return result
 
+    monkeypatch.setattr(figureservers.FigureServer, "send", sent)
     monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
     monkeypatch.setattr(figurefiles.FigureWriters, "_finish", waited)
+    monkeypatch.setattr(figureservers.FigureServer, "wait", drained)
     monkeypatch.setattr(tablefiles, "write_table_blocks", written)
     diagnose_file(files, tmp_path / "d")
-    severity = [k for k, (kind, what) in enumerate(events) if kind == "fork" and "severity_run" in what]
+    severity = [k for k, (kind, what) in enumerate(events) if kind == "start" and "severity_run" in what]
     assert len(severity) == 2, events
-    # forked beside the severity rows' writing, and before any figure was waited for
+    # started beside the severity rows' writing, and before any figure was waited for
     assert max(severity) < events.index(("written", "severity")), events
     assert max(severity) < min(k for k, (kind, _) in enumerate(events) if kind == "wait"), events
+
+
+def test_a_files_figures_are_drawn_by_the_figure_server_and_listed_in_the_manifest(files, tmp_path, monkeypatch):
+    """The figures of a file go to the process forked at the start (it imported matplotlib
+    meanwhile), which forks one process per figure: none is forked from the run itself."""
+    import json
+
+    forks = []
+    fork = figurefiles.ForkedJob.__init__
+
+    def forked(self, job, paths, what, *args, **kwargs):
+        forks.append(what)
+        fork(self, job, paths, what, *args, **kwargs)
+
+    monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
+    out = tmp_path / "d"
+    drawn = diagnose_file(files, out)
+    assert len(drawn) == 5 and forks == []
+    listed = {f["path"]: f.get("sha256") for f in json.loads((out / "manifest.json").read_text())["files"]}
+    import hashlib
+
+    assert {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in drawn} == \
+        {name: listed[name] for name in drawn}
+    assert not (out / "INCOMPLETE").exists() and not list(out.glob(".*.tmp"))
+
+
+def test_a_figure_that_fails_in_the_figure_server_fails_the_run_naming_it(files, tmp_path, monkeypatch):
+    from pumpdiag_cli.commands import file_figures
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no room for the panels")
+
+    monkeypatch.setattr(file_figures, "_draw_run", broken)
+    out = tmp_path / "d"
+    result = invoke("diagnose", *SVM, "--model", files / "svm" / "svm.skops", "--measurements", files / "runs.csv",
+                    "--out", out, "-q")
+    assert result.exit_code != 0
+    assert "figure_run_pumpA" in result.output and "no room for the panels" in result.output, result.output
+    assert "Traceback" not in result.output
+    assert not (out / "figure_run_pumpA.png").exists() and not list(out.glob(".*.tmp"))
+    assert (out / "INCOMPLETE").exists() and not (out / "manifest.json").exists()
+
+
+def test_a_drawing_process_that_dies_is_reported_not_waited_for(files, tmp_path, monkeypatch):
+    import signal
+
+    from pumpdiag_cli.commands import file_figures
+
+    def killed(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    monkeypatch.setattr(file_figures, "_draw_run", killed)
+
+    def hung(*_):
+        raise TimeoutError("the run waited for a figure that cannot come")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(120)
+    try:
+        result = invoke("diagnose", *SVM, "--model", files / "svm" / "svm.skops", "--measurements",
+                        files / "runs.csv", "--out", tmp_path / "d", "-q")
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    assert result.exit_code != 0
+    assert "figure_run_pumpA" in result.output and "ended with code -9" in result.output, result.output
+
+
+def test_a_run_without_figures_never_imports_matplotlib(files, tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom pumpdiag_cli.cli.app import app\n"
+            f"args = ['diagnose', *{SVM!r}, '--model', {str(files / 'svm' / 'svm.skops')!r}, '--measurements', "
+            f"{str(files / 'runs.csv')!r}, '--out', {str(tmp_path / 'd')!r}, '-q', '--no-figures']\n"
+            "try:\n    app(args)\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
+            "print('matplotlib' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "False"
 
 
 def test_figure_format_pdf_gives_pdfs_only_and_both_formats_on_request(files, tmp_path):

@@ -38,7 +38,7 @@ from pumpdiag_cli.experiments.methods import configured, needs_innovations, with
 from pumpdiag_cli.experiments.pipeline import Diagnosis, diagnose, single_model_set
 from pumpdiag_cli.experiments.simulate import Scenario, simulate
 from pumpdiag_cli.filters.timestep import relative_dt
-from pumpdiag_cli.io import manifests, measurementfiles, runfolder, tablefiles
+from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder, tablefiles
 from pumpdiag_cli.io.ingest import Run
 from pumpdiag_cli.report import tables
 
@@ -272,6 +272,10 @@ def write_summary(config: Config, out: Path, results: Sequence[Verdicts], batche
             echo(line)
 
 
+#: What a file's figures import (the figure servers import them while the numbers are made).
+FIGURE_MODULES = ("pumpdiag_cli.report.run_plots", "pumpdiag_cli.commands.severity_figures")
+
+
 def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements: Path | None,
                  units: dict[str, str] | None = None, scenario: str = "single", log: Log = quiet,
                  echo: Log = quiet, fmt: str = "csv", probabilities: str = "all", residuals: bool = False,
@@ -296,6 +300,8 @@ def run_diagnose(*, config: Config, out: Path, model: Path | None, measurements:
         raise InputError(f"--probabilities {probabilities!r}: choose all, decisions or none")
     mode = figure_mode(figures)
     figures = mode != "none"
+    if figures and measurements is not None:   # their processes, importing matplotlib while the numbers are made
+        figurefiles.serve(1 if mode == "overview" else 2, FIGURE_MODULES)
     config = configured(config, methods)
     started = start(out, config)
     runs = None

@@ -9,6 +9,7 @@ processes while the command goes on with its tables and the severity filters.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -75,37 +76,46 @@ def chosen_runs(mode: str, rows: pd.DataFrame) -> list[int]:
     return sorted({0, worst_run(rows)})
 
 
-def _verdict_held(config: Config, b: Batch) -> tuple[np.ndarray, np.ndarray]:
-    """The verdict method's held states (runs, steps) and probabilities (runs, steps, m)."""
+def _verdict_p(config: Config, d) -> np.ndarray:
+    """The verdict method's probabilities (runs, steps, m) of a batch's diagnosis."""
     method, alpha = verdict_method(config)
-    p = next(pp for m, a, pp in methods(b.d) if m == method and a == alpha)
+    return next(pp for m, a, pp in methods(d) if m == method and a == alpha)
+
+
+def _held(config: Config, p: np.ndarray) -> np.ndarray:
+    """The states the verdict holds (runs, steps) on its method's probabilities ``p``."""
     alarm = config.diagnosis.alarm
-    held = verdict.held_states(assess(p, config.diagnosis.threshold), alarm.confirm_steps, alarm.window,
+    return verdict.held_states(assess(p, config.diagnosis.threshold), alarm.confirm_steps, alarm.window,
                                alarm.clear_steps)
-    return held, p
 
 
 def overview_builder(config: Config, batches: Sequence[Batch], title: str):
-    """figure_overview's builder (its numbers worked out when it runs, in the drawing process)."""
-    def build():
-        from pumpdiag_cli.report.run_plots import overview_figure
+    """figure_overview's builder: a module-level function and its arguments (picklable, for
+    a figure process started before the numbers; its held states are worked out there)."""
+    parts = [(_verdict_p(config, b.d), np.where(b.fault.astype(bool), b.onset, -1)) for b in batches]
+    ids = [str(r) for b in batches for r in b.run]
+    return functools.partial(_draw_overview, config, parts, batches[0].d.states, ids, title)
 
-        helds = [_verdict_held(config, b)[0] for b in batches]
-        steps = max(h.shape[1] for h in helds)
-        held = np.concatenate([np.pad(h, ((0, 0), (0, steps - h.shape[1])), constant_values=-2) for h in helds])
-        alarm = held > 0
-        first = np.where(alarm.any(axis=1), np.argmax(alarm, axis=1), -1)
-        onset = np.concatenate([np.where(b.fault.astype(bool), b.onset, -1) for b in batches])
-        ids = [str(r) for b in batches for r in b.run]
-        return overview_figure(held, batches[0].d.states, ids, title, names=fault_names(config),
-                               first_alarm=first, onset=onset if (onset >= 0).any() else None)
-    return build
+
+def _draw_overview(config: Config, parts: list[tuple[np.ndarray, np.ndarray]], states: tuple[str, ...],
+                   ids: list[str], title: str):
+    from pumpdiag_cli.report.run_plots import overview_figure
+
+    helds = [_held(config, p) for p, _ in parts]
+    steps = max(h.shape[1] for h in helds)
+    held = np.concatenate([np.pad(h, ((0, 0), (0, steps - h.shape[1])), constant_values=-2) for h in helds])
+    alarm = held > 0
+    first = np.where(alarm.any(axis=1), np.argmax(alarm, axis=1), -1)
+    onset = np.concatenate([o for _, o in parts])
+    return overview_figure(held, states, ids, title, names=fault_names(config),
+                           first_alarm=first, onset=onset if (onset >= 0).any() else None)
 
 
 def run_builder(config: Config, b: Batch, i: int, rows: pd.DataFrame, mm: pd.DataFrame | None, y: np.ndarray,
                 time_unit: str | None, units: dict[str, str] | None = None):
     """figure_run_<run>'s builder: run ``i`` of batch ``b`` (``rows`` its summary rows, one per
-    method; ``mm`` MM's rows of every run with truth, for the run's place among them)."""
+    method; ``mm`` MM's rows of every run with truth, for the run's place among them), as a
+    module-level function and the run's own numbers (picklable, as :func:`overview_builder`)."""
     truth = bool(b.fault[i]) and "detection_delay_steps" in rows
     det = rows["detection_delay_steps"] + b.onset[i] if truth else rows["first_alarm_step"]
     iso = rows["isolation_delay_steps"] + b.onset[i] if truth else rows["isolated_step"]
@@ -126,18 +136,19 @@ def run_builder(config: Config, b: Batch, i: int, rows: pd.DataFrame, mm: pd.Dat
     method = tables.method_label(*verdict_method(config))
     title = (f"{FIGURE_TITLES['figure_run']} {b.run[i]} ({what})\nprobabilities of each state; its channels, "
              f"{method}'s alarms shaded")
+    figure = {"names": fault_names(config), "ramp_spans": spans, "marks": marks, "x": x, "xlabel": xlabel,
+              "missing": None if b.missing is None else b.missing[i], "units": units}
+    return functools.partial(_draw_run, config, panels(b.d, i), b.d.states, _verdict_p(config, b.d)[i:i + 1],
+                             title, y, figure)
 
-    def build():
-        from pumpdiag_cli.report.run_plots import run_figure
 
-        held, p = _verdict_held(config, b._replace(d=b.d._replace(p_mm=b.d.p_mm[i:i + 1], p_svm=b.d.p_svm[i:i + 1],
-                                                                   p_fused=b.d.p_fused[i:i + 1])))
-        eps = verdict.episodes(held, p)
-        episodes = [(int(s), int(e), int(k)) for s, e, k in zip(eps.start, eps.end, eps.state)]
-        return run_figure(panels(b.d, i), b.d.states, config.diagnosis.threshold, title, y, episodes,
-                          names=fault_names(config), ramp_spans=spans, marks=marks, x=x, xlabel=xlabel,
-                          missing=None if b.missing is None else b.missing[i], units=units)
-    return build
+def _draw_run(config: Config, shown: list, states: tuple[str, ...], p: np.ndarray, title: str, y: np.ndarray,
+              figure: dict):
+    from pumpdiag_cli.report.run_plots import run_figure
+
+    eps = verdict.episodes(_held(config, p), p)
+    episodes = [(int(s), int(e), int(k)) for s, e, k in zip(eps.start, eps.end, eps.state)]
+    return run_figure(shown, states, config.diagnosis.threshold, title, y, episodes, **figure)
 
 
 def file_figures(config: Config, batches: Sequence[Batch], summaries: Sequence[pd.DataFrame],

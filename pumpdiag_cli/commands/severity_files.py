@@ -6,6 +6,7 @@ are :mod:`.severity`'s, as for the simulated scenarios."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -174,8 +175,8 @@ class SeverityBlocks:
                 continue
             fault, onset = truths[row]
             one = subset_stage(stage, np.array([row]))   # the run's own rows: small, kept until drawn
-            self.figures.append((lambda one=one, s=sev[row] if fault else None, fault=fault, onset=onset, run=run:
-                                 severity_figure(self.config, one, 0, s, fault, f"Severity and RUL, run {run}", onset),
+            self.figures.append((functools.partial(severity_figure, self.config, one, 0, sev[row] if fault else None,
+                                                   fault, f"Severity and RUL, run {run}", onset),   # picklable
                                  runfolder.safe_child(self.out, f"severity_run_{run}").name))
             self.drawn += 1
         if figurefiles.can_fork():   # the filters' thread has ended (the last block): drawn beside the writing

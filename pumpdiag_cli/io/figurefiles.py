@@ -9,12 +9,13 @@ import contextlib
 import os
 import sys
 import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from glob import escape as glob_escape
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pumpdiag_cli.errors import PumpdiagError
+from pumpdiag_cli.io.figureservers import FigureServer, close_servers_ends
 from pumpdiag_cli.io.runfolder import PENDING_WRITERS as _FIGURE_WRITERS
 from pumpdiag_cli.io.runfolder import TMP_NAME, ParentGone, adopt, atomic_path, claim, forked_child
 
@@ -89,6 +90,37 @@ def _save_figure_now(fig: Any, folder: Path, stem: str) -> list[Path]:
     return out
 
 
+def import_drawing() -> None:
+    """matplotlib with the writer of each format the figures are saved in, imported here:
+    in a process about to fork drawing processes (they then share it, instead of each
+    importing it again, ~0.4 s of CPU), or in a figure server; only a run that draws
+    imports it at all."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.pyplot  # noqa: F401
+
+    if "pdf" in current_formats():   # costs more to import than the PNG figures to draw
+        import matplotlib.backends.backend_pdf  # noqa: F401
+
+
+def serve(drawers: int = 2, modules: Sequence[str] = ()) -> None:
+    """Inside :func:`figures_in_background`, where it can fork and figures are on: start a
+    figure server now (:mod:`.figureservers`), which imports matplotlib and ``modules``
+    (those of the builders to come) while this process works out its numbers, and then
+    draws the figures :func:`draw_figures` gives it, ``drawers`` at a time."""
+    writers = _FIGURE_WRITERS[-1] if _FIGURE_WRITERS else None
+    if writers is None or writers.servers or not current_formats() or not can_fork():
+        return
+
+    def prepare() -> None:
+        import importlib
+
+        import_drawing()
+        for name in modules:
+            importlib.import_module(name)
+
+    writers.servers = [FigureServer(prepare, _build_and_save, drawers)]
+
+
 def _build_and_save(builder: Callable[[], Any], folder: Path, stem: str) -> list[Path]:
     import matplotlib.pyplot as plt
 
@@ -116,16 +148,25 @@ def draw_figures(folder: Path, figures: Iterable[tuple[Callable[[], Any], str]],
 
 
 def _start(figures: list[tuple[Callable[[], Any], Path, str]], children: int) -> list[Path]:
-    if not (_FIGURE_WRITERS and can_fork()):
-        return [path for builder, where, stem in figures for path in _build_and_save(builder, where, stem)]
+    """Each figure to a figure server (:func:`serve`) if the block has them and it pickles;
+    the others in up to ``children`` processes forked now, or here."""
+    paths = [path for _, where, stem in figures for path in figure_paths(where, stem)]
+    writers = _FIGURE_WRITERS[-1] if _FIGURE_WRITERS else None
+    if writers is not None and writers.servers:
+        figures = [item for item in figures if not writers.send(item)]
+    if not figures:
+        return paths
+    if writers is None or not can_fork():
+        for builder, where, stem in figures:
+            _build_and_save(builder, where, stem)
+        return paths
+    import_drawing()   # once, here: the processes forked to draw share it
     n = min(max(1, children), len(figures))
-    paths: list[Path] = []
     for k in range(n):
         group = figures[k::n]
         files = [path for _, where, stem in group for path in figure_paths(where, stem)]
-        _FIGURE_WRITERS[-1].start_job(lambda group=group: [_build_and_save(*item) for item in group], files,
-                                      f"drawing the figure(s) {', '.join(stem for *_, stem in group)}")
-        paths += files
+        writers.start_job(lambda group=group: [_build_and_save(*item) for item in group], files,
+                          f"drawing the figure(s) {', '.join(stem for *_, stem in group)}")
     return paths
 
 
@@ -190,6 +231,14 @@ class FigureWriters:
     def __init__(self, limit: int):
         self.limit = limit
         self.pending: list[ForkedJob] = []
+        self.servers: list[FigureServer] = []   # started by :func:`serve`
+
+    def send(self, item: tuple[Callable[[], Any], Path, str]) -> bool:
+        """A (builder, folder, stem) to the server given the fewest figures so far; False if
+        it cannot go to one (see :meth:`FigureServer.send`)."""
+        _, where, stem = item
+        server = min(self.servers, key=lambda s: s.figures)
+        return server.send([item], figure_paths(where, stem), f"drawing the figure {stem}")
 
     def submit(self, fig: Any, folder: Path, stem: str) -> list[Path]:
         """Save ``fig`` (built here) in a forked process."""
@@ -220,12 +269,24 @@ class FigureWriters:
         """Every figure saved (its files this run's), or the first failure's error."""
         while self.pending:
             self._finish(self.pending.pop(0))
+        for server in self.servers:
+            try:
+                server.wait()
+            except BaseException:
+                self.cancel()
+                raise
 
     def cancel(self) -> None:
-        for job in self.pending:
+        for job in [*self.pending, *self.servers]:
             with contextlib.suppress(OSError):   # each one stopped, whatever another's does
                 job.cancel()
         self.pending.clear()
+        self.servers.clear()
+
+    def close(self) -> None:
+        """The servers end (once :meth:`wait` has had every figure)."""
+        while self.servers:
+            self.servers.pop().close()
 
 
 #: (the figure writers of the block of :func:`figures_in_background` running live in
@@ -245,6 +306,7 @@ def figures_in_background(limit: int = 4) -> Iterator[None]:
     try:
         yield
         writers.wait()
+        writers.close()
     except (KeyboardInterrupt, SystemExit):
         writers.cancel()
         raise
@@ -300,6 +362,7 @@ class ForkedJob:
         try:
             os.close(self._go)
             os.close(self._errors)
+            close_servers_ends()
             forked_child(parent)
             if self._prepare_held and os.read(go_read, 1) != b"p":
                 os._exit(1)   # cancelled before it prepared
