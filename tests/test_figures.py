@@ -192,14 +192,17 @@ def test_a_drawing_process_that_dies_is_reported_not_waited_for(files, tmp_path,
     assert "figure_run_pumpA" in result.output and "ended with code -9" in result.output, result.output
 
 
-def test_a_run_without_figures_never_imports_matplotlib(files, tmp_path):
+@pytest.mark.parametrize("command", ["diagnose", "simulate"])
+def test_a_run_without_figures_never_imports_matplotlib(files, tmp_path, command):
     import subprocess
     import sys
 
+    args = {"diagnose": ["diagnose", *SVM, "--model", str(files / "svm" / "svm.skops"),
+                         "--measurements", str(files / "runs.csv")],
+            "simulate": ["simulate", *SHORT, "--fault", "S2", "--seeds", "2"]}[command]
     code = ("import sys\nfrom pumpdiag_cli.cli.app import app\n"
-            f"args = ['diagnose', *{SVM!r}, '--model', {str(files / 'svm' / 'svm.skops')!r}, '--measurements', "
-            f"{str(files / 'runs.csv')!r}, '--out', {str(tmp_path / 'd')!r}, '-q', '--no-figures']\n"
-            "try:\n    app(args)\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
+            f"try:\n    app({[*args, '--out', str(tmp_path / 'd'), '-q', '--no-figures']!r})\n"
+            "except SystemExit as exc:\n    assert not exc.code, exc.code\n"
             "print('matplotlib' in sys.modules)\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr

@@ -15,7 +15,6 @@ from pumpdiag_cli.experiments.calibration import Calibration, calibrate, nis_wit
 from pumpdiag_cli.io import figurefiles, manifests, measurementfiles, runfolder, tablefiles
 from pumpdiag_cli.io.ingest import Run
 from pumpdiag_cli.pump.faults import NORMAL
-from pumpdiag_cli.report import plots
 from pumpdiag_cli.report.calibration_md import calibration_markdown, next_steps
 from pumpdiag_cli.units import CHANNELS
 
@@ -100,9 +99,12 @@ def run_calibrate(*, config: Config, out: Path, measurements: Path, units: dict[
     runfolder.write_text(out / "calibration.md", calibration_markdown(config, cal, label, str(out / "config.yaml")))
     tablefiles.write_csv(out / "calibration.csv", estimates_frame(cal))
     runfolder.write_text(out / "base_config.yaml", dump_config(config))
-    fig = residual_figure(cal, f"Healthy residuals of the calibrated normal filter ({label})")
-    figurefiles.save_figure(fig, out, "calibration_residuals")
-    plots.close(fig)
+    if figurefiles.current_formats():   # (--no-figures: neither drawn nor matplotlib imported)
+        from pumpdiag_cli.report import plots
+
+        fig = residual_figure(cal, f"Healthy residuals of the calibrated normal filter ({label})")
+        figurefiles.save_figure(fig, out, "calibration_residuals")
+        plots.close(fig)
     manifests.write_manifest(out, cal.config, started, {"measurements": str(measurements), "run": run_id(chosen, runs),
                                                  "steps": cal.steps})
     echo(f"{out / 'config.yaml'}")

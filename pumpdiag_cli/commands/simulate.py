@@ -12,7 +12,7 @@ from pumpdiag_cli.commands.common import Log, quiet, ramp_spans, start
 from pumpdiag_cli.config import Config
 from pumpdiag_cli.experiments.simulate import scenario_by_name, simulate
 from pumpdiag_cli.io import figurefiles, manifests, tablefiles
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 
 
 def run_simulate(*, config: Config, out: Path, faults: Sequence[str], seeds: int, log: Log = quiet) -> Path:
@@ -23,10 +23,13 @@ def run_simulate(*, config: Config, out: Path, faults: Sequence[str], seeds: int
         scenario = scenario_by_name(config, name)
         y = simulate(config, scenario, range(seeds))
         frames.append(tables.measurements_frame(scenario, range(seeds), y))
-        fig = plots.measurement_figure(np.arange(scenario.steps), y[0], f"Measurements, scenario {name}, seed 0",
-                                       ramp_spans(scenario))
-        figurefiles.save_figure(fig, out, f"measurements_{name}")
-        plots.close(fig)
+        if figurefiles.current_formats():   # (--no-figures: neither drawn nor matplotlib imported)
+            from pumpdiag_cli.report import plots
+
+            fig = plots.measurement_figure(np.arange(scenario.steps), y[0], f"Measurements, scenario {name}, seed 0",
+                                           ramp_spans(scenario))
+            figurefiles.save_figure(fig, out, f"measurements_{name}")
+            plots.close(fig)
     path = tablefiles.write_csv(out / "measurements.csv", pd.concat(frames, ignore_index=True))
     manifests.write_manifest(out, config, started, {"scenarios": list(faults), "seeds": list(range(seeds))})
     log(f"wrote {path}")

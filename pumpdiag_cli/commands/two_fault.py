@@ -14,7 +14,7 @@ from pumpdiag_cli.config import Config
 from pumpdiag_cli.errors import InputError
 from pumpdiag_cli.experiments.simulate import simulate
 from pumpdiag_cli.io import figurefiles, runfolder, tablefiles
-from pumpdiag_cli.report import plots, tables
+from pumpdiag_cli.report import tables
 
 
 def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path, log: Log,
@@ -42,6 +42,8 @@ def diagnose_pairs(config: Config, models: dict[str, Any], seeds: int, out: Path
             mets.append(tables.two_fault_metrics_frame(scenario.name, range(seeds), d, m))
             if not figures:
                 continue
+            from pumpdiag_cli.report import plots  # (a run without figures does not import matplotlib)
+
             panels = [(tables.method_label(meth, a) + f", switch after step {d.switch[0, mi]}", d.p[0, mi])
                       for mi, (meth, a) in enumerate(d.labels)]
             marks, place = _marks_and_place(m, scenario, 0)
