@@ -201,6 +201,19 @@ def test_reproduce_writes_the_report_and_leaves_a_git_tree_clean(tmp_path, monke
         p.relative_to(inner).as_posix() for p in inner.rglob("*") if p.is_file())
 
 
+def test_reproduce_without_figures_writes_no_figure_and_no_image_link(tmp_path):
+    """``--figures none``: every section, but no figure file and no image in REPORT.md (the
+    two-fault and unknown-fault sections used to pass their Markdown on as "draw figures")."""
+    result = invoke("reproduce", *FAST, "--set", "sweep.seeds=4", "--set", "sweep.chunk_seeds=2", "--set",
+                    "compare.seeds=4", "--set", "compare.healthy_steps=400", "--set", "calibration.healthy_steps=300",
+                    "--figures", "none", "--out", tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    report = (tmp_path / "r" / "REPORT.md").read_text()
+    assert "Table 4" in report and "Faults outside the catalogue" in report and "α_p sweep" in report
+    assert "![" not in report
+    assert not [p.name for p in (tmp_path / "r").rglob("*") if p.suffix in (".png", ".pdf")]
+
+
 def test_diagnose_two_fault_writes_table4_and_figures(tmp_path):
     result = invoke("diagnose", *FAST, "--scenario", "two-fault", "--out", tmp_path)
     assert result.exit_code == 0, result.output

@@ -264,14 +264,14 @@ def run_reproduce(*, config: Config, out: Path, log: Log = quiet, echo: Log = qu
         pair_rows, cases = pair_checks(t4)
         claims.append("Two faults in sequence (Table 4), after each method's own model-set update:\n\n"
                       + checks_table(pair_rows, cases))
-        figures = "\n".join(f"![Figure {7 + i}, {a}+{b}](figure{7 + i}_{a}+{b}.png)"
-                            for i, (a, b) in enumerate(config.scenarios.pairs))
+        figures78 = "\n".join(f"![Figure {7 + i}, {a}+{b}](figure{7 + i}_{a}+{b}.png)"
+                              for i, (a, b) in enumerate(config.scenarios.pairs))
         sections += [("Table 4: two faults in sequence, ours beside the paper's", t4_md),
-                     ("Figures 7–8: two faults, model-set switch marked (seed 0)", figures)]
+                     ("Figures 7–8: two faults, model-set switch marked (seed 0)", figures78)]
     if config.scenarios.unknown:
         unknown, unknown_md = diagnose_unknown(config, models, seeds, out, log, figures=figures)
-        figures = "\n".join(f"![Unknown fault {n}](figure_unknown_{n}.png)" for n in config.scenarios.unknown)
-        sections += [("Faults outside the catalogue", unknown_md + "\n" + _reading_unknown(config, unknown) + "\n\n" + figures)]
+        shown = "\n".join(f"![Unknown fault {n}](figure_unknown_{n}.png)" for n in config.scenarios.unknown)
+        sections += [("Faults outside the catalogue", unknown_md + "\n" + _reading_unknown(config, unknown) + "\n\n" + shown)]
     sections.append(alarm_section(config, models, log, diagnoses))
     summary = run_sweep(config=config, out=out, alphas=parse_alphas(None, config), seeds=config.sweep.seeds,
                         faults=config.scenarios.single, model=model_path, log=log, manifest=False, figures=figures)
