@@ -189,7 +189,7 @@ def test_a_drawing_process_that_dies_is_reported_not_waited_for(files, tmp_path,
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
     assert result.exit_code != 0
-    assert "figure_run_pumpA" in result.output and "ended with code -9" in result.output, result.output
+    assert "figure_run_pumpA" in result.output and "its process ended with code -9" in result.output, result.output
 
 
 @pytest.mark.parametrize("command", ["diagnose", "simulate"])
