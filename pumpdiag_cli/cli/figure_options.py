@@ -50,6 +50,7 @@ DiagnoseFiguresOpt = Annotated[FiguresChoice, typer.Option("--figures", help=(
         "overview, and the own figures of the first run and of the worst one: the most false-alarm steps if any "
         "run has some, else the latest isolation of its true fault, never isolated counting as latest, else "
         "without truth the most alarm episodes; by the verdict line's method); all (every run's figures, "
-        "0.5-1 s of CPU each). Without --measurements anything but none draws the scenarios' figures. Figures are "
-        "drawn in forked processes beside the numbers: the default ones of a 20-run file add ~3 s of CPU to "
-        "~4 s, which two free cores overlap (a loaded machine: up to ~1.8x the time of --no-figures)."))]
+        "0.2-0.7 s of CPU each). Without --measurements anything but none draws the scenarios' figures. A file's "
+        "figures are drawn beside the numbers by a process forked first of all (it imports matplotlib "
+        "meanwhile): the default ones of a 20-run file add ~2.5 s of CPU to ~2.5 s, about 1.5x the time of "
+        "--no-figures on two free cores (more on a loaded machine)."))]
