@@ -971,6 +971,29 @@ def test_D15_sigterm_exits_143_and_removes_temporary_files(tmp_path, monkeypatch
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL       # the handler is not left behind
 
 
+def test_D15_a_sigterm_the_moment_a_temporary_file_is_made_leaves_none(tmp_path, monkeypatch):
+    """The signal comes as mkstemp returns, before its name is kept for the removal: held until
+    the name is kept (a leftover .tmp in CI's runs before)."""
+    import os
+    import signal
+    import tempfile
+
+    real, calls = tempfile.mkstemp, []
+
+    def made_then_killed(*args, **kwargs):
+        made = real(*args, **kwargs)
+        if not calls:   # the run's first file
+            calls.append(made)
+            os.kill(os.getpid(), signal.SIGTERM)   # handled (raised) at once unless held
+        return made
+
+    monkeypatch.setattr(tempfile, "mkstemp", made_then_killed)
+    out = tmp_path / "run"
+    result = invoke(*SIM, "--fault", "S1", "--out", out, "--no-figures")
+    assert result.exit_code == 143 and "terminated (SIGTERM)" in result.stderr
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+
+
 def test_D15_a_killed_runs_stale_files_are_cleaned(tmp_path):
     out = tmp_path / "run"
     _lock(out, _dead_pid())

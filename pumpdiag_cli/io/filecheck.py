@@ -6,13 +6,15 @@ a file is still the one a pumpdiag run wrote.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import os
+import signal
 import stat
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from pumpdiag_cli.errors import InputError
@@ -206,3 +208,22 @@ def umask() -> int:
         mask = os.umask(0o022)
         os.umask(mask)
     return mask
+
+
+#: The signals pumpdiag raises as exceptions (Ctrl-C, SIGTERM, SIGHUP: cli.session).
+_HELD_SIGNALS = {getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)}
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Inside the block, Ctrl-C, SIGTERM and SIGHUP wait (where the platform can hold them):
+    one that comes is raised just after it, so a few steps that must not be cut apart (a
+    temporary file made, and its name kept for its removal) are not."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)

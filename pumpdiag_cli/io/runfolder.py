@@ -39,8 +39,7 @@ from pumpdiag_cli.io.runrecords import (
 
 __all__ = ["INCOMPLETE_FILE", "LOCK_FILE", "MANIFEST_FILE", "RUN_LOG", "now"]
 
-#: Writers still saving files in the background (figures): a manifest waits for them, a
-#: forked child forgets them.
+#: Writers still saving files in the background (figures): a manifest waits for them, a forked child forgets them.
 PENDING_WRITERS: list = []
 #: In a process forked to write files of its parent's run (a figure): the parent's pid.
 _PARENT: list[int] = []
@@ -56,10 +55,10 @@ class ParentGone(BaseException):
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path in ``path``'s folder, moved over ``path`` only if the block succeeds.
 
-    The file gets the mode the umask gives a new file (0644 under 022; ``mkstemp`` alone
-    would make it 0600). Inside a run folder (:func:`run_folder`) the first write takes the
-    folder's lock and marks it incomplete, and every file written is recorded for the
-    manifest; a file there that no pumpdiag run wrote, or a symbolic link, is never replaced."""
+    The file gets the umask's mode (0644 under 022; ``mkstemp`` alone gives 0600). Inside a
+    run folder (:func:`run_folder`) the first write takes the folder's lock and marks it
+    incomplete, and every file written is recorded for the manifest; a file there that no
+    pumpdiag run wrote, or a symbolic link, is never replaced."""
     path = Path(path)
     run = run_of(path)
     if run is not None:
@@ -68,9 +67,10 @@ def atomic_path(path: Path) -> Iterator[Path]:
         raise InputError(f"{path} is a symbolic link; pumpdiag will not write through or over it")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp_path = None
-    try:   # from before the file exists: a signal (SIGTERM, Ctrl-C) right after mkstemp leaves none
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        tmp_path = Path(tmp)
+    try:   # a SIGTERM or Ctrl-C while the file is made is raised once tmp_path is set: the finally removes it
+        with filecheck.signals_held():
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            tmp_path = Path(tmp)
         os.close(fd)
         os.chmod(tmp_path, 0o666 & ~filecheck.umask())
         yield tmp_path
