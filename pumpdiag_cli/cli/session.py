@@ -124,7 +124,15 @@ class Terminated(KeyboardInterrupt):
 
 
 def _terminate(signum, frame):
-    raise Terminated(signum)
+    """SIGTERM and SIGHUP raised as :class:`Terminated`; Ctrl-C as KeyboardInterrupt, as
+    Python's own handler does. Each is raised where the process is, or just after the few
+    steps that must not be cut apart (:func:`filecheck.signals_held`)."""
+    from pumpdiag_cli.io import filecheck
+
+    def raiser() -> None:
+        raise Terminated(signum) if signum in HANDLED else KeyboardInterrupt
+
+    filecheck.hold_or_raise(raiser)
 
 
 #: Signals handled like Ctrl-C, with their exit codes (128 + the signal's number).
@@ -141,7 +149,8 @@ def execute(session: Session, body: Callable[[Session], Any]) -> None:
     code = 0
     main_thread = threading.current_thread() is threading.main_thread()
     filecheck.NOTICE.append(session.log)   # the shell's warnings (an untrusted cache) go to the log
-    previous = {sig: signal.signal(sig, _terminate) for sig in HANDLED} if main_thread else {}
+    caught = [*HANDLED] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT) is signal.default_int_handler else [])
+    previous = {sig: signal.signal(sig, _terminate) for sig in caught} if main_thread else {}
     try:
         body(session)
         session.debug(f"done in {time.monotonic() - session.started:.2f} s")

@@ -10,7 +10,6 @@ import contextlib
 import errno
 import hashlib
 import os
-import signal
 import stat
 import sys
 import threading
@@ -210,20 +209,31 @@ def umask() -> int:
     return mask
 
 
-#: The signals pumpdiag raises as exceptions (Ctrl-C, SIGTERM, SIGHUP: cli.session).
-_HELD_SIGNALS = {getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)}
+#: The main thread's :func:`signals_held` blocks: how deep, and the raise a signal deferred.
+_HOLD = threading.local()
+
+
+def hold_or_raise(raiser: Callable[[], None]) -> None:
+    """What a signal handler that raises (cli.session's: Ctrl-C, SIGTERM, SIGHUP) calls with
+    its raise: at once, or, inside a :func:`signals_held` block of this thread, as it ends."""
+    if getattr(_HOLD, "depth", 0):
+        _HOLD.pending = getattr(_HOLD, "pending", None) or raiser
+        return
+    raiser()
 
 
 @contextlib.contextmanager
 def signals_held() -> Iterator[None]:
-    """Inside the block, Ctrl-C, SIGTERM and SIGHUP wait (where the platform can hold them):
-    one that comes is raised just after it, so a few steps that must not be cut apart (a
-    temporary file made, and its name kept for its removal) are not."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+    """Inside the block, a signal that pumpdiag raises as an exception is held and raised as
+    the block ends, so a few steps that must not be cut apart (a temporary file made, and its
+    name kept for its removal) are not. (The mask of a thread would not do: another thread
+    may take the signal, and Python raises it in the main thread at once.)"""
+    _HOLD.depth = getattr(_HOLD, "depth", 0) + 1
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        _HOLD.depth -= 1
+        raiser = getattr(_HOLD, "pending", None)
+        if not _HOLD.depth and raiser is not None:
+            _HOLD.pending = None
+            raiser()
