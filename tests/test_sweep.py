@@ -174,11 +174,21 @@ def test_figures_saved_in_the_background_are_the_bytes_saved_in_place_and_a_fail
 
 
 def test_sweep_is_identical_on_a_dask_cluster(serial, tmp_path):
-    distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        data = sweep(tmp_path, "--backend", "dask", "--scheduler", cluster.scheduler_address)
-    assert data == serial[1]
+    """In a fresh interpreter: Dask's threads outlive its client, and a process with other
+    threads forks no figure process (the figure tests' paths)."""
+    pytest.importorskip("distributed")
+    script = ("import distributed\nfrom pumpdiag_cli.cli.app import app\n"
+              "if __name__ == '__main__':\n"
+              "    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,\n"
+              "                                  dashboard_address=None) as cluster:\n"
+              f"        args = {[*SWEEP, '--out', str(tmp_path / 'dask'), '--backend', 'dask']!r}\n"
+              "        try:\n            app([*args, '--scheduler', cluster.scheduler_address])\n"
+              "        except SystemExit as exc:\n            assert not exc.code, exc.code\n")
+    (tmp_path / "run_dask.py").write_text(script)
+    done = subprocess.run([sys.executable, str(tmp_path / "run_dask.py")], capture_output=True, text=True,
+                          timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "dask" / "sweep.csv").read_bytes() == serial[1]
 
 
 def test_alpha_one_rows_are_the_mm_rows_of_diagnose(serial, tmp_path):
@@ -256,16 +266,15 @@ def test_resume_reruns_damaged_or_foreign_chunks_and_keeps_the_result(tmp_path):
     assert (out / "sweep.csv").read_bytes() == good
 
 
-def test_unreachable_dask_scheduler_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+def test_unreachable_dask_scheduler_is_refused_before_anything_is_written(tmp_path):
     pytest.importorskip("distributed")
-    from pumpdiag_cli.sweeps import backends
-
-    monkeypatch.setattr(backends, "DASK_TIMEOUT", "0.5s")
     out = tmp_path / "run"
-    result = runner.invoke(app, ["sweep-alpha", "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9",
-                                 "--out", str(out)])
-    assert result.exit_code == 2, result.output
-    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in result.output
+    script = ("from pumpdiag_cli.cli.app import app\nfrom pumpdiag_cli.sweeps import backends\n"
+              "backends.DASK_TIMEOUT = '0.5s'\n"   # in a fresh interpreter, as the test above
+              f"app(['sweep-alpha', '--backend', 'dask', '--scheduler', 'tcp://127.0.0.1:9', '--out', {str(out)!r}])\n")
+    done = _fresh_python(script, tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in done.stderr
     assert not out.exists()
 
 
