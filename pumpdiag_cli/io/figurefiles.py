@@ -234,11 +234,10 @@ class FigureWriters:
         self.servers: list[FigureServer] = []   # started by :func:`serve`
 
     def send(self, item: tuple[Callable[[], Any], Path, str]) -> bool:
-        """A (builder, folder, stem) to the server given the fewest figures so far; False if
-        it cannot go to one (see :meth:`FigureServer.send`)."""
+        """A (builder, folder, stem) to the figure server; False if it cannot go there (see
+        :meth:`FigureServer.send`)."""
         _, where, stem = item
-        server = min(self.servers, key=lambda s: s.figures)
-        return server.send([item], figure_paths(where, stem), f"drawing the figure {stem}")
+        return self.servers[0].send([item], figure_paths(where, stem), f"drawing the figure {stem}")
 
     def submit(self, fig: Any, folder: Path, stem: str) -> list[Path]:
         """Save ``fig`` (built here) in a forked process."""

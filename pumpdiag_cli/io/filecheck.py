@@ -209,7 +209,8 @@ def umask() -> int:
     return mask
 
 
-#: The main thread's :func:`signals_held` blocks: how deep, and the raise a signal deferred.
+#: Each thread's :func:`signals_held` blocks (how deep, and the raise a signal deferred); the
+#: handler runs in the main thread, so it is the main thread's that count.
 _HOLD = threading.local()
 
 
