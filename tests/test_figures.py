@@ -150,6 +150,24 @@ def test_a_files_figures_are_drawn_by_the_figure_server_and_listed_in_the_manife
     assert not (out / "INCOMPLETE").exists() and not list(out.glob(".*.tmp"))
 
 
+def test_figures_too_large_to_send_are_drawn_by_processes_forked_for_them(files, tmp_path, monkeypatch):
+    from pumpdiag_cli.io import figureservers
+
+    forks = []
+    fork = figurefiles.ForkedJob.__init__
+
+    def forked(self, job, paths, what, *args, **kwargs):
+        forks.append(what)
+        fork(self, job, paths, what, *args, **kwargs)
+
+    monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
+    monkeypatch.setattr(figureservers, "MAX_BATCH_BYTES", 1)   # every figure's numbers "too large"
+    drawn = diagnose_file(files, tmp_path / "d")
+    assert len(drawn) == 5
+    assert {stem for what in forks for stem in what.split("figure(s) ")[1].split(", ")} == {
+        name.removesuffix(".png") for name in drawn}
+
+
 def test_a_figure_that_fails_in_the_figure_server_fails_the_run_naming_it(files, tmp_path, monkeypatch):
     from pumpdiag_cli.commands import file_figures
 

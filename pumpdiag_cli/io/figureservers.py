@@ -16,12 +16,15 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import os
 import pickle
 from collections.abc import Callable, Iterable
 from glob import escape as glob_escape
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from pumpdiag_cli.errors import PumpdiagError
 from pumpdiag_cli.io import pipes
@@ -89,6 +92,8 @@ class FigureServer:
         """Give the server ``figures`` ((builder, folder, stem) each), which write ``files``
         (claimed here first); False, with nothing claimed or sent, if they do not pickle
         or would be larger than :data:`MAX_BATCH_BYTES`."""
+        if _array_bytes(figures) > MAX_BATCH_BYTES:   # (not pickled to find out: a large file's copy)
+            return False
         try:
             data = pickle.dumps(figures, protocol=pickle.HIGHEST_PROTOCOL)
         except (pickle.PicklingError, TypeError, AttributeError):
@@ -145,6 +150,22 @@ class FigureServer:
                     if TMP_NAME.match(tmp.name):
                         tmp.unlink(missing_ok=True)
         self.pending.clear()
+
+
+def _array_bytes(value: Any, depth: int = 0) -> int:
+    """The bytes of the numpy arrays in ``value`` (builders' arguments: partials, tuples,
+    lists, dicts), a few levels deep."""
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if depth > 6:
+        return 0
+    if isinstance(value, functools.partial):
+        return _array_bytes((value.args, value.keywords), depth + 1)
+    if isinstance(value, dict):
+        value = tuple(value.values())
+    if isinstance(value, (list, tuple)):
+        return sum(_array_bytes(v, depth + 1) for v in value)
+    return 0
 
 
 def _serve(work: int, results: int, draw: Callable[[Any, Path, str], Any], drawers: int) -> None:
