@@ -108,7 +108,7 @@ def serve(drawers: int = 2, modules: Sequence[str] = ()) -> None:
     (those of the builders to come) while this process works out its numbers, and then
     draws the figures :func:`draw_figures` gives it, ``drawers`` at a time."""
     writers = _FIGURE_WRITERS[-1] if _FIGURE_WRITERS else None
-    if writers is None or writers.servers or not current_formats() or not can_fork():
+    if writers is None or writers.server is not None or not current_formats() or not can_fork():
         return
 
     def prepare() -> None:
@@ -118,7 +118,7 @@ def serve(drawers: int = 2, modules: Sequence[str] = ()) -> None:
         for name in modules:
             importlib.import_module(name)
 
-    writers.servers = [FigureServer(prepare, _build_and_save, drawers)]
+    writers.server = FigureServer(prepare, _build_and_save, drawers)
 
 
 def _build_and_save(builder: Callable[[], Any], folder: Path, stem: str) -> list[Path]:
@@ -152,7 +152,7 @@ def _start(figures: list[tuple[Callable[[], Any], Path, str]], children: int) ->
     the others in up to ``children`` processes forked now, or here."""
     paths = [path for _, where, stem in figures for path in figure_paths(where, stem)]
     writers = _FIGURE_WRITERS[-1] if _FIGURE_WRITERS else None
-    if writers is not None and writers.servers:
+    if writers is not None and writers.server is not None:
         figures = [item for item in figures if not writers.send(item)]
     if not figures:
         return paths
@@ -231,13 +231,13 @@ class FigureWriters:
     def __init__(self, limit: int):
         self.limit = limit
         self.pending: list[ForkedJob] = []
-        self.servers: list[FigureServer] = []   # started by :func:`serve`
+        self.server: FigureServer | None = None   # started by :func:`serve`
 
     def send(self, item: tuple[Callable[[], Any], Path, str]) -> bool:
         """A (builder, folder, stem) to the figure server; False if it cannot go there (see
         :meth:`FigureServer.send`)."""
         _, where, stem = item
-        return self.servers[0].send([item], figure_paths(where, stem), f"drawing the figure {stem}")
+        return self.server.send([item], figure_paths(where, stem), f"drawing the figure {stem}")
 
     def submit(self, fig: Any, folder: Path, stem: str) -> list[Path]:
         """Save ``fig`` (built here) in a forked process."""
@@ -268,24 +268,25 @@ class FigureWriters:
         """Every figure saved (its files this run's), or the first failure's error."""
         while self.pending:
             self._finish(self.pending.pop(0))
-        for server in self.servers:
+        if self.server is not None:
             try:
-                server.wait()
+                self.server.wait()
             except BaseException:
                 self.cancel()
                 raise
 
     def cancel(self) -> None:
-        for job in [*self.pending, *self.servers]:
+        for job in [*self.pending, *([self.server] if self.server is not None else [])]:
             with contextlib.suppress(OSError):   # each one stopped, whatever another's does
                 job.cancel()
         self.pending.clear()
-        self.servers.clear()
+        self.server = None
 
     def close(self) -> None:
-        """The servers end (once :meth:`wait` has had every figure)."""
-        while self.servers:
-            self.servers.pop().close()
+        """The figure server ends (once :meth:`wait` has had every figure)."""
+        if self.server is not None:
+            self.server.close()
+            self.server = None
 
 
 #: (the figure writers of the block of :func:`figures_in_background` running live in

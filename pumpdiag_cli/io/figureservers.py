@@ -65,7 +65,6 @@ class FigureServer:
         self._results, result_write = os.pipe()
         _enlarge(self._work)
         self.pending: dict[int, tuple[list[Path], str]] = {}   # batch number → (files, what)
-        self.figures = 0   # figures sent so far
         self._next = 0
         run = os.getpid()
         self.pid = os.fork()
@@ -107,7 +106,6 @@ class FigureServer:
         pipes.send(self._work, (number, child_runs()))   # (after the claims: the run has begun)
         pipes.write_frame(self._work, data)
         self.pending[number] = (files, what)
-        self.figures += len(figures)
         return True
 
     def wait(self) -> list[Path]:
