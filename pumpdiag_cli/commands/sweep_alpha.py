@@ -172,13 +172,8 @@ class Background:
 
 def _import_plots() -> None:
     """What the figures need, the writer of each format they are saved in included
-    (imported once here, not in each process that draws one): the PDF writer only with
-    PDF on (``--figure-format``), as it costs more to import than the PNG figures to draw."""
-    import matplotlib.backends.backend_agg  # noqa: F401
-
-    if "pdf" in figurefiles.current_formats():
-        import matplotlib.backends.backend_pdf  # noqa: F401
-
+    (imported once here, not in each process that draws one)."""
+    figurefiles.import_drawing()
     from pumpdiag_cli.report import plots  # noqa: F401
 
 
