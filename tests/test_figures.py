@@ -126,19 +126,25 @@ def test_severity_figures_start_before_severity_csv_is_written_without_waiting_f
     assert max(severity) < min(k for k, (kind, _) in enumerate(events) if kind == "wait"), events
 
 
-def test_a_files_figures_are_drawn_by_the_figure_server_and_listed_in_the_manifest(files, tmp_path, monkeypatch):
+@pytest.fixture
+def forks(monkeypatch):
+    """What each process forked from the run itself (a ForkedJob) was started for."""
+    started = []
+    fork = figurefiles.ForkedJob.__init__
+
+    def forked(self, job, paths, what, *args, **kwargs):
+        started.append(what)
+        fork(self, job, paths, what, *args, **kwargs)
+
+    monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
+    return started
+
+
+def test_a_files_figures_are_drawn_by_the_figure_server_and_listed_in_the_manifest(files, tmp_path, forks):
     """The figures of a file go to the process forked at the start (it imported matplotlib
     meanwhile), which forks one process per figure: none is forked from the run itself."""
     import json
 
-    forks = []
-    fork = figurefiles.ForkedJob.__init__
-
-    def forked(self, job, paths, what, *args, **kwargs):
-        forks.append(what)
-        fork(self, job, paths, what, *args, **kwargs)
-
-    monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
     out = tmp_path / "d"
     drawn = diagnose_file(files, out)
     assert len(drawn) == 5 and forks == []
@@ -150,17 +156,9 @@ def test_a_files_figures_are_drawn_by_the_figure_server_and_listed_in_the_manife
     assert not (out / "INCOMPLETE").exists() and not list(out.glob(".*.tmp"))
 
 
-def test_figures_too_large_to_send_are_drawn_by_processes_forked_for_them(files, tmp_path, monkeypatch):
+def test_figures_too_large_to_send_are_drawn_by_processes_forked_for_them(files, tmp_path, monkeypatch, forks):
     from pumpdiag_cli.io import figureservers
 
-    forks = []
-    fork = figurefiles.ForkedJob.__init__
-
-    def forked(self, job, paths, what, *args, **kwargs):
-        forks.append(what)
-        fork(self, job, paths, what, *args, **kwargs)
-
-    monkeypatch.setattr(figurefiles.ForkedJob, "__init__", forked)
     monkeypatch.setattr(figureservers, "MAX_BATCH_BYTES", 1)   # every figure's numbers "too large"
     drawn = diagnose_file(files, tmp_path / "d")
     assert len(drawn) == 5
