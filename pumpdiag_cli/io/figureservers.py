@@ -3,8 +3,9 @@
 A run whose figures need its numbers (``diagnose`` of a file) would otherwise import
 matplotlib itself just before it forks its first drawing process (~0.4 s of CPU, in line
 with the run), or have each drawing process import it again. A figure server is forked
-first of all: it imports matplotlib on a core the run leaves idle meanwhile, then draws
-the figures the run sends it, a batch at a time, while the run goes on. A figure goes to
+first of all: it imports matplotlib on a core the run leaves idle meanwhile, then forks a
+drawing process for each batch of figures the run sends it (at most two at a time), while
+the run goes on: they share its import. A figure goes to
 a server as a picklable builder (a module-level function and its arguments, such as a
 ``functools.partial``); one that does not pickle, or is too large to send, is drawn by a
 process forked then, as before (:mod:`.figurefiles`). The run claims each file before it
@@ -15,7 +16,6 @@ it as a figure's forked process does (:func:`runfolder.as_child_runs`).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import functools
 import os
 import pickle
@@ -50,7 +50,9 @@ def close_servers_ends() -> None:
 
 
 def _enlarge(fd: int) -> None:
-    with contextlib.suppress(OSError, AttributeError):
+    with contextlib.suppress(OSError, AttributeError, ImportError):   # Linux only (no fcntl on Windows)
+        import fcntl
+
         fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
 
 
