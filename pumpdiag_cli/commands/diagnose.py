@@ -272,7 +272,7 @@ def write_summary(config: Config, out: Path, results: Sequence[Verdicts], batche
             echo(line)
 
 
-#: What a file's figures import (the figure servers import them while the numbers are made).
+#: What a file's figures import (the figure server imports them while the numbers are made).
 FIGURE_MODULES = ("pumpdiag_cli.report.run_plots", "pumpdiag_cli.commands.severity_figures")
 
 
